@@ -316,12 +316,20 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
 
 def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrain: Terrain | None = None,
                 **kw) -> LoopModels:
-    """``make_models`` from a ``pomp train`` checkpoint and (optionally) a ``pomp train-pae`` model file."""
+    """``make_models`` from a ``pomp train`` checkpoint and (optionally) a ``pomp train-pae`` model file.
+
+    Without a sim, give ``skeleton`` (the dataset's, metres) and ``fps`` (or a PAE file); the root joint
+    defaults to the one the data pipeline used (``canonical.root_joint``: Hips, not a static parent such as
+    Bandai's ``joint_Root``). Inputs the checkpoint was trained WITHOUT (``meta["pairs"]``: phase "zeros",
+    impulses "zeros") are masked: their x_std is set to +inf, so they normalise to exactly 0, as in training,
+    whatever the loop computes for them.
+    """
     from pomp_jax.kinematic.train import load_model as load_kinematic
 
     params, kcfg, meta = load_kinematic(kinematic_path)
     if not isinstance(kcfg, KinematicConfig):
-        raise PompInputError("the closed loop runs the POMP kinematic module, not PFNN", path=kinematic_path)
+        raise PompInputError("the closed loop runs the POMP kinematic module, not PFNN "
+                             "(pomp_jax.eval.evaluate has a kinematic PFNN rollout)", path=kinematic_path)
     pae = {}
     if pae_path is not None:
         from pomp_jax.phase.losses import load_model as load_pae
@@ -335,7 +343,19 @@ def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrai
         if sim is None:
             raise PompInputError("give fps (no PAE model and no sim to read it from)", field="fps")
         kw["fps"] = sim.meta.config.fps
-    return make_models(params, kcfg, meta["normalisation"], meta["layout"], sim=sim, terrain=terrain, **pae, **kw)
+    if sim is None and "root" not in kw and kw.get("skeleton") is not None:
+        from pomp_jax.motion.canonical import root_joint
+
+        kw["root"] = root_joint(kw["skeleton"])
+    norm, layout = dict(meta["normalisation"]), meta["layout"]
+    pairs = meta.get("pairs", {})
+    masked = [k for k, v in (("phase_in", pairs.get("phase")), ("impulses", pairs.get("impulses"))) if v == "zeros"]
+    if masked:
+        x_std = np.array(norm["x_std"], np.float32)
+        for k in masked:
+            x_std[layout.x_slices[k]] = np.inf
+        norm["x_std"] = x_std
+    return make_models(params, kcfg, norm, layout, sim=sim, terrain=terrain, **pae, **kw)
 
 
 # --------------------------------------------------------------------------------------------- geometry
