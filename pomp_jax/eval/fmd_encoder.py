@@ -74,37 +74,36 @@ def window_frames(fps: float, seconds: float = 1.0) -> int:
 
 # -------------------------------------------------------------------------------- input features
 
-def heading_yaw(forward: Array) -> Array:
-    """Yaw (rad) about +Y that turns +Z into the horizontal ``forward`` direction (..., 3)."""
-    return jnp.arctan2(forward[..., 0], forward[..., 2])
+def heading_yaw(forward) -> np.ndarray:
+    """Yaw (rad) about +Y that turns +Z into the horizontal ``forward`` direction (..., 3)
+    (``features.motion_features``'s convention). Host-side numpy."""
+    f = np.asarray(forward, np.float64)
+    return np.arctan2(f[..., 0], f[..., 2])
 
 
-def _rotate_y_inv(v: Array, yaw: Array) -> Array:
-    """Rotate vectors v (..., 3) by -yaw about +Y (world -> heading frame); yaw broadcasts over (...)."""
-    c, s = jnp.cos(yaw)[..., None], jnp.sin(yaw)[..., None]
-    x, y, z = v[..., 0:1], v[..., 1:2], v[..., 2:3]
-    return jnp.concatenate([c * x - s * z, y, s * x + c * z], axis=-1)
-
-
-def root_frame_features(joint_positions: Array, root_yaw: Array, fps, root_index: int = 0) -> Array:
-    """Per-frame encoder input (T, J*6) from global joint positions (T, J, 3), metres, Y up.
+def root_frame_features(joint_positions, root_yaw, fps, root_index: int = 0) -> np.ndarray:
+    """Per-frame encoder input (T, J*6) float32 from global joint positions (T, J, 3), metres, Y up.
 
     root_yaw: (T,) heading of the character (rad about +Y; 0 = facing +Z; see ``heading_yaw``).
     Positions: relative to the root projected on the ground (x, z of the root; y stays absolute
-    height), rotated into the heading frame. Velocities: finite differences * fps (m/s), rotated into
-    the heading frame; frame 0 repeats frame 1's velocity.
+    height), rotated into the heading frame. Velocities: backward differences * fps (m/s), rotated into
+    the heading frame; frame 0 repeats frame 1's velocity. The same arithmetic as the dataset's
+    ``positions`` / ``velocities`` (``features.rotate_y``, ``features.finite_difference``), so windows of
+    generated motion and ``dataset_windows`` are comparable. Host-side numpy (float64 math).
     """
-    check_shape("joint_positions", joint_positions, (None, None, 3))
-    t, j, _ = joint_positions.shape
-    check_shape("root_yaw", root_yaw, (t,))
+    from pomp_jax.motion.features import finite_difference, rotate_y
+
+    gp = np.asarray(joint_positions, np.float64)
+    check_shape("joint_positions", gp, (None, None, 3))
+    t, j, _ = gp.shape
+    yaw = np.asarray(root_yaw, np.float64)
+    check_shape("root_yaw", yaw, (t,))
     if t < 2:
         raise ShapeError(f"{t} frames; expected at least 2 for velocities", field="joint_positions")
-    root = joint_positions[:, root_index, :] * jnp.array([1.0, 0.0, 1.0])
-    pos = _rotate_y_inv(joint_positions - root[:, None, :], root_yaw[:, None])
-    vel = (joint_positions[1:] - joint_positions[:-1]) * jnp.asarray(fps, joint_positions.dtype)
-    vel = jnp.concatenate([vel[:1], vel], axis=0)
-    vel = _rotate_y_inv(vel, root_yaw[:, None])
-    return jnp.concatenate([pos.reshape(t, j * 3), vel.reshape(t, j * 3)], axis=-1)
+    root = gp[:, root_index, :] * np.array([1.0, 0.0, 1.0])
+    pos = rotate_y(gp - root[:, None, :], -yaw[:, None])
+    vel = rotate_y(finite_difference(gp, float(fps)), -yaw[:, None])
+    return np.concatenate([pos.reshape(t, j * 3), vel.reshape(t, j * 3)], axis=-1).astype(np.float32)
 
 
 def sliding_windows(features: Array, window: int, stride: int) -> Array:
