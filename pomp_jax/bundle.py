@@ -1,0 +1,244 @@
+"""Model folders: everything ``pomp demo --model PATH`` needs to run the closed loop, in one folder.
+
+Layout (``model.json`` names the files; the names below are the defaults)::
+
+    MODEL/model.json        {"format": "pomp-model", "version": 1, "kinematic": "kinematic.npz",
+                             "pae": "pae_aligned.npz" | null, "skeleton": "skeleton.bvh",
+                             "sim": {"substeps": 4, "root_bound": 1.0}, "vocab": {"content": [...],
+                             "style": [...]}, "source": {...}}
+    MODEL/kinematic.npz     a `pomp train` checkpoint (POMP kinematic module, normalisation, layout)
+    MODEL/pae_aligned.npz   a `pomp train-pae --align` model (aligned-PAE); absent: no phase module
+    MODEL/skeleton.bvh      the dataset's skeleton in metres (canonical: Y up, +Z forward), ONE frame: the
+                            reference (standing) pose the simulated character was built from
+
+``pack_model(dataset, out)`` makes one from a ``pomp pipeline`` output (DATASET/models/pomp-<config>.npz,
+DATASET/models/pae_aligned.npz, the dataset's skeleton, the reference clip and substeps / root bound of its
+``simulate`` stage), so the character and PD of the demo are the ones the training data was simulated
+with. ``load_bundle(path)`` reads a folder back (``Bundle``); ``Bundle.models(terrain)`` builds
+``loop.LoopModels`` (C MuJoCo model, MJX model, PD gains with the residual root bound).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion.types import Skeleton
+
+FORMAT = "pomp-model"
+VERSION = 1
+DEFAULTS = {"kinematic": "kinematic.npz", "pae": "pae_aligned.npz", "skeleton": "skeleton.bvh"}
+
+
+@dataclass(frozen=True)
+class Bundle:
+    """A read model folder: file paths, skeleton (metres), reference rotations (J, 4), simulator settings,
+    label vocabularies and the record of where it came from."""
+
+    path: Path
+    kinematic: Path
+    pae: Path | None
+    skeleton: Skeleton
+    ref_rotations: np.ndarray
+    substeps: int = 4
+    root_bound: float = 1.0
+    vocab: dict = field(default_factory=dict)
+    source: dict = field(default_factory=dict)
+
+    def label_index(self, kind: str, word: str) -> int | None:
+        """Index of the first label of vocabulary ``kind`` ("content" / "style") containing ``word``."""
+        for i, name in enumerate(self.vocab.get(kind, [])):
+            if word.lower() in str(name).lower():
+                return i
+        return None
+
+    def character(self):
+        from pomp_jax.sim.character import build_character
+        return build_character(self.skeleton, ref_rotations=self.ref_rotations)
+
+    def models(self, terrain=None, *, use_dynamics: bool = True, **loop_fields):
+        """``loop.LoopModels`` of this folder on ``terrain`` (``sim.terrain.Terrain`` or None: flat)."""
+        from pomp_jax import loop as L
+        from pomp_jax.kinematic.config import KinematicConfig
+        from pomp_jax.kinematic.train import load_model as load_kinematic
+
+        params, kcfg, meta = load_kinematic(self.kinematic)
+        if not isinstance(kcfg, KinematicConfig):
+            raise PompInputError("the closed loop runs the POMP kinematic module, not PFNN", path=self.kinematic)
+        pae = {}
+        fps = None
+        if self.pae is not None:
+            from pomp_jax.phase.losses import load_model as load_pae
+
+            p, c, s, _ = load_pae(self.pae)
+            pae = dict(pae_params=p, pae_cfg=c, pae_stats=s)
+            fps = c.fps
+        else:
+            loop_fields.setdefault("use_phase_module", False)
+        fps = float(meta.get("fps") or fps or self.source.get("fps") or 0.0)
+        if not fps > 0:
+            raise PompInputError("cannot tell the frame rate: no PAE model and no fps in model.json's source",
+                                 path=self.path / "model.json", field="source.fps")
+        sim = self.sim(fps, terrain) if use_dynamics else None
+        return L.make_models(params, kcfg, meta["normalisation"], meta["layout"], fps=fps,
+                             skeleton=self.skeleton if sim is None else None, sim=sim, terrain=terrain,
+                             use_dynamics=use_dynamics, **pae, **loop_fields)
+
+    def sim(self, fps: float, terrain=None):
+        """The MJX simulator of this character at ``fps`` with ``substeps`` and the residual root bound."""
+        from pomp_jax.sim.pd import PDConfig
+        from pomp_jax.sim.replay import character_mass, root_bounded_pd
+        from pomp_jax.sim.scene import build_model
+        from pomp_jax.sim.step import SimConfig, make_sim
+
+        ch = self.character()
+        pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, self.root_bound)
+        return make_sim(ch, terrain, SimConfig(fps=fps, substeps=self.substeps, pd=pd))
+
+
+def load_bundle(path) -> Bundle:
+    """Read a model folder (module doc); clear errors name the missing file or field."""
+    from pomp_jax.motion.bvh import read_bvh
+
+    path = Path(path)
+    mj = path / "model.json"
+    if not path.is_dir():
+        raise PompInputError("model folder not found", path=path)
+    spec: dict = {}
+    if mj.exists():
+        try:
+            spec = json.loads(mj.read_text())
+        except json.JSONDecodeError as e:
+            raise PompInputError(f"not valid JSON ({e.msg})", path=mj, line=e.lineno) from None
+        if spec.get("format") != FORMAT:
+            raise PompInputError(f"format {spec.get('format')!r}, expected {FORMAT!r}", path=mj, field="format")
+    names = {k: spec.get(k, v) for k, v in DEFAULTS.items()}
+    kin = path / names["kinematic"]
+    if not kin.exists():
+        raise PompInputError(f"no kinematic checkpoint {names['kinematic']!r} in the model folder (a "
+                             "`pomp train` output; see pomp_jax/bundle.py)", path=kin)
+    pae = path / names["pae"] if names["pae"] else None
+    if pae is not None and not pae.exists():
+        if "pae" in spec:
+            raise PompInputError("the aligned-PAE model named in model.json is missing", path=pae, field="pae")
+        pae = None
+    sk_path = path / names["skeleton"]
+    if not sk_path.exists():
+        raise PompInputError("no skeleton BVH (the dataset's skeleton in metres, one reference frame)",
+                             path=sk_path)
+    clip = read_bvh(sk_path)
+    sim = spec.get("sim", {})
+    return Bundle(path=path, kinematic=kin, pae=pae, skeleton=clip.skeleton.replace(channels=None),
+                  ref_rotations=np.asarray(clip.rotations[0], np.float64), substeps=int(sim.get("substeps", 4)),
+                  root_bound=float(sim.get("root_bound", 1.0)), vocab=dict(spec.get("vocab", {})),
+                  source=dict(spec.get("source", {})))
+
+
+def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, *, pae=None, substeps: int = 4,
+                 root_bound: float = 1.0, vocab: dict | None = None, source: dict | None = None) -> Path:
+    """Write a model folder: copy the checkpoint files, write skeleton.bvh (one frame) and model.json."""
+    from pomp_jax.motion.bvh import write_bvh
+    from pomp_jax.motion.types import Clip
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(kinematic, out / DEFAULTS["kinematic"])
+    if pae is not None:
+        shutil.copyfile(pae, out / DEFAULTS["pae"])
+    j = skeleton.num_joints
+    offs = np.asarray(skeleton.offsets, np.float64)
+    clip = Clip(skeleton, np.asarray(ref_rotations, np.float64)[None], offs[None].copy(), 60.0, name="reference")
+    write_bvh(out / DEFAULTS["skeleton"], clip,
+              channels=[("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")]
+              + [("Zrotation", "Yrotation", "Xrotation")] * (j - 1))
+    spec = {"format": FORMAT, "version": VERSION, "kinematic": DEFAULTS["kinematic"],
+            "pae": DEFAULTS["pae"] if pae is not None else None, "skeleton": DEFAULTS["skeleton"],
+            "sim": {"substeps": int(substeps), "root_bound": float(root_bound)}, "vocab": vocab or {},
+            "source": source or {}}
+    (out / "model.json").write_text(json.dumps(spec, indent=1) + "\n")
+    return out
+
+
+def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None, note: str = "") -> Path:
+    """Model folder from a ``pomp pipeline`` dataset (module doc). kinematic / pae: other files than
+    DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz."""
+    from pomp_jax.motion.dataset import PreparedDataset
+    from pomp_jax.sim.replay import choose_reference_clip
+
+    ds = PreparedDataset(dataset)
+    kin = Path(kinematic) if kinematic else Path(dataset) / "models" / f"pomp-{config}.npz"
+    if not kin.exists():
+        raise PompInputError("kinematic checkpoint not found (run `pomp pipeline` or `pomp train`)", path=kin)
+    pae_p = Path(pae) if pae else Path(dataset) / "models" / "pae_aligned.npz"
+    sim_cfg = ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
+    ref_clip = choose_reference_clip(ds, sim_cfg.get("reference_clip"))
+    ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
+    source = {"dataset": str(Path(dataset).resolve()), "clips": len(ds.clip_names()), "fps": ds.fps,
+              "reference_clip": ref_clip, "note": note}
+    return write_bundle(out, kin, ds.skeleton(), ref, pae=pae_p if pae_p.exists() else None,
+                        substeps=int(sim_cfg.get("substeps", 4)), root_bound=float(sim_cfg.get("root_bound", 1.0)),
+                        vocab=ds.vocab, source=source)
+
+
+def write_random_bundle(out, skeleton: Skeleton, *, fps: float, preset: str = "small", seed: int = 0,
+                        ref_rotations: np.ndarray | None = None, phase_channels: int = 5,
+                        trajectory_samples: int = 13, pae_window_seconds: float = 2.0, n_gait: int = 0,
+                        n_style: int = 0, substeps: int = 4, y_std: float = 0.05, kinematic_changes=None,
+                        vocab: dict | None = None) -> Path:
+    """An UNTRAINED model folder of the right structure (random weights) for tests and benchmarks: the
+    layout of ``skeleton``'s character, a POMP kinematic module at ``preset`` sizes (plus
+    ``kinematic_changes``), an aligned-PAE stand-in with ``PAEConfig.small``-style kernels. y is
+    normalised around the standing reference pose (y_mean) with a small ``y_std``, so the random network's
+    targets stay near standing. Its motion means nothing; its shapes and costs are a real model's."""
+    import tempfile
+    from dataclasses import asdict
+
+    import jax
+
+    from pomp_jax import checkpoint
+    from pomp_jax.kinematic import data as kdata
+    from pomp_jax.kinematic.config import KinematicConfig
+    from pomp_jax.kinematic.model import kinematic_init
+    from pomp_jax.motion import rotations as R
+    from pomp_jax.motion.layout import MotionLayout
+    from pomp_jax.motion.skeleton import forward_kinematics
+    from pomp_jax.phase.losses import save_model
+    from pomp_jax.phase.pae import PAEConfig, pae_init
+    from pomp_jax.sim.character import build_character
+
+    j = skeleton.num_joints
+    ref = np.tile([1.0, 0, 0, 0], (j, 1)) if ref_rotations is None else np.asarray(ref_rotations, np.float64)
+    ch = build_character(skeleton, ref_rotations=ref)
+    lay = MotionLayout(num_joints=j, num_colliders=len(ch.colliders), phase_channels=phase_channels,
+                       trajectory_samples=trajectory_samples, n_gait=n_gait, n_style=n_style)
+    kcfg = KinematicConfig.from_layout(lay, preset, **dict(kinematic_changes or {}))
+    _, gp = forward_kinematics(skeleton, ref, np.asarray(skeleton.offsets, np.float64))
+    gp = np.asarray(gp) - np.asarray(gp)[ch.root] * np.array([1.0, 0.0, 1.0])
+    y_mean = np.zeros(lay.d_y, np.float32)
+    y_mean[lay.y_slices["positions"]] = (gp - np.array([0.0, gp[:, 1].min(), 0.0])).ravel()
+    rot = ref.copy()
+    y_mean[lay.y_slices["rot6d"]] = np.asarray(R.quat_to_sixd(rot)).ravel()
+    norm = {"x_mean": np.zeros(lay.d_x, np.float32), "x_std": np.ones(lay.d_x, np.float32),
+            "y_mean": y_mean, "y_std": np.full(lay.d_y, y_std, np.float32)}
+    k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
+    params = jax.jit(kinematic_init, static_argnums=1)(k1, kcfg)
+    meta = {"model": "pomp", "preset": preset, "model_config": json.loads(json.dumps(asdict(kcfg))),
+            "layout": asdict(lay), "normalisation": kdata.norm_to_meta(norm), "untrained": True}
+    kern = 2 * int(round(0.125 * fps)) + 1
+    pcfg = PAEConfig(fps=fps, window_seconds=pae_window_seconds, latent_channels=phase_channels,
+                     trajectory_samples=trajectory_samples, kernel_size=kern)
+    stats = {"mean": np.zeros(3 * j, np.float32), "std": np.ones(3 * j, np.float32)}
+    with tempfile.TemporaryDirectory() as tmp:
+        kin, pae = Path(tmp) / "k.npz", Path(tmp) / "p.npz"
+        checkpoint.save(kin, (params,), meta)
+        save_model(pae, pae_init(k2, pcfg, 3 * j), pcfg, stats, {"untrained": True})
+        return write_bundle(out, kin, skeleton, ref, pae=pae, substeps=substeps, vocab=vocab,
+                            source={"fps": fps, "note": f"UNTRAINED random weights ({preset} sizes, seed {seed})"})
+
+
+__all__ = ["write_random_bundle", "Bundle", "load_bundle", "write_bundle", "pack_model", "FORMAT", "DEFAULTS"]

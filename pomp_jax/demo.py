@@ -1,0 +1,337 @@
+"""``pomp demo``: characters walk, then run, along a path over generated terrain and are bumped part way.
+
+One run: read a model folder (``pomp_jax.bundle``: kinematic checkpoint, aligned-PAE, skeleton with its
+reference pose; default ``pomp_jax/assets/default_model/``), generate the terrain (``sim.terrain``), build
+per-character controls (walk at ``walk_speed`` along the path, from ``run_from`` of the frames on run at
+``run_speed``, with the dataset's "walk" / "run" content labels where it has them), place B characters side
+by side, give each a lateral push of ``bump_impulse`` N s on the simulated root body over 0.1 s from
+``bump_frame``, compile one jitted ``loop.batch_rollout`` for a chunk of frames (ahead of time, so the
+compile is timed apart) and run it chunk after chunk, continuing from the returned state. Writes into
+``out``:
+
+- ``demo.bvh`` (one character) or ``demo_<k>.bvh``: the simulated motion on the dataset's skeleton
+  (``outputs.write_motion_bvh``);
+- ``demo.mp4`` or ``demo.gif``: the video (``render``; MuJoCo's offscreen renderer, else matplotlib);
+- ``metrics.json``: foot skating, penetration, falls, frames per second, timings (``outputs.rollout_metrics``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")          # headless GL for mujoco.Renderer; must precede `import mujoco`
+
+import numpy as np  # noqa: E402
+
+from pomp_jax.errors import PompInputError  # noqa: E402
+
+DEFAULT_MODEL = Path(__file__).resolve().parent / "assets" / "default_model"
+DEFAULT_PATH = ((0.0, 0.0), (0.0, 5.0), (3.0, 8.0), (6.0, 5.0), (6.0, -1.0))
+VIDEO_KINDS = ("auto", "gif", "mp4", "none")
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """Options of one demo run (see ``add_demo_arguments`` for their meaning; lengths metres, speeds m/s,
+    impulse N s, frames at the model's fps)."""
+
+    model: Path = DEFAULT_MODEL
+    out: Path = Path("pomp-demo")
+    frames: int = 480
+    seed: int = 0
+    path: tuple[tuple[float, float], ...] = DEFAULT_PATH
+    terrain: str = "bumps"
+    characters: int = 1
+    spacing: float = 1.0
+    walk_speed: float = 1.3
+    run_speed: float = 3.0
+    run_from: float = 0.5
+    bump_frame: int | None = None
+    bump_impulse: float = 60.0
+    bump_seconds: float = 0.1
+    kinematic_only: bool = False
+    chunk: int = 60
+    video: str = "auto"
+    renderer: str = "auto"
+    width: int = 640
+    height: int = 360
+    video_fps: float = 30.0
+    loop_fields: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.frames < 1 or self.characters < 1 or self.chunk < 1:
+            raise PompInputError("frames, characters and chunk must be >= 1", field="frames")
+        if len(self.path) < 2:
+            raise PompInputError("the path needs at least 2 waypoints", field="path")
+        if self.video not in VIDEO_KINDS:
+            raise PompInputError(f"video={self.video!r}; expected one of {VIDEO_KINDS}", field="video")
+        if not (self.walk_speed >= 0 and self.run_speed >= 0 and 0.0 <= self.run_from <= 1.0):
+            raise PompInputError("speeds must be >= 0 and run_from in [0, 1]", field="run_from")
+
+
+@dataclass
+class DemoResult:
+    """Paths written, the metrics dict and the raw per-frame arrays (numpy, leading (B, F))."""
+
+    out: Path
+    bvh: list[Path]
+    video: Path | None
+    metrics_path: Path
+    metrics: dict
+    arrays: dict
+
+
+# -------------------------------------------------------------------------------------------- controls
+def path_controls(path, speeds: np.ndarray, fps: float, gait: np.ndarray, style: np.ndarray):
+    """``controls.Controls`` following the polyline ``path`` (W, 2) with a per-frame speed (F,) m/s: the
+    desired position after frame t is at arc length sum(speeds[:t]) / fps; velocity = tangent * speed
+    there, zero after the end; facing = the tangent. gait (F, n_gait), style (F, n_style) one-hots."""
+    from pomp_jax.controls import Controls
+
+    w = np.asarray(path, np.float64)
+    seg = np.diff(w, axis=0)
+    length = np.linalg.norm(seg, axis=-1)
+    keep = length > 1e-9
+    if not keep.any():
+        raise PompInputError("all waypoints coincide", field="path")
+    seg, length = seg[keep], length[keep]
+    direction = seg / length[:, None]
+    ends = np.cumsum(length)
+    s = np.concatenate([[0.0], np.cumsum(speeds[:-1])]) / fps
+    k = np.minimum(np.searchsorted(ends, s, side="right"), len(ends) - 1)
+    moving = s < ends[-1]
+    facing = direction[k]
+    velocity = np.where(moving[:, None], facing * speeds[:, None], 0.0)
+    return Controls(velocity.astype(np.float32), facing.astype(np.float32), gait.astype(np.float32),
+                    style.astype(np.float32))
+
+
+def demo_controls(opts: DemoOptions, layout, fps: float, bundle, offsets: np.ndarray):
+    """Batched Controls (B, F, ...) for B characters whose paths are ``opts.path`` shifted by offsets (B, 2)."""
+    from pomp_jax.controls import stack_controls
+
+    f = opts.frames
+    run_start = int(round(opts.run_from * f))
+    speeds = np.where(np.arange(f) < run_start, opts.walk_speed, opts.run_speed)
+    gait = np.zeros((f, layout.n_gait), np.float32)
+    for word, sl in (("walk", slice(0, run_start)), ("run", slice(run_start, f))):
+        i = bundle.label_index("content", word)
+        if i is not None and i < layout.n_gait:
+            gait[sl, i] = 1.0
+    style = np.zeros((f, layout.n_style), np.float32)
+    path = np.asarray(opts.path, np.float64)
+    return stack_controls([path_controls(path + o, speeds, fps, gait, style) for o in offsets])
+
+
+def make_demo_terrain(opts: DemoOptions, offsets: np.ndarray):
+    """The generated terrain (``sim.terrain.make_terrain``) covering the path with 2 m to spare, flat
+    within reach of the start positions; None for "flat"."""
+    from pomp_jax.sim.terrain import TerrainConfig, make_terrain
+
+    if opts.terrain == "flat":
+        return None
+    pts = np.concatenate([np.asarray(opts.path) + o for o in offsets])
+    half = float(max(8.0, np.ceil(np.abs(pts).max() + 2.0)))
+    clear = float(np.abs(offsets).max() + 1.0)
+    return make_terrain(opts.seed, TerrainConfig(kind=opts.terrain, half_extent=half, clear_radius=clear))
+
+
+# ------------------------------------------------------------------------------------------------- run
+def run_demo(opts: DemoOptions, log=print) -> DemoResult:
+    """Run the demo (module doc) and write its outputs; returns what was written and measured."""
+    import jax
+    import jax.numpy as jnp
+
+    from pomp_jax import loop as L
+    from pomp_jax.bundle import load_bundle
+    from pomp_jax.outputs import rollout_metrics, write_metrics_json, write_motion_bvh
+    from pomp_jax.sim.perturb import impulse
+
+    t_start = time.perf_counter()
+    model_dir = Path(opts.model)
+    if not model_dir.exists():
+        if model_dir.resolve() == DEFAULT_MODEL:
+            raise PompInputError("the default model is not installed: this package has no "
+                                 "pomp_jax/assets/default_model/ yet. Pass --model PATH, a model folder made "
+                                 "from a `pomp pipeline` output with pomp_jax.bundle.pack_model (see "
+                                 "docs/usage.md, Demo)", path=model_dir)
+        raise PompInputError("model folder not found", path=model_dir)
+    bundle = load_bundle(model_dir)
+    b = opts.characters
+    offsets = np.stack([(np.arange(b) - (b - 1) / 2.0) * opts.spacing, np.zeros(b)], -1)
+    terrain = make_demo_terrain(opts, offsets)
+    t0 = time.perf_counter()
+    models = bundle.models(terrain, use_dynamics=not opts.kinematic_only, **opts.loop_fields)
+    t_build = time.perf_counter() - t0
+    cfg = models.config
+    fps = cfg.fps
+    lay = cfg.layout
+    controls = demo_controls(opts, lay, fps, bundle, offsets)
+
+    # starts, keys, pushes
+    first = np.asarray(opts.path[1], np.float64) - np.asarray(opts.path[0], np.float64)
+    yaw0 = float(np.arctan2(first[0], first[1]))
+    starts = np.asarray(opts.path[0], np.float64)[None] + offsets
+    keys = jax.random.split(jax.random.PRNGKey(opts.seed), b)
+    bump_frame = int(opts.bump_frame if opts.bump_frame is not None else round(0.35 * opts.frames))
+    pushes = None
+    if models.sim is not None:
+        body = models.sim.body_id(models.skeleton.names[cfg.root])
+        fac = np.asarray(controls.facing[:, min(bump_frame, opts.frames - 1)], np.float64)     # (B, 2)
+        side = np.stack([fac[:, 1], np.zeros(b), -fac[:, 0]], -1) * opts.bump_impulse           # left of facing
+        n = max(1, int(round(opts.bump_seconds * fps)))
+        pushes = jax.tree_util.tree_map(lambda *a: jnp.stack(a),
+                                        *[impulse(body, bump_frame, side[i], 1.0 / fps, frames=n) for i in range(b)])
+    state = L.batch_init(models, keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
+                         pushes=pushes)
+
+    # chunks of equal length (the last padded with its final controls), one ahead-of-time compile
+    c = min(opts.chunk, opts.frames)
+    n_chunks = -(-opts.frames // c)
+    pad = n_chunks * c - opts.frames
+    ctrl = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[:, -1:], pad, 1)], 1), controls)
+    chunk_of = lambda i: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, i * c:(i + 1) * c]), ctrl)  # noqa: E731
+    log(f"[demo] model {model_dir} ({lay.num_joints} joints, {fps:g} fps), {b} character(s), {opts.frames} "
+        f"frames, terrain {opts.terrain}, {'kinematic only' if opts.kinematic_only else 'physics on'}; compiling")
+    t0 = time.perf_counter()
+    compiled = L.batch_rollout_jit.lower(models, state, chunk_of(0)).compile()
+    t_compile = time.perf_counter() - t0
+    log(f"[demo] compiled in {t_compile:.1f} s; running {n_chunks} chunk(s) of {c} frames")
+    keep = ("root_pos", "rotations", "sim_positions", "target_positions", "failed", "impulses")
+    parts = {k: [] for k in keep}
+    t0 = time.perf_counter()
+    for i in range(n_chunks):
+        state, out = compiled(models, state, chunk_of(i))
+        jax.block_until_ready(out)
+        got = {"root_pos": out.sim_pose.root_pos, "rotations": out.sim_pose.rotations,
+               "sim_positions": out.sim_positions, "target_positions": out.target_positions,
+               "failed": out.failed, "impulses": out.impulses}
+        for k in keep:
+            parts[k].append(np.asarray(got[k]))
+    t_run = time.perf_counter() - t0
+    arrays = {k: np.concatenate(v, 1)[:, :opts.frames] for k, v in parts.items()}
+    log(f"[demo] simulated {b} x {opts.frames} frames in {t_run:.1f} s "
+        f"({b * opts.frames / max(t_run, 1e-9):.0f} character frames/s)")
+
+    # outputs
+    out_dir = Path(opts.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sk = models.skeleton
+    bvh = []
+    for i in range(b):
+        name = "demo.bvh" if b == 1 else f"demo_{i}.bvh"
+        bvh.append(write_motion_bvh(out_dir / name, sk, cfg.root, arrays["root_pos"][i], arrays["rotations"][i],
+                                    fps))
+    standing = np.asarray(L._world_positions(sk, models.rest_pose, cfg.root))
+    metrics = rollout_metrics(arrays["sim_positions"], arrays["failed"], sk, cfg.root, fps, standing=standing,
+                              terrain=terrain, seconds=t_run, compile_seconds=t_compile)
+    video, backend, t_render = None, None, 0.0
+    if opts.video != "none":
+        t0 = time.perf_counter()
+        video, backend = _write_demo_video(opts, bundle, models, terrain, arrays, out_dir)
+        t_render = time.perf_counter() - t0
+        log(f"[demo] rendered {video.name} with {backend} in {t_render:.1f} s")
+    metrics.update({
+        "model": str(model_dir), "model_source": bundle.source, "physics": not opts.kinematic_only,
+        "terrain": opts.terrain, "seed": opts.seed, "path": [list(p) for p in opts.path],
+        "bump": {"frame": bump_frame, "impulse_ns": opts.bump_impulse, "seconds": opts.bump_seconds,
+                 "applied": pushes is not None},
+        "video": None if video is None else {"file": video.name, "backend": backend, "fps": opts.video_fps},
+        "timing_s": {"build_models": t_build, "compile": t_compile, "rollout": t_run, "render": t_render,
+                     "total": time.perf_counter() - t_start},
+        "device": str(jax.devices()[0].device_kind),
+    })
+    mpath = write_metrics_json(out_dir / "metrics.json", metrics)
+    log(f"[demo] done in {metrics['timing_s']['total']:.1f} s; outputs in {out_dir.resolve()}:")
+    for p in [*bvh, video, mpath]:
+        if p is not None:
+            log(f"  {p}")
+    return DemoResult(out_dir, bvh, video, mpath, metrics, arrays)
+
+
+def _write_demo_video(opts: DemoOptions, bundle, models, terrain, arrays: dict, out_dir: Path):
+    """Render and write the video; (path, backend)."""
+    from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_video
+    from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
+
+    if models.sim is not None:
+        mj, pm = models.sim.meta.mj_model, models.sim.meta.pose_map
+    else:                                   # kinematic only: the C model of the same character, for drawing
+        from pomp_jax.sim.scene import build_model
+
+        ch = bundle.character()
+        mj = build_model(ch, terrain)
+        pm = make_pose_map(ch, mj)
+    qpos = np.stack([poses_to_qpos_np(pm, arrays["root_pos"][i], arrays["rotations"][i])
+                     for i in range(arrays["root_pos"].shape[0])])
+    kind = opts.video if opts.video != "auto" else ("mp4" if mp4_available() else "gif")
+    scene = RenderScene(arrays["sim_positions"], tuple(models.skeleton.parents), models.config.fps,
+                        root=models.config.root, qpos=qpos, mj_model=mj, terrain=terrain)
+    frames, backend = render_frames(scene, VideoConfig(width=opts.width, height=opts.height, fps=opts.video_fps,
+                                                       backend=opts.renderer))
+    return write_video(out_dir / f"demo.{kind}", frames, opts.video_fps), backend
+
+
+# ------------------------------------------------------------------------------------------------- CLI
+def _waypoints(text: str) -> tuple[tuple[float, float], ...]:
+    try:
+        pts = tuple(tuple(float(v) for v in p.split(",")) for p in text.replace(" ", "").split(";") if p)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--path: expected 'x,z;x,z;...' in metres, got {text!r}") from None
+    if len(pts) < 2 or any(len(p) != 2 for p in pts):
+        raise argparse.ArgumentTypeError(f"--path: expected at least two 'x,z' waypoints, got {text!r}")
+    return pts
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    from pomp_jax.render import BACKENDS
+    from pomp_jax.sim.terrain import KINDS
+
+    d = DemoOptions()
+    p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
+                   help="model folder (pomp_jax.bundle: kinematic.npz, pae_aligned.npz, skeleton.bvh, model.json); "
+                        "default: the one shipped in pomp_jax/assets/default_model/")
+    p.add_argument("--out", type=Path, default=d.out, help=f"output folder (default {d.out})")
+    p.add_argument("--frames", type=int, default=d.frames, help=f"frames at the model's fps (default {d.frames})")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of the terrain and the sampler")
+    p.add_argument("--path", type=_waypoints, default=d.path,
+                   help="waypoints 'x,z;x,z;...' in metres (canonical ground plane; default a 19.5 m loop)")
+    p.add_argument("--terrain", choices=KINDS, default=d.terrain, help=f"generated terrain (default {d.terrain})")
+    p.add_argument("--characters", type=int, default=d.characters, help="characters side by side (default 1)")
+    p.add_argument("--walk-speed", type=float, default=d.walk_speed)
+    p.add_argument("--run-speed", type=float, default=d.run_speed)
+    p.add_argument("--run-from", type=float, default=d.run_from, help="fraction of the frames after which to run")
+    p.add_argument("--bump-frame", type=int, default=None, help="frame of the push (default 35%% of the frames)")
+    p.add_argument("--bump-impulse", type=float, default=d.bump_impulse,
+                   help=f"lateral push on the root body, N s over 0.1 s (default {d.bump_impulse:g})")
+    p.add_argument("--kinematic-only", action="store_true", help="ablation: no simulator (no push, no MJX compile)")
+    p.add_argument("--chunk", type=int, default=d.chunk, help="frames per compiled rollout call")
+    p.add_argument("--video", choices=VIDEO_KINDS, default=d.video,
+                   help="video file: mp4 (needs the video extra), gif, auto (mp4 if possible) or none")
+    p.add_argument("--renderer", choices=BACKENDS, default=d.renderer,
+                   help="mujoco (offscreen GL), matplotlib (skeleton view) or auto (mujoco if GL works)")
+    p.add_argument("--width", type=int, default=d.width)
+    p.add_argument("--height", type=int, default=d.height)
+    p.add_argument("--video-fps", type=float, default=d.video_fps)
+
+
+def options_from_args(args: argparse.Namespace) -> DemoOptions:
+    return DemoOptions(model=args.model, out=args.out, frames=args.frames, seed=args.seed, path=tuple(args.path),
+                       terrain=args.terrain, characters=args.characters, walk_speed=args.walk_speed,
+                       run_speed=args.run_speed, run_from=args.run_from, bump_frame=args.bump_frame,
+                       bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
+                       video=args.video, renderer=args.renderer, width=args.width, height=args.height,
+                       video_fps=args.video_fps)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    run_demo(options_from_args(args))
+    return 0
+
+
+__all__ = ["DemoOptions", "DemoResult", "run_demo", "path_controls", "demo_controls", "make_demo_terrain",
+           "add_demo_arguments", "cmd_demo", "DEFAULT_MODEL"]

@@ -1,0 +1,195 @@
+"""Files of a closed-loop rollout: a BVH of the simulated motion and a JSON of its metrics.
+
+BVH. A simulated pose (``sim.pose.Pose``: local rotations of every skeleton joint, canonical world position
+of the simulated root joint) becomes one BVH frame on the dataset's skeleton: the local rotations as they
+are, and the translation of joint 0 chosen so that forward kinematics with the skeleton's offsets puts the
+simulated root where the simulator put it (joints above the simulated root carry identity rotations, so
+this is the one translation that does it). Lengths are metres, Y up, +Z forward (Blender's BVH importer
+reads that with its defaults: forward -Z, up Y; scale 1). FK of the written file reproduces the loop's
+``sim_positions`` (tested in ``tests/test_render_outputs.py``).
+
+Metrics (per character and averaged over characters), on the simulated world joint positions:
+
+- ``foot_skating_mps``: MANN foot skating (``eval.metrics.foot_skating``) on the toe and ankle joints of
+  the character's foot colliders; each joint's standing height above the ground is subtracted
+  (``foot_height_offset``), thresholds 2.5 cm (toes) and 3.3 cm (ankles, heel proxy); heights are above
+  the terrain under the joint.
+- ``penetration``: ``eval.metrics.penetration`` on the same joints (ratio of frames with a joint more than
+  1 cm below its standing height above the surface, mean and max depth, metres).
+- falls: ``failed_frames`` (frames the simulator was reset by ``sim.faults``) and ``fallen_frames`` /
+  ``fell``: frames where the root joint is lower than ``FALL_FRACTION`` (0.5) of its standing height
+  above the terrain under it; ``first_fall_frame`` (or null).
+- timing: ``frames_per_second`` (simulated character frames per wall second, compile excluded),
+  ``realtime_factor`` (that over the animation fps), the compile seconds when given.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from pomp_jax.errors import PompInputError, check_shape
+from pomp_jax.motion.types import Clip, Skeleton
+
+FALL_FRACTION = 0.5
+TOE_H, ANKLE_H = 0.025, 0.033
+
+
+# ------------------------------------------------------------------------------------------------- BVH
+def motion_clip(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: np.ndarray, fps: float,
+                name: str = "pomp_demo") -> Clip:
+    """A ``Clip`` of simulated poses: root_pos (F, 3) canonical world position of joint ``root`` (metres),
+    rotations (F, J, 4) local quaternions (w, x, y, z). Joint 0's translation places ``root`` at root_pos."""
+    from pomp_jax.motion.skeleton import forward_kinematics
+
+    j = skeleton.num_joints
+    rot = np.asarray(rotations, np.float64)
+    check_shape("rotations", rot, (None, j, 4))
+    rp = np.asarray(root_pos, np.float64)
+    check_shape("root_pos", rp, (rot.shape[0], 3))
+    if not (np.isfinite(rot).all() and np.isfinite(rp).all()):
+        raise PompInputError("simulated poses contain NaN or inf", field="rotations")
+    rot = rot / np.linalg.norm(rot, axis=-1, keepdims=True)
+    offs = np.asarray(skeleton.offsets, np.float64)
+    trans = np.broadcast_to(offs, rot.shape[:-1] + (3,)).copy()
+    _, gp = forward_kinematics(skeleton, rot, trans)
+    trans[:, 0] = offs[0] + rp - np.asarray(gp)[:, root]
+    return Clip(skeleton, rot, trans, float(fps), name=name)
+
+
+def with_end_sites(skeleton: Skeleton, fraction: float = 0.5) -> Skeleton:
+    """The skeleton with an End Site on every leaf joint that has none (``fraction`` of the leaf's own
+    offset, continuing the bone; 5 cm up where that is zero), so BVH importers give leaf bones a length."""
+    have = {p for p, _ in skeleton.end_sites}
+    parents = set(skeleton.parents)
+    extra = []
+    for j in range(skeleton.num_joints):
+        if j not in parents and j not in have:
+            o = np.asarray(skeleton.offsets[j], np.float64) * fraction
+            if np.linalg.norm(o) < 1e-6:
+                o = np.array([0.0, 0.05, 0.0])
+            extra.append((j, tuple(float(v) for v in o)))
+    return skeleton.replace(end_sites=tuple(skeleton.end_sites) + tuple(extra)) if extra else skeleton
+
+
+def write_motion_bvh(path, skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: np.ndarray,
+                     fps: float, name: str | None = None) -> Path:
+    """Write the simulated motion (see ``motion_clip``) as BVH: position + rotation channels on joint 0,
+    rotations on the others; returns the path."""
+    from pomp_jax.motion.bvh import write_bvh
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    clip = motion_clip(with_end_sites(skeleton), root, root_pos, rotations, fps, name or path.stem)
+    rot_zyx = ("Zrotation", "Yrotation", "Xrotation")
+    channels = [("Xposition", "Yposition", "Zposition") + rot_zyx] + [rot_zyx] * (skeleton.num_joints - 1)
+    return write_bvh(path, clip, channels=channels)
+
+
+# --------------------------------------------------------------------------------------------- metrics
+def foot_joints(skeleton: Skeleton) -> tuple[list[int], list[int]]:
+    """(toe joints, ankle joints) of the character's foot colliders (``sim.colliders.character_spec``)."""
+    from pomp_jax.sim.colliders import character_spec
+
+    spec = character_spec(skeleton)
+    toes, ankles = [], []
+    for c in spec.colliders:
+        if c.shape == "foot":
+            toes += [skeleton.index(n) for n in c.to]
+            ankles += [skeleton.index(n) for n in c.frm]
+    if not toes:
+        raise PompInputError("the character has no foot colliders; cannot measure foot skating",
+                             field="skeleton")
+    return sorted(set(toes)), sorted(set(ankles) - set(toes))
+
+
+def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleton, root: int, fps: float, *,
+                    standing: np.ndarray, terrain=None, seconds: float | None = None,
+                    compile_seconds: float | None = None) -> dict:
+    """Metrics of B simulated characters (module doc).
+
+    positions (B, F, J, 3) world joint positions (metres); failed (B, F) bool; standing (J, 3) the standing
+    (rest) pose's world joint positions on flat ground y = 0 (gives each joint's standing height); terrain:
+    ``sim.terrain.Terrain`` or None (flat y = 0); seconds: wall time of the rollout (compile excluded).
+    """
+    import jax.numpy as jnp
+
+    from pomp_jax.eval import metrics as M
+
+    pos = np.asarray(positions, np.float32)
+    check_shape("positions", pos, (None, None, skeleton.num_joints, 3))
+    b, f = pos.shape[:2]
+    fl = np.asarray(failed, bool)
+    check_shape("failed", fl, (b, f))
+    stand = np.asarray(standing, np.float64)
+    toes, ankles = foot_joints(skeleton)
+    feet = toes + ankles
+    ground_y = stand[:, 1].min()
+    offset = (stand[feet, 1] - ground_y).astype(np.float32)
+    thresh = np.array([TOE_H] * len(toes) + [ANKLE_H] * len(ankles), np.float32)
+    if terrain is None:
+        ground = np.zeros(pos.shape[:3], np.float32)
+    else:
+        from pomp_jax.sim.terrain import height_at
+        ground = np.asarray(height_at(terrain, jnp.asarray(pos[..., [0, 2]])), np.float32)
+    fp = jnp.asarray(pos[:, :, feet])
+    th = jnp.asarray(ground[:, :, feet])
+    skate = np.asarray(M.foot_skating_batch(fp, fps, terrain_height=th, height_threshold=jnp.asarray(thresh),
+                                            foot_height_offset=jnp.asarray(offset)))
+    pen = M.penetration_batch(fp, terrain_height=th, foot_height_offset=jnp.asarray(offset))
+    root_h = pos[:, :, root, 1] - ground[:, :, root]
+    stand_h = float(stand[root, 1] - ground_y)
+    fallen = root_h < FALL_FRACTION * stand_h
+    chars = []
+    for i in range(b):
+        first = np.flatnonzero(fallen[i])
+        chars.append({
+            "foot_skating_mps": float(skate[i]),
+            "penetration_ratio": float(pen.ratio[i]), "penetration_mean_depth_m": float(pen.mean_depth[i]),
+            "penetration_max_depth_m": float(pen.max_depth[i]),
+            "failed_frames": int(fl[i].sum()), "fallen_frames": int(fallen[i].sum()),
+            "fell": bool(fallen[i].any()), "first_fall_frame": int(first[0]) if first.size else None,
+            "min_root_height_m": float(root_h[i].min()),
+            "distance_travelled_m": float(np.linalg.norm(pos[i, -1, root, [0, 2]] - pos[i, 0, root, [0, 2]])),
+        })
+    mean = {k: float(np.mean([c[k] for c in chars])) for k in
+            ("foot_skating_mps", "penetration_ratio", "penetration_mean_depth_m", "penetration_max_depth_m",
+             "failed_frames", "fallen_frames", "min_root_height_m", "distance_travelled_m")}
+    out = {"characters": b, "frames": f, "fps": float(fps), "mean": mean, "falls": int(sum(c["fell"] for c in chars)),
+           "per_character": chars,
+           "definitions": {"feet": [skeleton.names[j] for j in feet], "root": skeleton.names[root],
+                           "standing_root_height_m": stand_h, "fall_fraction": FALL_FRACTION,
+                           "skating_thresholds_m": thresh.tolist(), "penetration_tolerance_m": 0.01}}
+    if seconds is not None and seconds > 0:
+        out["rollout_seconds"] = float(seconds)
+        out["frames_per_second"] = float(b * f / seconds)
+        out["frames_per_second_per_character"] = float(f / seconds)
+        out["realtime_factor"] = float(f / seconds / fps)
+    if compile_seconds is not None:
+        out["compile_seconds"] = float(compile_seconds)
+    return out
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return v
+
+
+def write_metrics_json(path, metrics: dict) -> Path:
+    """Write ``metrics`` as JSON (non-finite numbers become null); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_clean(metrics), indent=2) + "\n")
+    return path
+
+
+__all__ = ["motion_clip", "with_end_sites", "write_motion_bvh", "foot_joints", "rollout_metrics", "write_metrics_json",
+           "FALL_FRACTION"]

@@ -1,0 +1,194 @@
+"""Rollout outputs without a simulator: BVH of simulated poses (FK of the file read back = the loop's joint
+positions), the metrics JSON on constructed motions, videos from both renderers (MuJoCo in a subprocess
+with MUJOCO_GL=egl, skipped where no GL context can be made)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pomp_jax import loop as L
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion.bvh import read_bvh
+from pomp_jax.motion.skeleton import fk_clip, forward_kinematics
+from pomp_jax.motion.synthetic import synthetic_skeleton
+from pomp_jax.outputs import foot_joints, rollout_metrics, write_metrics_json, write_motion_bvh
+from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_video
+from pomp_jax.sim.terrain import TerrainConfig, make_terrain
+
+FPS = 30.0
+
+
+def skeleton_m(above_root: bool = False):
+    sk = synthetic_skeleton()
+    sk = sk.replace(offsets=np.asarray(sk.offsets) * 0.01,
+                    end_sites=tuple((p, tuple(v * 0.01 for v in o)) for p, o in sk.end_sites))
+    if not above_root:
+        return sk
+    # a joint above the simulated root (like Bandai's joint_Root), with a non-zero offset
+    offs = np.concatenate([[[0.1, 0.0, -0.2]], np.asarray(sk.offsets)])
+    return sk.replace(names=("joint_Root",) + tuple(sk.names), parents=(-1,) + tuple(p + 1 for p in sk.parents),
+                      offsets=offs, end_sites=tuple((p + 1, o) for p, o in sk.end_sites))
+
+
+def fake_poses(sk, root: int, frames: int, seed: int = 0):
+    """Random local rotations (identity above the root), a wandering root position; world joints by the
+    loop's own FK (what the loop reports as sim_positions)."""
+    rng = np.random.default_rng(seed)
+    j = sk.num_joints
+    axis = rng.normal(size=(frames, j, 3))
+    angle = rng.uniform(0, 1.2, (frames, j, 1))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    rot = np.concatenate([np.cos(angle / 2), np.sin(angle / 2) * axis], -1)
+    rot[:, :root] = [1.0, 0, 0, 0]
+    root_pos = np.stack([np.linspace(0, 2, frames), 0.9 + 0.05 * np.sin(np.arange(frames)),
+                         np.linspace(0, -1, frames)], -1)
+    return root_pos, rot, world_positions(sk, root_pos, rot, root)
+
+
+def world_positions(sk, root_pos, rot, root):
+    """The loop's ``_world_positions`` (FK with the skeleton's offsets, root joint moved to root_pos), numpy."""
+    _, gp = forward_kinematics(sk, np.asarray(rot, np.float64),
+                               np.broadcast_to(np.asarray(sk.offsets, np.float64), np.shape(rot)[:-1] + (3,)))
+    gp = np.asarray(gp)
+    return gp - gp[..., root:root + 1, :] + np.asarray(root_pos)[..., None, :]
+
+
+@pytest.mark.parametrize("above_root", [False, True])
+def test_bvh_round_trip_matches_simulated_joints(tmp_path, above_root):
+    sk = skeleton_m(above_root)
+    root = 1 if above_root else 0
+    root_pos, rot, gp = fake_poses(sk, root, 12)
+    path = write_motion_bvh(tmp_path / "sim.bvh", sk, root, root_pos, rot, FPS)
+    clip = read_bvh(path)
+    assert clip.skeleton.names == sk.names and clip.num_frames == 12 and abs(clip.fps - FPS) < 1e-9
+    # every leaf got an End Site (Blender gives leaf bones a length from it)
+    leaves = set(range(sk.num_joints)) - set(sk.parents)
+    assert leaves <= {p for p, _ in clip.skeleton.end_sites}
+    np.testing.assert_allclose(fk_clip(clip), gp, atol=1e-4)
+    # the local rotations survive the Euler round trip (up to sign)
+    d = np.abs(np.sum(np.asarray(clip.rotations) * rot, -1))
+    np.testing.assert_allclose(d, 1.0, atol=1e-6)
+
+
+def test_bvh_rejects_nan(tmp_path):
+    sk = skeleton_m()
+    root_pos, rot, _ = fake_poses(sk, 0, 3)
+    rot[1, 2] = np.nan
+    with pytest.raises(PompInputError, match="NaN"):
+        write_motion_bvh(tmp_path / "bad.bvh", sk, 0, root_pos, rot, FPS)
+
+
+def _standing(sk):
+    rest = L._rest_pose(sk)
+    return world_positions(sk, np.asarray(rest.root_pos), np.asarray(rest.rotations), 0)
+
+
+def test_metrics_on_constructed_motions(tmp_path):
+    sk = skeleton_m()
+    stand = _standing(sk)
+    f = 10
+    still = np.broadcast_to(stand, (f,) + stand.shape)
+    slide = still + np.arange(f)[:, None, None] / FPS * np.array([1.0, 0.0, 0.0])     # 1 m/s, feet down
+    sunk = still - np.array([0.0, 0.05, 0.0])                                          # 5 cm below ground
+    fall = still.copy()
+    fall[5:] = fall[5:] * np.array([1.0, 0.0, 1.0]) + np.array([0.0, 0.1, 0.0])        # collapsed
+    pos = np.stack([still, slide, sunk, fall]).astype(np.float32)
+    failed = np.zeros((4, f), bool)
+    failed[3, 6] = True
+    m = rollout_metrics(pos, failed, sk, 0, FPS, standing=stand, seconds=0.5, compile_seconds=2.0)
+    c = m["per_character"]
+    assert c[0]["foot_skating_mps"] < 1e-3 and c[0]["penetration_ratio"] == 0.0 and not c[0]["fell"]
+    assert abs(c[1]["foot_skating_mps"] - 1.0) < 1e-3 and c[1]["penetration_ratio"] == 0.0
+    assert c[2]["penetration_ratio"] == 1.0 and abs(c[2]["penetration_mean_depth_m"] - 0.05) < 1e-4
+    assert c[3]["fell"] and c[3]["first_fall_frame"] == 5 and c[3]["fallen_frames"] == 5 and c[3]["failed_frames"] == 1
+    assert m["falls"] == 1 and m["characters"] == 4 and m["frames"] == f
+    assert abs(m["frames_per_second"] - 4 * f / 0.5) < 1e-9 and abs(m["realtime_factor"] - f / 0.5 / FPS) < 1e-9
+    toes, ankles = foot_joints(sk)
+    assert m["definitions"]["feet"] == [sk.names[j] for j in toes + ankles]
+    back = json.loads(write_metrics_json(tmp_path / "m.json", m).read_text())
+    assert back["per_character"][3]["first_fall_frame"] == 5
+    # on a slope, standing on the surface is no penetration; the same pose at y = 0 is, uphill
+    ter = make_terrain(0, TerrainConfig(kind="slope", slope=0.2, half_extent=4.0))
+    on = still + np.array([0.0, 0.0, 2.0])
+    on = on + np.array([0.0, 1.0, 0.0]) * (0.2 * on[..., 2:3])
+    m2 = rollout_metrics(np.stack([on, still + np.array([0.0, 0.0, 2.0])]).astype(np.float32), failed[:2], sk, 0,
+                         FPS, standing=stand, terrain=ter)
+    assert m2["per_character"][0]["penetration_ratio"] == 0.0 and m2["per_character"][1]["penetration_ratio"] == 1.0
+    assert "frames_per_second" not in m2
+
+
+def test_matplotlib_video_gif_and_mp4(tmp_path):
+    sk = skeleton_m()
+    stand = _standing(sk)
+    f = 6
+    walk = np.stack([stand + np.array([0.0, 0.0, 0.1 * t]) for t in range(f)])
+    pos = np.stack([walk, walk + np.array([1.0, 0.0, 0.0])])
+    ter = make_terrain(1, TerrainConfig(kind="bumps", half_extent=3.0))
+    scene = RenderScene(pos, tuple(sk.parents), FPS, terrain=ter)
+    frames, backend = render_frames(scene, VideoConfig(width=96, height=64, fps=15.0, backend="auto"))
+    assert backend == "matplotlib"                          # no qpos / MuJoCo model given
+    assert frames.shape == (3, 64, 96, 3) and frames.dtype == np.uint8     # 30 fps shown at 15: every 2nd
+    assert frames.std() > 5 and np.abs(frames[0].astype(int) - frames[-1]).max() > 0
+    from PIL import Image
+
+    gif = write_video(tmp_path / "v.gif", frames, 15.0)
+    with Image.open(gif) as im:
+        assert im.n_frames == 3 and im.size == (96, 64)
+    if mp4_available():
+        mp4 = write_video(tmp_path / "v.mp4", frames, 15.0)
+        assert mp4.stat().st_size > 100
+    with pytest.raises(PompInputError, match="expected .gif or .mp4"):
+        write_video(tmp_path / "v.avi", frames, 15.0)
+    with pytest.raises(PompInputError, match="needs simulated qpos"):
+        render_frames(scene, VideoConfig(backend="mujoco"))
+
+
+MUJOCO_SCRIPT = r"""
+import numpy as np
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion.synthetic import synthetic_skeleton
+from pomp_jax.render import RenderScene, VideoConfig, render_frames
+from pomp_jax.sim.character import build_character
+from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
+from pomp_jax.sim.scene import build_model
+from pomp_jax.sim.terrain import TerrainConfig, make_terrain
+sk = synthetic_skeleton()
+sk = sk.replace(offsets=np.asarray(sk.offsets) * 0.01, end_sites=())
+ch = build_character(sk)
+ter = make_terrain(0, TerrainConfig(kind="bumps", half_extent=3.0))
+m = build_model(ch, ter)
+pm = make_pose_map(ch, m)
+f = 4
+root = np.asarray(ch.ref_root_pos)[None] + np.arange(f)[:, None] * np.array([0.0, 0.0, 0.2])
+rot = np.broadcast_to(ch.ref_rotations, (f,) + ch.ref_rotations.shape)
+q = np.stack([poses_to_qpos_np(pm, root, rot), poses_to_qpos_np(pm, root + [1.0, 0, 0], rot)])
+pos = np.zeros((2, f, sk.num_joints, 3)); pos[..., :] = root[None, :, None]
+try:
+    fr, be = render_frames(RenderScene(pos, tuple(sk.parents), 30.0, qpos=q, mj_model=m, terrain=ter),
+                           VideoConfig(width=64, height=48, fps=30.0, backend="mujoco"))
+except PompInputError as e:
+    print("NOGL", e)
+else:
+    assert fr.shape == (4, 48, 64, 3) and be == "mujoco", (fr.shape, be)
+    # two characters tinted differently: both tints appear
+    px = fr.reshape(-1, 3).astype(int)
+    red = ((px[:, 0] > px[:, 2] + 40)).sum(); blue = ((px[:, 2] > px[:, 0] + 40)).sum()
+    assert red > 10 and blue > 10, (red, blue)
+    print("OK", fr.std())
+"""
+
+
+def test_mujoco_renderer_subprocess():
+    env = dict(os.environ, MUJOCO_GL="egl", JAX_PLATFORMS="cpu")
+    res = subprocess.run([sys.executable, "-c", MUJOCO_SCRIPT], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    if "NOGL" in res.stdout:
+        pytest.skip(f"no OpenGL context with MUJOCO_GL=egl on this machine: {res.stdout.strip()}")
+    assert "OK" in res.stdout
