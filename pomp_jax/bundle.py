@@ -61,33 +61,29 @@ class Bundle:
         from pomp_jax.sim.character import build_character
         return build_character(self.skeleton, ref_rotations=self.ref_rotations)
 
-    def models(self, terrain=None, *, use_dynamics: bool = True, **loop_fields):
-        """``loop.LoopModels`` of this folder on ``terrain`` (``sim.terrain.Terrain`` or None: flat)."""
-        from pomp_jax import loop as L
-        from pomp_jax.kinematic.config import KinematicConfig
-        from pomp_jax.kinematic.train import load_model as load_kinematic
+    def fps(self) -> float:
+        """Frame rate of the models: the PAE's, else model.json's ``source.fps``."""
+        from pomp_jax import checkpoint
 
-        params, kcfg, meta = load_kinematic(self.kinematic)
-        if not isinstance(kcfg, KinematicConfig):
-            raise PompInputError("the closed loop runs the POMP kinematic module, not PFNN", path=self.kinematic)
-        pae = {}
-        fps = None
         if self.pae is not None:
-            from pomp_jax.phase.losses import load_model as load_pae
-
-            p, c, s, _ = load_pae(self.pae)
-            pae = dict(pae_params=p, pae_cfg=c, pae_stats=s)
-            fps = c.fps
-        else:
-            loop_fields.setdefault("use_phase_module", False)
-        fps = float(meta.get("fps") or fps or self.source.get("fps") or 0.0)
+            return float(checkpoint.load_meta(self.pae)["pae_config"]["fps"])
+        fps = float(self.source.get("fps") or 0.0)
         if not fps > 0:
             raise PompInputError("cannot tell the frame rate: no PAE model and no fps in model.json's source",
                                  path=self.path / "model.json", field="source.fps")
+        return fps
+
+    def models(self, terrain=None, *, use_dynamics: bool = True, **loop_fields):
+        """``loop.LoopModels`` of this folder on ``terrain`` (``sim.terrain.Terrain`` or None: flat), through
+        ``loop.load_models`` (which masks inputs the checkpoint was trained without)."""
+        from pomp_jax import loop as L
+
+        fps = self.fps()
         sim = self.sim(fps, terrain) if use_dynamics else None
-        return L.make_models(params, kcfg, meta["normalisation"], meta["layout"], fps=fps,
-                             skeleton=self.skeleton if sim is None else None, sim=sim, terrain=terrain,
-                             use_dynamics=use_dynamics, **pae, **loop_fields)
+        kw = dict(loop_fields, fps=fps, use_dynamics=use_dynamics)
+        if sim is None:
+            kw["skeleton"] = self.skeleton
+        return L.load_models(self.kinematic, self.pae, sim=sim, terrain=terrain, **kw)
 
     def sim(self, fps: float, terrain=None):
         """The MJX simulator of this character at ``fps`` with ``substeps`` and the residual root bound."""

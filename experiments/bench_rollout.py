@@ -1,0 +1,152 @@
+"""Real-time check of the closed loop: per-frame latency of one character and throughput of batches.
+
+    .venv/bin/python experiments/bench_rollout.py --config small --batches 64 512 --out runs/bench_rollout.json
+
+For each config (random-weight models of the right structure, ``bundle.write_random_bundle``, on the
+shipped sample's 19-joint humanoid at 60 fps, 4 physics substeps, 13 trajectory samples, 5 phase channels,
+3 gait labels, PAE 2 s window):
+
+- latency: ``jax.jit(loop.pomp_step)`` for ONE character, compiled ahead of time (compile seconds
+  reported), then ``--steps`` consecutive frames each timed to ``block_until_ready``: mean / p50 / p95 ms
+  and whether p95 stays under 1000 / 60 ms (keeps up with 60 fps);
+- throughput: ``jax.jit(loop.batch_rollout)`` over ``--frames`` frames for each batch size (compile
+  seconds, then the best of ``--repeats`` timed runs): character frames per second and ms per batch frame.
+
+Untrained weights: the motion means nothing, the costs are those of a real model of these sizes (the
+simulator's cost depends a little on the contacts, so a standing / stumbling character is a fair proxy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pomp_jax import loop as L  # noqa: E402
+from pomp_jax.bundle import load_bundle, write_random_bundle  # noqa: E402
+from pomp_jax.controls import stack_controls  # noqa: E402
+from pomp_jax.demo import path_controls  # noqa: E402
+from pomp_jax.motion.synthetic import synthetic_skeleton  # noqa: E402
+from pomp_jax.sim.terrain import TerrainConfig, make_terrain  # noqa: E402
+
+FPS = 60.0
+
+
+def skeleton_m():
+    sk = synthetic_skeleton()
+    return sk.replace(offsets=np.asarray(sk.offsets) * 0.01,
+                      end_sites=tuple((p, tuple(v * 0.01 for v in o)) for p, o in sk.end_sites))
+
+
+def build(config: str, terrain: str, kinematic_only: bool, tmp: Path):
+    folder = write_random_bundle(tmp / config, skeleton_m(), fps=FPS, preset=config, n_gait=3, substeps=4,
+                                 vocab={"content": ["run", "walk", "walk-turn-left"]})
+    ter = None if terrain == "flat" else make_terrain(0, TerrainConfig(kind=terrain))
+    return load_bundle(folder).models(ter, use_dynamics=not kinematic_only)
+
+
+def controls(models, b: int, frames: int):
+    lay = models.config.layout
+    gait = np.zeros((frames, lay.n_gait), np.float32)
+    gait[:, 1] = 1.0
+    c = path_controls(((0.0, 0.0), (0.0, 20.0)), np.full(frames, 1.3), FPS, gait,
+                      np.zeros((frames, lay.n_style), np.float32))
+    return jax.tree_util.tree_map(jnp.asarray, stack_controls([c] * b))
+
+
+def latency(models, steps: int) -> dict:
+    state = L.init_state(models, jax.random.PRNGKey(0))
+    c = jax.tree_util.tree_map(lambda a: a[0], controls(models, 1, steps))
+    ct = lambda t: jax.tree_util.tree_map(lambda a: a[t], c)  # noqa: E731
+    t0 = time.perf_counter()
+    step = jax.jit(L.pomp_step).lower(models, state, ct(0)).compile()
+    compile_s = time.perf_counter() - t0
+    for t in range(5):                                             # warm-up
+        state, out = step(models, state, ct(t))
+    jax.block_until_ready(out)
+    times = []
+    for t in range(steps):
+        x = ct(t)
+        t0 = time.perf_counter()
+        state, out = step(models, state, x)
+        jax.block_until_ready(out)
+        times.append((time.perf_counter() - t0) * 1e3)
+    ms = np.asarray(times)
+    p95 = float(np.percentile(ms, 95))
+    return {"compile_s": compile_s, "steps": steps, "mean_ms": float(ms.mean()), "p50_ms": float(np.median(ms)),
+            "p95_ms": p95, "max_ms": float(ms.max()), "keeps_up_60fps": bool(p95 < 1000.0 / 60.0),
+            "failed_frames": int(np.asarray(out.failed).sum())}
+
+
+def throughput(models, b: int, frames: int, repeats: int) -> dict:
+    keys = jax.random.split(jax.random.PRNGKey(1), b)
+    xz = jnp.stack([jnp.arange(b, dtype=jnp.float32) * 0.0, jnp.zeros(b)], -1)
+    state = L.batch_init(models, keys, xz, jnp.zeros(b))
+    c = controls(models, b, frames)
+    t0 = time.perf_counter()
+    run = L.batch_rollout_jit.lower(models, state, c).compile()
+    compile_s = time.perf_counter() - t0
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state, out = run(models, state, c)
+        jax.block_until_ready(out)
+        best = min(best, time.perf_counter() - t0)
+    return {"batch": b, "frames": frames, "compile_s": compile_s, "seconds": best,
+            "character_frames_per_s": b * frames / best, "ms_per_batch_frame": best / frames * 1e3,
+            "realtime_characters_60fps": b * frames / best / FPS, "failed": int(np.asarray(out.failed).sum())}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", choices=("small", "paper", "both"), default="small")
+    p.add_argument("--batches", type=int, nargs="*", default=[64, 512])
+    p.add_argument("--frames", type=int, default=10, help="frames per throughput rollout")
+    p.add_argument("--steps", type=int, default=200, help="timed single-character frames")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--terrain", default="flat", help="flat or a sim.terrain kind (bumps, stairs, ...)")
+    p.add_argument("--kinematic-only", action="store_true", help="ablation: no simulator")
+    p.add_argument("--out", type=Path, default=None, help="JSON of the results")
+    args = p.parse_args(argv)
+    configs = ["small", "paper"] if args.config == "both" else [args.config]
+    res = {"device": str(jax.devices()[0].device_kind), "cpu_count": os.cpu_count(), "fps": FPS,
+           "terrain": args.terrain, "physics": not args.kinematic_only, "configs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for cfg in configs:
+            t0 = time.perf_counter()
+            models = build(cfg, args.terrain, args.kinematic_only, Path(tmp))
+            from pomp_jax.eval.metrics import parameter_count
+            r = {"build_s": time.perf_counter() - t0, "kinematic_params": parameter_count(models.kinematic)}
+            r["latency"] = lat = latency(models, args.steps)
+            print(f"[{cfg}] one character: compile {lat['compile_s']:.1f} s; per frame mean {lat['mean_ms']:.2f} "
+                  f"ms, p50 {lat['p50_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms -> keeps up with 60 fps: "
+                  f"{lat['keeps_up_60fps']}", flush=True)
+            r["throughput"] = []
+            for b in args.batches:
+                t = throughput(models, b, args.frames, args.repeats)
+                r["throughput"].append(t)
+                print(f"[{cfg}] batch {b}: compile {t['compile_s']:.1f} s; {t['character_frames_per_s']:.0f} "
+                      f"character frames/s ({t['ms_per_batch_frame']:.1f} ms per batch frame, "
+                      f"{t['realtime_characters_60fps']:.1f} characters in real time at 60 fps)", flush=True)
+            res["configs"][cfg] = r
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(res, indent=1) + "\n")
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

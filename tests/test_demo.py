@@ -1,0 +1,125 @@
+"""``pomp demo`` on a tiny UNTRAINED model folder (``bundle.write_random_bundle``, synthetic humanoid).
+
+The end-to-end run uses ``--kinematic-only`` (no MJX compile, which costs minutes on the 2-core CI box);
+it still goes through the model folder, the terrain, the controls, the chunked ahead-of-time-compiled
+rollout, the BVH, the video and the metrics JSON. The physics path of the same code is what
+``docs/usage.md`` (Demo) ran and measured.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pomp_jax.bundle import load_bundle, write_random_bundle
+from pomp_jax.cli import main
+from pomp_jax.demo import DEFAULT_MODEL, DemoOptions, demo_controls, make_demo_terrain, path_controls
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion.bvh import read_bvh
+from pomp_jax.motion.synthetic import synthetic_skeleton
+
+FPS = 30.0
+
+
+def skeleton_m():
+    sk = synthetic_skeleton()
+    return sk.replace(offsets=np.asarray(sk.offsets) * 0.01,
+                      end_sites=tuple((p, tuple(v * 0.01 for v in o)) for p, o in sk.end_sites))
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model")
+    return write_random_bundle(path, skeleton_m(), fps=FPS, phase_channels=2, trajectory_samples=7,
+                               pae_window_seconds=1.0, n_gait=2, substeps=8, vocab={"content": ["run", "walk"]},
+                               kinematic_changes=dict(n_experts=2, gate_hidden=(8,), expert_hidden=16, d_w=16,
+                                                      den_hidden=16, time_dim=8, n_diffusion=50))
+
+
+def test_model_folder_round_trip(tiny):
+    b = load_bundle(tiny)
+    sk = skeleton_m()
+    assert b.skeleton.names == sk.names and b.pae is not None and b.substeps == 8 and b.fps() == FPS
+    np.testing.assert_allclose(b.skeleton.offsets, sk.offsets, atol=1e-6)
+    np.testing.assert_allclose(np.abs(b.ref_rotations[:, 0]), 1.0, atol=1e-9)      # identity reference pose
+    assert b.label_index("content", "walk") == 1 and b.label_index("content", "run") == 0
+    assert "UNTRAINED" in b.source["note"]
+    m = b.models(None, use_dynamics=False)
+    assert m.sim is None and m.config.layout.n_gait == 2 and m.config.fps == FPS and m.pae is not None
+
+
+def test_model_folder_errors(tmp_path, tiny):
+    with pytest.raises(PompInputError, match="model folder not found"):
+        load_bundle(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(PompInputError, match="no kinematic checkpoint"):
+        load_bundle(tmp_path / "empty")
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "model.json").write_text('{"format": "something else"}')
+    with pytest.raises(PompInputError, match="format"):
+        load_bundle(bad)
+    (bad / "model.json").write_text("{not json")
+    with pytest.raises(PompInputError, match="not valid JSON"):
+        load_bundle(bad)
+
+
+def test_default_model_missing_is_a_clear_error(capsys, tmp_path):
+    if DEFAULT_MODEL.exists():
+        pytest.skip("a default model is installed")
+    assert main(["demo", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "default model is not installed" in err and "--model PATH" in err and "default_model" in err
+
+
+def test_path_controls_walk_then_run(tiny):
+    b = load_bundle(tiny)
+    m = b.models(None, use_dynamics=False)
+    lay = m.config.layout
+    opts = DemoOptions(model=tiny, frames=90, path=((0.0, 0.0), (0.0, 2.0), (2.0, 2.0)), walk_speed=1.0,
+                       run_speed=3.0, run_from=0.5, characters=2, spacing=1.5)
+    offsets = np.array([[-0.75, 0.0], [0.75, 0.0]])
+    c = demo_controls(opts, lay, FPS, b, offsets)
+    assert c.velocity.shape == (2, 90, 2) and c.gait.shape == (2, 90, 2)
+    speed = np.linalg.norm(c.velocity[0], axis=-1)
+    np.testing.assert_allclose(speed[:45], 1.0, atol=1e-6)           # walk 45 frames = 1.5 m (first segment)
+    np.testing.assert_allclose(c.facing[0, :45], np.tile([0.0, 1.0], (45, 1)), atol=1e-6)
+    # running: 2.5 m left at 0.1 m per frame: 5 frames along +z, 20 along +x, then stop
+    np.testing.assert_allclose(speed[45:70], 3.0, atol=1e-6)
+    np.testing.assert_allclose(c.facing[0, 50:70], np.tile([1.0, 0.0], (20, 1)), atol=1e-6)
+    np.testing.assert_allclose(speed[70:], 0.0)
+    assert (c.gait[:, :45, 1] == 1).all() and (c.gait[:, 45:, 0] == 1).all()       # walk label, then run
+    np.testing.assert_array_equal(c.velocity[0], c.velocity[1])                   # same path, shifted
+    with pytest.raises(PompInputError, match="coincide"):
+        path_controls([(1.0, 1.0), (1.0, 1.0)], np.ones(3), FPS, np.zeros((3, 0)), np.zeros((3, 0)))
+    ter = make_demo_terrain(DemoOptions(model=tiny, terrain="bumps", path=((0, 0), (0, 9))), offsets)
+    assert ter is not None and ter.half_x >= 11.0
+
+
+def test_demo_end_to_end_kinematic_only(tiny, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["demo", "--model", str(tiny), "--frames", "10", "--chunk", "4", "--characters", "2",
+               "--kinematic-only", "--terrain", "stairs", "--video", "gif", "--renderer", "matplotlib",
+               "--width", "64", "--height", "48", "--video-fps", "15", "--seed", "3", "--out", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    files = ["demo_0.bvh", "demo_1.bvh", "demo.gif", "metrics.json"]
+    for f in files:
+        assert (out / f).exists() and str(out / f) in printed
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["characters"] == 2 and m["frames"] == 10 and m["physics"] is False and m["terrain"] == "stairs"
+    assert m["video"]["backend"] == "matplotlib" and m["bump"]["applied"] is False
+    assert m["frames_per_second"] > 0 and m["timing_s"]["compile"] > 0
+    for k in ("foot_skating_mps", "penetration_ratio", "fallen_frames"):
+        assert np.isfinite(m["mean"][k])
+    clips = [read_bvh(out / f) for f in files[:2]]
+    assert all(c.num_frames == 10 and abs(c.fps - FPS) < 1e-9 for c in clips)
+    # the two characters started 1 m apart (side by side) and each followed its own shifted path
+    x0 = [float(c.translations[0, 0, 0]) for c in clips]
+    assert abs((x0[1] - x0[0]) - 1.0) < 0.2
+    from PIL import Image
+
+    with Image.open(out / "demo.gif") as im:
+        assert im.n_frames == 5 and im.size == (64, 48)
