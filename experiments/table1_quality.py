@@ -1,0 +1,126 @@
+"""Table 1: motion quality and cost of PFNN, POMP-MoE (standard MoE encoder) and POMP (Ortho-MoE).
+
+For each model, ``pomp_jax.eval.evaluate`` rolls out one character per clip of the split, steered by the
+clip's own root path and labels, and measures FMD (1 s windows, the ``pomp fmd-encoder`` network), MANN foot
+skating, runtime per frame and parameter count. With a style head in the encoder it also counts the styles
+reproduced: every character is rerun with each style label in turn, the encoder's style head classifies the
+generated windows, and a style counts when its most frequent prediction is itself (Bandai-Namco's seven
+styles stand in for 100STYLE).
+
+    .venv/bin/python experiments/table1_quality.py DATASET [--checkpoints pomp=P pomp-moe=P pfnn=P]
+        [--fmd-encoder ENC] [--characters 32] [--frames 300] [--dynamics] [--out JSON] [--figure PNG]
+    .venv/bin/python experiments/table1_quality.py --smoke
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+
+from common import (MODEL_NAMES, PAPER, add_common_arguments, add_real_arguments, dataset_and_checkpoints,  # noqa: E402
+                    output_paths, run_record, smoke_setup, write_json)
+
+NAME = "table1"
+MODELS = ("pfnn", "pomp-moe", "pomp")
+
+
+def style_count(ckpt, ds, cfg, scorer, gen, log=print) -> dict:
+    """Styles reproduced (see module doc): {"styles": "k/n", "reproduced", "per_style_accuracy"}."""
+    from pomp_jax.eval.evaluate import evaluate
+
+    names = ds.vocab.get("style", [])
+    per, ok = {}, []
+    for s, label in enumerate(names):
+        r = evaluate(ckpt, ds, replace(cfg, style=s), scorer=scorer, generator=gen, log=lambda *_: None)
+        win = r.get("_windows")
+        if win is None or len(win) == 0:
+            continue
+        pred = scorer.predict_style(win)[:, 1]
+        per[label] = float(np.mean(pred == s))
+        if Counter(pred.tolist()).most_common(1)[0][0] == s:
+            ok.append(label)
+    log(f"  styles reproduced: {len(ok)}/{len(names)} {ok}")
+    return {"styles": f"{len(ok)}/{len(names)}", "reproduced": ok, "per_style_accuracy": per}
+
+
+def figure(rows: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(rows)
+    fig, ax = plt.subplots(1, 3, figsize=(9, 2.8))
+    for a, key, label in zip(ax, ("fmd", "foot_skating", "runtime_ms"), ("FMD", "foot skating (m/s)", "ms/frame")):
+        vals = [rows[n].get(key) if rows[n].get(key) is not None else np.nan for n in names]
+        a.bar(names, vals, color=["tab:gray", "tab:orange", "tab:blue", "tab:green"][: len(names)])
+        a.set_title(label, fontsize=9)
+        a.tick_params(axis="x", labelsize=7, rotation=20)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    from pomp_jax.eval.evaluate import EvalConfig, evaluate, jsonable, load_fmd_scorer, load_generator, \
+        foot_rest_heights, make_terrain_for, select_eval_clips
+    from pomp_jax.eval.metrics import format_param_count
+    from pomp_jax.eval.report import markdown_table
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_real_arguments(ap)
+    add_common_arguments(ap, NAME)
+    ap.add_argument("--models", default=",".join(MODELS))
+    ap.add_argument("--dynamics", action="store_true", help="POMP rows with the dynamic module (MJX compile)")
+    ap.add_argument("--no-styles", action="store_true", help="skip the style count")
+    args = ap.parse_args(argv)
+    models = args.models.split(",")
+    if args.smoke:
+        ds, paths, enc = smoke_setup(args, models)
+        args.characters = args.characters or 3
+    else:
+        ds, paths, enc = dataset_and_checkpoints(args, models)
+    out, fig = output_paths(args, NAME)
+    base = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, seed=args.seed)
+    scorer = load_fmd_scorer(enc, ds, args.split) if enc is not None else None
+    rows, full = {}, {}
+    for m in models:
+        cfg = replace(base, use_dynamics=args.dynamics and m != "pfnn")
+        names = select_eval_clips(ds, cfg.split, cfg.characters)
+        gen = load_generator(paths[m], ds, cfg, terrain=make_terrain_for(cfg), foot_rest=foot_rest_heights(ds, names))
+        r = evaluate(paths[m], ds, cfg, scorer=scorer, generator=gen)
+        row = {"fmd": r.get("fmd"), "foot_skating": r["foot_skating"], "runtime_ms": r["runtime_ms"],
+               "n_params": format_param_count(r["n_params"])}
+        if scorer is not None and not args.no_styles and len(ds.vocab.get("style", [])) >= 2:
+            sc = style_count(paths[m], ds, cfg, scorer, gen)
+            row["styles"] = sc["styles"]
+            r["style_count"] = sc
+        rows[MODEL_NAMES.get(m, m)] = row
+        full[m] = jsonable(r)
+        print(f"{m}: {row}", flush=True)
+    first = next(iter(full.values()))
+    rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), "foot_skating": first["mocap"]["foot_skating"]}
+    cols = ["fmd", "foot_skating", "runtime_ms", "n_params", "styles"]
+    heads = {"fmd": "FMD", "foot_skating": "foot skating (m/s)", "runtime_ms": "runtime (ms/frame)",
+             "n_params": "#params", "styles": "#styles"}
+    table = markdown_table(rows, columns=cols, headers=heads)
+    print(table)
+    print(markdown_table(PAPER["table1"], columns=cols, headers=heads, row_header="Paper"))
+    res = {"experiment": NAME, **run_record(args, argv, "table1_quality.py"), "dataset": str(ds.path),
+           "split": args.split, "dynamics": bool(args.dynamics), "fmd_encoder": None if enc is None else str(enc),
+           "rows": rows, "paper": PAPER["table1"], "details": full, "table": table, "figure": str(fig)}
+    figure({k: v for k, v in rows.items()}, fig)
+    write_json(res, out, echo=False)
+    print(f"wrote {out} and {fig}")
+    return res
+
+
+if __name__ == "__main__":
+    main()

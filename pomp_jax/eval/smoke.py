@@ -1,0 +1,137 @@
+"""Tiny synthetic dataset and models for the ``--smoke`` modes of the experiments and for the tests.
+
+``smoke_dataset`` writes procedural walks / turns / runs (``motion.synthetic.synthetic_walk``) in two
+styles under Bandai-style names chosen so that the hash split gives train, validation and test clips, and
+prepares them at 30 fps. ``smoke_models`` trains POMP, POMP-MoE and PFNN of a few thousand parameters on it
+(``--no-phase``; untrained by default, or a few
+epochs), ``smoke_encoder`` a tiny FMD encoder. Nothing here is a result: numbers from
+these models only show that the pipeline runs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pomp_jax.errors import PompInputError
+
+# A tiny model config (kinematic.train.TrainOptions.model_changes), as tests/test_kinematic_cli.py's.
+TINY = (("gate_hidden", (8,)), ("expert_hidden", 16), ("d_w", 16), ("den_hidden", 16), ("time_dim", 8),
+        ("n_diffusion", 10), ("train_steps", 1), ("sample_steps", 1), ("n_experts", 4))
+TINY_PFNN = (("hidden", 16),)
+CONTENTS = {"walk": dict(speed_mps=1.2, step_hz=0.9), "run": dict(speed_mps=2.6, step_hz=1.4),
+            "walk-turn-left": dict(speed_mps=1.0, step_hz=0.9, turn_rate=0.6)}
+STYLES = ("normal", "happy")
+
+
+def smoke_names(per_split: dict[str, int] | None = None) -> dict[str, str]:
+    """{clip name: split} with ``per_split`` clips per split ({"train": 6, "val": 1, "test": 3} default),
+    cycling through contents and styles."""
+    from pomp_jax.motion.dataset import split_of
+
+    want = dict(per_split or {"train": 6, "val": 1, "test": 3})
+    got: dict[str, str] = {}
+    counts = {k: 0 for k in want}
+    combos = [(c, s) for c in CONTENTS for s in STYLES]
+    for k in range(5000):
+        c, s = combos[k % len(combos)]
+        name = f"{c}_{s}_{k:03d}"
+        sp = split_of(name, (0.8, 0.1))
+        if counts.get(sp, 10 ** 9) < want.get(sp, 0):
+            got[name] = sp
+            counts[sp] += 1
+        if counts == want:
+            return got
+    raise PompInputError(f"could not find names for {want}", field="per_split")
+
+
+def smoke_dataset(root: str | Path, seconds: float = 3.0, per_split: dict[str, int] | None = None):
+    """Prepared dataset (30 fps) of synthetic clips under ``root``/ds (reused if already there)."""
+    from pomp_jax.motion.bvh import write_bvh
+    from pomp_jax.motion.dataset import PreparedDataset, PrepareConfig, prepare
+    from pomp_jax.motion.synthetic import synthetic_walk
+
+    root = Path(root)
+    out = root / "ds"
+    if (out / "manifest.json").exists():
+        return PreparedDataset(out)
+    src = root / "src"
+    src.mkdir(parents=True, exist_ok=True)
+    for i, name in enumerate(smoke_names(per_split)):
+        kw = dict(CONTENTS[name.split("_")[0]])
+        kw["speed_mps"] = kw["speed_mps"] * (1.0 + 0.05 * (i % 3))
+        write_bvh(src / f"{name}.bvh", synthetic_walk(seconds=seconds, fps=30.0, name=name, **kw))
+    prepare(src, out, PrepareConfig(target_fps=30.0), progress=False)
+    return PreparedDataset(out)
+
+
+def untrained_checkpoint(ds, model: str, path: str | Path, seed: int = 0,
+                         model_changes: tuple | None = None) -> Path:
+    """A ``pomp train``-format checkpoint of a randomly initialised model with the training split's real
+    normalisation and pair metadata (``--no-phase``): everything ``load_model`` and the evaluation read,
+    without a training compile. For plumbing tests and ``--smoke`` runs only."""
+    import json
+    from dataclasses import asdict
+
+    import jax
+
+    from pomp_jax import checkpoint
+    from pomp_jax.kinematic import data as kdata
+    from pomp_jax.kinematic.train import init_params, model_config, n_params
+
+    pcfg = kdata.PairsConfig(use_phase=False)
+    train = kdata.build_pairs(ds, "train", pcfg)
+    norm = kdata.normalisation(train.x, train.y, pcfg.std_floor)
+    changes = (TINY_PFNN if model == "pfnn" else TINY) if model_changes is None else model_changes
+    cfg = model_config(model, "small", train.layout, 0.3, **dict(changes))
+    params = init_params(model, cfg, jax.random.PRNGKey(seed))
+    count = n_params(model, params)
+    meta = {"model": model, "preset": "small", "model_config": json.loads(json.dumps(asdict(cfg))),
+            "layout": asdict(train.layout), "normalisation": kdata.norm_to_meta(norm), "pairs": train.meta,
+            "dataset": str(Path(ds.path).resolve()), "n_params": count, "untrained": True, "history": []}
+    checkpoint.save(path, (jax.device_get(params),), meta)
+    return Path(path)
+
+
+def smoke_models(ds, out_dir: str | Path, models=("pomp", "pomp-moe", "pfnn"), epochs: int = 0,
+                 batch_size: int = 64, log=lambda s: None) -> dict[str, Path]:
+    """Tiny models (``--no-phase``): ``epochs`` = 0 writes untrained checkpoints (``untrained_checkpoint``,
+    seconds), > 0 trains them with ``pomp train`` (a compile of minutes on a 2-core CPU). Existing files
+    are kept. Returns {model: path}."""
+    from pomp_jax.kinematic.data import PairsConfig
+    from pomp_jax.kinematic.train import TrainOptions, train_model
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for m in models:
+        path = out_dir / f"{m}-smoke{'' if epochs else '-untrained'}.npz"
+        if not path.exists():
+            if epochs == 0:
+                untrained_checkpoint(ds, m, path)
+            else:
+                opts = TrainOptions(model=m, epochs=epochs, batch_size=batch_size, progress=False,
+                                    gamma_frames=64, checkpoint_every_steps=0, pairs=PairsConfig(use_phase=False),
+                                    model_changes=TINY_PFNN if m == "pfnn" else TINY)
+                train_model(ds.path, path, opts, log=log)
+        paths[m] = path
+    return paths
+
+
+def smoke_encoder(ds, path: str | Path, epochs: int = 2, seconds: float = 1.0) -> Path:
+    """A tiny FMD encoder (``pomp fmd-encoder`` with 16-wide convolutions) trained on the train split."""
+    from pomp_jax.eval import fmd_encoder as E
+
+    path = Path(path)
+    if path.exists():
+        return path
+    x, y = E.dataset_windows(ds, "train", seconds=seconds, stride_seconds=0.25)
+    heads = tuple(max(2, len(ds.vocab.get(k, [])), h) for k, h in zip(("content", "style"), E.num_classes(y)))
+    cfg = E.FMDEncoderConfig(in_dim=x.shape[2], heads=heads, channels=(16,), kernel=3, embed_dim=8,
+                             window_seconds=seconds)
+    params, hist = E.train_encoder(x, y, cfg, epochs=epochs, batch_size=64)
+    E.save_encoder(path, params, cfg, {"dataset": str(ds.path), "history": hist, "fps": ds.fps, "smoke": True})
+    return path
+
+
+__all__ = ["TINY", "TINY_PFNN", "smoke_names", "smoke_dataset", "untrained_checkpoint", "smoke_models",
+           "smoke_encoder"]
