@@ -38,10 +38,23 @@ def test_bandai_character(bandai):
     rom = rom_from_rotations(skel, R, ref_rotations=R[0])
     ch = build_character(skel, rom=rom, ref_rotations=R[0])
     model = build_model(ch)
-    assert 14 <= len(ch.colliders) <= 17
+    assert 14 <= len(ch.colliders) <= 18
     assert 55.0 <= _mass(model) <= 90.0, _mass(model)
     assert 1.4 < ch.height < 2.0
     assert ch.kinds[0] == "above" and ch.kinds[skel.index("Hips")] == "root"
+    # feet: a rear box (heel .. toe joint) on the foot and a front box on the toes, which bend (ball joint)
+    assert ch.kinds[skel.index("Toes_L")] == "ball"
+    gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_toes_l")
+    assert model.body(model.geom_bodyid[gid]).name == "Toes_L"
+    d = mujoco.MjData(model)
+    mujoco.mj_forward(model, d)
+    foot = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_foot_l")
+    # both boxes rest on the same ground at the reference pose and meet near the toe joint
+    for g in (foot, gid):
+        assert abs(d.geom_xpos[g, 2] - model.geom_size[g, 1] - (d.geom_xpos[foot, 2] - model.geom_size[foot, 1])) < 0.01
+    toe = d.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "Toes_L")]
+    front_of_foot = d.geom_xpos[foot] + d.geom_xmat[foot].reshape(3, 3)[:, 2] * model.geom_size[foot, 2]
+    assert np.linalg.norm((front_of_foot - toe)[:2]) < 0.02
     # limits come from the data plus the margin, and the data never exceeds them
     assert all(ch.limits[n] >= rom[n] for n in ch.limits)
     assert model.jnt_limited[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "j_Spine")]
@@ -88,7 +101,7 @@ def test_cmu31_character(data_root):
     assert detect_family(skel) == "cmu31"
     ch = build_character(skel)                          # rest pose is standing for CMU
     model = build_model(ch)
-    assert len(ch.colliders) == 16
+    assert len(ch.colliders) == 18
     assert 1.5 < ch.height < 1.9, ch.height
     assert 50.0 <= _mass(model) <= 90.0, _mass(model)
 

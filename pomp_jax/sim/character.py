@@ -135,13 +135,15 @@ def _geom(c: ColliderSpec, s: float, idx, pos, up, lateral, ground: float):
         za = np.cross(xa, ya)
         half = [c.half[0] * s, np.linalg.norm(a) / 2 + c.pad * s, c.half[1] * s]
         return dict(type="box", size=half, pos=(p0 + p1) / 2, R=np.stack([xa, ya, za], 1))
-    # foot: horizontal box from heel to toe, bottom on the ground of the reference pose
+    # foot: horizontal box from heel to toe, bottom on the ground of the reference pose; "rear" ends at the
+    # toe joint, "front" (a collider on the toe body) runs from the toe joint to the toe tip
     f = p1 - p0
     f = _unit(f - (f @ up) * up, np.cross(lateral, up))
     xa = _unit(np.cross(up, f), lateral)
-    back, front = p0 - c.heel * s * f, p1 + c.toe * s * f
+    back = p1 if c.segment == "front" else p0 - c.heel * s * f
+    front = p1 if c.segment == "rear" else p1 + c.toe * s * f
     length = (front - back) @ f
-    top = p0 @ up
+    top = (p1 if c.segment == "front" else p0) @ up
     half = [c.half[0] * s, max(top - ground, 0.02 * s) / 2, length / 2]
     centre = (back + front) / 2
     centre = centre - (centre @ up) * up + ((top + ground) / 2) * up

@@ -36,6 +36,10 @@ class ColliderSpec:
     pad: float = 0.0
     toe: float = 0.05
     heel: float = 0.05
+    segment: str = "whole"     # feet: "whole" heel..toe tip, "rear" heel..toe joint, "front" toe joint..toe tip
+
+
+SEGMENTS = ("whole", "rear", "front")
 
 
 @dataclass(frozen=True)
@@ -63,9 +67,13 @@ def _collider(d: dict, path: str) -> ColliderSpec:
     if d.get("shape") not in SHAPES:
         raise PompInputError(f"collider {d.get('name')!r}: shape {d.get('shape')!r}, expected one of {SHAPES}",
                              path=path, field="colliders")
+    if d.get("segment", "whole") not in SEGMENTS:
+        raise PompInputError(f"collider {d.get('name')!r}: segment {d.get('segment')!r}, expected one of {SEGMENTS}",
+                             path=path, field="colliders")
     return ColliderSpec(name=d["name"], body=d["body"], shape=d["shape"], frm=tuple(d["from"]), to=tuple(d["to"]),
                         radius=float(d.get("radius", 0.05)), half=tuple(float(x) for x in d.get("half", (0.1, 0.1))),
-                        pad=float(d.get("pad", 0.0)), toe=float(d.get("toe", 0.05)), heel=float(d.get("heel", 0.05)))
+                        pad=float(d.get("pad", 0.0)), toe=float(d.get("toe", 0.05)), heel=float(d.get("heel", 0.05)),
+                        segment=str(d.get("segment", "whole")))
 
 
 def detect_family(skeleton: Skeleton) -> str:
