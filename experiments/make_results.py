@@ -1,0 +1,123 @@
+"""Write docs/results.md from the experiments' JSON results (experiments/results/*.json by default).
+
+Each section shows our table beside the paper's, the command, data, hardware and date of the run, and a
+warning banner when the run was a ``--smoke`` run (tiny synthetic data and untrained models) or used small
+models. Nothing in docs/results.md is typed by hand except the fixed reading notes below each table.
+
+    .venv/bin/python experiments/make_results.py [JSON ...] [--out docs/results.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import PAPER, REPO, RESULTS  # noqa: E402
+
+ATTRIBUTION = (
+    "Data: the Bandai-Namco-Research-Motiondataset (CC BY-NC 4.0, (c) 2022 Bandai Namco Research Inc.), the "
+    "CMU Graphics Lab Motion Capture Database (mocap.cs.cmu.edu, funded by NSF EIA-0196217) and DeepMimic's "
+    "motion clips (MIT, (c) 2018 Xue Bin Peng), as described in docs/data.md; smoke runs use the project's "
+    "procedural synthetic walks (pomp_jax/motion/synthetic.py).")
+
+NOTES = {
+    "table1": ("FMD values are only comparable within one encoder (ours is trained by `pomp fmd-encoder` on the "
+               "same dataset; the paper's encoder is not published), and foot skating here is in m/s with the "
+               "MANN weighting of docs/metrics.md (the paper gives no unit). Runtimes are CPU milliseconds per "
+               "frame for the whole batch of characters in one vmapped rollout, not the paper's RTX 3090 "
+               "per-character numbers."),
+    "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
+               "the terrain. The kinematic models were trained on flat-ground data, so the terrain heights in x "
+               "are outside their training distribution."),
+    "fig3": "Root forward position per variant; the box appears at frame 40.",
+    "fig4": "Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal.",
+}
+TITLES = {"table1": "Table 1: motion quality and cost", "table2": "Table 2: foot penetration on complex terrain",
+          "fig3": "Fig. 3: obstacle at frame 40 (DM / PEM ablation)",
+          "fig4": "Fig. 4: simulated vs target velocity with and without PEM"}
+ORDER = ("table1", "table2", "fig3", "fig4")
+
+
+def _provenance(r: dict) -> list[str]:
+    hw = r.get("hardware", {})
+    lines = [f"- command: `{r.get('command', '?')}`", f"- dataset: `{r.get('dataset', '?')}`",
+             f"- hardware: {hw.get('cpu', '?')}, {hw.get('cores', '?')} cores, JAX {hw.get('jax', '?')} "
+             f"({hw.get('device', '?')}); run {r.get('date', '?')}"]
+    if r.get("fmd_encoder"):
+        lines.append(f"- FMD encoder: `{r['fmd_encoder']}`")
+    small = sorted({d.get("checkpoint") for d in r.get("details", {}).values() if isinstance(d, dict)} - {None})
+    if small:
+        lines.append("- checkpoints: " + ", ".join(f"`{p}`" for p in small))
+    return lines
+
+
+def _banner(r: dict) -> list[str]:
+    if r.get("smoke"):
+        return ["> **SMOKE RUN**: tiny synthetic dataset and tiny untrained (or barely trained) models. These "
+                "numbers only show that the pipeline runs; they say nothing about POMP.", ""]
+    return ["> **Small run**: CPU-sized models and a subset of the split (see the command); not the paper's "
+            "setting.", ""]
+
+
+def section(r: dict) -> list[str]:
+    from pomp_jax.eval.report import markdown_table
+
+    name = r["experiment"]
+    out = [f"## {TITLES.get(name, name)}", ""] + _banner(r)
+    if name in ("table1", "table2"):
+        out += ["Ours:", "", r["table"].rstrip(), ""]
+        paper = r.get("paper") or PAPER.get(name, {})
+        cols = ["fmd", "foot_skating", "runtime_ms", "n_params", "styles"] if name == "table1" else ["penetration"]
+        out += ["Paper:", "", markdown_table(paper, columns=cols, row_header="Paper").rstrip(), ""]
+    else:
+        rows = {}
+        for run in r.get("runs", []):
+            if "skipped" in run:
+                rows[run["variant"]] = {"note": "skipped: " + run["skipped"]}
+                continue
+            keys = (("crossed", "resets", "penetration_after_40", "foot_skating_after_40") if name == "fig3"
+                    else ("gap_40_110", "gap_all", "resets"))
+            rows[run["variant"]] = {k: run.get(k) for k in keys}
+        out += [markdown_table(rows, row_header="Variant").rstrip(), ""]
+        if r.get("figure"):
+            out += [f"Figure: `{r['figure']}`", ""]
+    out += [NOTES.get(name, ""), ""] + _provenance(r) + [""]
+    return out
+
+
+def main(argv: list[str] | None = None) -> str:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("results", nargs="*", help=f"JSON files (default {RESULTS}/*.json)")
+    ap.add_argument("--out", default=str(REPO / "docs" / "results.md"))
+    args = ap.parse_args(argv)
+    files = [Path(p) for p in args.results] or sorted(RESULTS.glob("*.json"))
+    runs = {}
+    for f in files:
+        r = json.loads(Path(f).read_text())
+        if "experiment" in r:
+            runs[r["experiment"]] = r
+    lines = ["# Results", "",
+             "Generated by `experiments/make_results.py` from the JSON results of the experiment scripts; rerun "
+             "an experiment, then this script, to update it. Each table stands beside the paper's numbers.", "",
+             ATTRIBUTION, ""]
+    if not runs:
+        lines += ["No results yet: run the experiments (see experiments/*.py --help).", ""]
+    for name in ORDER + tuple(sorted(set(runs) - set(ORDER))):
+        if name in runs:
+            lines += section(runs[name])
+    missing = [TITLES[n] for n in ORDER if n not in runs]
+    if missing:
+        lines += ["## Not run yet", ""] + [f"- {m}" for m in missing] + [""]
+    text = "\n".join(lines).rstrip() + "\n"
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(text)
+    print(f"wrote {args.out} ({len(runs)} results)")
+    return text
+
+
+if __name__ == "__main__":
+    main()
