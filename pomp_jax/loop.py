@@ -74,6 +74,7 @@ from pomp_jax.motion.types import Skeleton  # noqa: E402
 from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode  # noqa: E402
 from pomp_jax.phase.window import InferenceWindowConfig, inference_window, phase_variables  # noqa: E402
 from pomp_jax.sim.faults import FaultConfig, guarded_step  # noqa: E402
+from pomp_jax.sim.contacts import impulses_in_root_frame  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes  # noqa: E402
 from pomp_jax.sim.pose import Pose  # noqa: E402
 from pomp_jax.sim.step import Sim, SimState, sim_init  # noqa: E402
@@ -587,6 +588,7 @@ def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tup
     else:
         rpos, ryaw = kin_pos, kin_yaw
     origin = jnp.stack([rpos[0], 0.0, rpos[1]])
+    impulses = impulses_in_root_frame(impulses, ryaw)         # world axes -> this root frame (as the dataset)
     positions = _rot3(gp - origin, -ryaw)
     velocities = _rot3((gp - state.world_positions) * cfg.fps, -ryaw)
 

@@ -111,3 +111,33 @@ def test_numpy_pd_equals_the_jax_pd():
                            None if tv is None else jnp.asarray(tv))
             assert np.abs(a).max() > 1.0
             np.testing.assert_allclose(a, np.asarray(b), rtol=1e-4, atol=1e-3)
+
+
+def test_replay_runs_on_the_clips_fitted_terrain(tmp_path):
+    """A walk up a 10 % slope: the terrain stage fits the slope patch, `pomp simulate` replays the clip on that
+    heightfield (recorded per clip) and tracks it."""
+    from pomp_jax.motion.types import Clip
+    from pomp_jax.sim.terrain_fit import fit_dataset_terrain
+
+    src = tmp_path / "src"
+    src.mkdir()
+    walk = synthetic_walk(seconds=2.0, fps=30.0, speed_mps=1.0, name="walk_normal_000")
+    t = np.array(walk.translations, copy=True)
+    t[:, 0, 1] += 0.1 * t[:, 0, 2]                 # cm: the root climbs 10 % along +z, the feet with it
+    write_bvh(src / "walk_normal_000.bvh", Clip(walk.skeleton, walk.rotations, t, walk.fps, name=walk.name))
+    prepare(src, tmp_path / "ds", progress=False)
+    ds = PreparedDataset(tmp_path / "ds")
+    # prepare's contacts use a height threshold, which a climbing walk defeats: mark slow feet instead
+    from pomp_jax.motion.features import foot_joints
+    v = ds.clip("walk_normal_000", ["velocities"])["velocities"][:, foot_joints(ds.skeleton())]
+    ds.write_arrays("walk_normal_000", {"contacts": (np.linalg.norm(v[..., [0, 2]], axis=-1) < 0.3).astype(np.float32)})
+    fits = fit_dataset_terrain(tmp_path / "ds", progress=False)
+    assert fits["walk_normal_000"]["kind"] == "slope", fits
+    s = simulate_dataset(tmp_path / "ds", FAST, progress=False)
+    assert s.written == 1 and not s.failed_clips
+    rec = PreparedDataset(tmp_path / "ds").manifest["stages"]["simulate"]["clips"]["walk_normal_000"]
+    assert rec["terrain"].startswith("slope:") and rec["failures"] == 0
+    assert rec["mpjpe_mm"] < 80.0, rec
+    # resume knows the clip was done on this terrain
+    again = simulate_dataset(tmp_path / "ds", FAST, progress=False)
+    assert again.skipped == 1

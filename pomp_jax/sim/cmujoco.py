@@ -13,7 +13,6 @@ import numpy as np
 
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.contacts import c_geom_contact_forces
-from pomp_jax.motion import rotations as R
 from pomp_jax.sim.pd import NumpyPD
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.step import Sim
@@ -46,7 +45,7 @@ class CSim:
         self.frame = 0
 
     def step(self, target: Pose):
-        """One animation frame; returns (pose, impulses (C, 3) N s in the root frame), numpy."""
+        """One animation frame; returns (pose, impulses (C, 3) N s in canonical world axes, as ``sim_step``)."""
         tq = self._to_qpos(target)
         dt = self.model.opt.timestep
         acc = np.zeros((len(self._geoms), 3))
@@ -57,11 +56,7 @@ class CSim:
                 acc += c_geom_contact_forces(self.model, self.data)[self._geoms] * dt
         self.frame += 1
         root_pos, rot = qpos_to_poses_np(self.pm, self.data.qpos[None])
-        world = acc @ C2M
-        q = R.quat_conj(np.asarray(self.data.qpos[3:7]))   # conj(Q_C2M q_root): MuJoCo world -> root frame
-        q = R.quat_mul(q, np.array([0.5, 0.5, 0.5, 0.5]))  # ... composed with canonical -> MuJoCo
-        imp = R.quat_rotate(np.broadcast_to(q, (len(world), 4)), world)
-        return Pose(root_pos[0], rot[0]), imp
+        return Pose(root_pos[0], rot[0]), acc @ C2M
 
 
 def rollout_passive(model: mujoco.MjModel, qpos0: np.ndarray, nsteps: int, nthread: int = 2) -> np.ndarray:

@@ -74,3 +74,13 @@ def c_geom_contact_forces(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndar
         out[con.geom2] += fw
         out[con.geom1] -= fw
     return out
+
+
+def impulses_in_root_frame(impulses, root_yaw):
+    """World impulses (..., C, 3) -> the root frame of heading ``root_yaw`` (..., radians about +Y; facing
+    (sin, cos) in (x, z)): rotation about +Y by -root_yaw, as ``features.rotate_y``. numpy or JAX arrays."""
+    xp = jnp if isinstance(impulses, jax.Array) or isinstance(root_yaw, jax.Array) else np
+    yaw = xp.asarray(root_yaw)[..., None]
+    c, s = xp.cos(yaw), xp.sin(yaw)
+    x, y, z = impulses[..., 0], impulses[..., 1], impulses[..., 2]
+    return xp.stack([c * x - s * z, y, s * x + c * z], axis=-1)

@@ -36,6 +36,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -69,6 +70,8 @@ class SimulateConfig:
     retarget_steps: int = 32
     track_velocity: bool = True           # PD damping toward the reference velocity (moving set point)
     reference_clip: str | None = None     # clip whose frame 0 is the character's reference pose (None: auto)
+    ground_quantile: float = 25.0         # percentile, over contact frames, of the feet's lowest point = ground
+    lift_penetration: bool = True         # raise a target frame whose colliders would sink below the ground
 
 
 def config_hash(cfg: SimulateConfig, fps: float) -> str:
@@ -90,6 +93,7 @@ class ClipResult:
     retarget_rms_mm: float
     mass: float
     frame_error_mm: np.ndarray   # (F,) mean joint error per frame (world, mm)
+    joint_error_mm: np.ndarray   # (K,) mean error per simulated joint over frames (world, mm)
     ground: float                # flat ground height used (canonical y, m)
     frames: int
     seconds: float
@@ -122,22 +126,29 @@ class ClipReplayer:
         self.cache = cache                    # optional {clip name: retarget result} shared between replayers
         self.ref_rotations = np.asarray(ref_rotations, np.float64)
 
-    def setup(self, offsets: np.ndarray):
-        """(character, model, pose map, numpy PD, collider geom ids) for bone lengths ``offsets`` (J, 3)."""
+    def setup(self, offsets: np.ndarray, terrain: Terrain | None = None):
+        """(character, model, pose map, numpy PD, collider geom ids) for bone lengths ``offsets`` (J, 3) on
+        ``terrain`` (None: the replayer's own terrain; a flat one is a plane)."""
         cfg = self.cfg
+        terrain = self.terrain if terrain is None else terrain
         ch = build_character(self.sk.replace(offsets=np.asarray(offsets, np.float64)),
                              ref_rotations=self.ref_rotations)
         scene = SceneConfig(timestep=1.0 / (self.fps * cfg.substeps), iterations=cfg.iterations,
                             ls_iterations=cfg.ls_iterations)
-        model = build_model(ch, self.terrain, scene)
+        model = build_model(ch, terrain, scene)
         pm = make_pose_map(ch, model)
-        pdc = with_root_damping(root_bounded_pd(cfg.pd, character_mass(model), ch.height, cfg.root_bound), model)
+        pd = self.make_pd(ch, model, pm, cfg.root_bound)
+        geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in ch.colliders])
+        return ch, model, pm, pd, geoms
+
+    def make_pd(self, ch: Character, model, pm: PoseMap, root_bound: float) -> NumpyPD:
+        """The numpy PD of this config with the residual root bound ``root_bound`` body weights (sets the
+        model's joint damping when the config integrates damping in the model)."""
+        pdc = with_root_damping(root_bounded_pd(self.cfg.pd, character_mass(model), ch.height, root_bound), model)
         kp, kd = model_gains(model, pm, ch.spec.groups, ch.skeleton.names, pdc)
         if pdc.damping_in_model:
             model.dof_damping[:] = kd
-        pd = NumpyPD(pm, kp, kd, pdc)
-        geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in ch.colliders])
-        return ch, model, pm, pd, geoms
+        return NumpyPD(pm, kp, kd, pdc)
 
     def retarget(self, ch: Character, rotations: np.ndarray, translations: np.ndarray, world: np.ndarray):
         """Retargeted (root_pos (F, 3), rotations (F, J, 4), rms (F,)) from mocap FK ``world`` (F, J, 3)."""
@@ -167,17 +178,19 @@ class ClipReplayer:
         return fk_clip(Clip(self.sk, rot, t, self.fps)).astype(np.float64)
 
     def ground_height(self, ch: Character, model, target_qpos: np.ndarray, contacts: np.ndarray | None = None,
-                      quantile: float = 10.0) -> float:
-        """Height (canonical y) of flat ground on which the feet neither float nor sink: the median over
-        frames with a foot contact (``contacts`` (F, K), prepare's) of the lowest point of the foot
-        colliders at the target poses; without contacts the ``quantile`` percentile over all frames."""
+                      quantile: float = 10.0, contact_quantile: float = 50.0,
+                      terrain: Terrain | None = None) -> float:
+        """Vertical shift (canonical y, m) that puts the feet on the ground: the ``contact_quantile``
+        percentile, over frames with a foot contact (``contacts`` (F, K), prepare's), of the foot colliders'
+        lowest point at the target poses above the terrain (``terrain``; None or flat: above y = 0); without
+        contacts the ``quantile`` percentile over all frames."""
         feet = [i for i, c in zip(range(len(ch.colliders)), ch.spec.colliders) if c.shape == "foot"]
         gids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + ch.colliders[i]) for i in feet]
         if not gids:
-            gids = list(range(model.ngeom))[1:]
-        low = lowest_points(model, target_qpos, gids)
+            gids = [g for g in range(model.ngeom) if model.geom_bodyid[g] > 0]
+        low = clearance(model, target_qpos, gids, terrain)
         if contacts is not None and np.any(contacts > 0.5):
-            return float(np.median(low[np.any(np.asarray(contacts) > 0.5, axis=-1)]))
+            return float(np.percentile(low[np.any(np.asarray(contacts) > 0.5, axis=-1)], contact_quantile))
         return float(np.percentile(low, quantile))
 
     def track(self, model, pm: PoseMap, pd: NumpyPD, geoms, body_ids, target_qpos: np.ndarray,
@@ -226,22 +239,23 @@ class ClipReplayer:
             imp[0] = imp[1]
         return qpos, imp, failed
 
-    def replay(self, name: str, rotations: np.ndarray, translations: np.ndarray, prepare_cfg,
-               contacts: np.ndarray | None = None) -> ClipResult:
-        """Replay one canonical clip (local rotations (F, J, 4), translations (F, J, 3), metres; foot
-        ``contacts`` (F, K) from prepare set the flat ground height)."""
-        from pomp_jax.motion.dataset import clip_features
-        from pomp_jax.motion.features import rotate_y
+    def targets(self, name: str, rotations: np.ndarray, translations: np.ndarray,
+                contacts: np.ndarray | None = None, terrain: Terrain | None = None) -> "Targets":
+        """Steps 1-4 of the module doc for one canonical clip (local rotations (F, J, 4), translations
+        (F, J, 3), metres) on ``terrain`` (canonical world coordinates of the clip, e.g. its fitted patch
+        from ``terrain_fit.placed_terrain``; None: the replayer's terrain, flat by default): the model, the
+        PD, the target qpos (F, nq) placed on the ground and the mocap reference. Foot ``contacts`` (F, K)
+        from prepare set the vertical placement of the motion."""
         from pomp_jax.motion.skeleton import fk_clip
 
-        t0 = time.perf_counter()
         rotations = np.asarray(rotations, np.float64)
         translations = np.asarray(translations, np.float64)
-        F, J = rotations.shape[:2]
+        F = rotations.shape[0]
         if F < 2:
             raise PompInputError(f"clip {name!r} has {F} frame(s); simulate needs at least 2", field="frames")
         world = fk_clip(Clip(self.sk, rotations, translations, self.fps, name=name)).astype(np.float64)
-        ch, model, pm, pd, geoms = self.setup(translations[0])
+        terrain = self.terrain if terrain is None else terrain
+        ch, model, pm, pd, geoms = self.setup(translations[0], terrain)
         key = (name, self.cfg.retarget_steps)
         if self.cache is not None and key in self.cache:
             root_pos, rot, rms = self.cache[key]
@@ -251,29 +265,67 @@ class ClipReplayer:
                 self.cache.clear()
                 self.cache[key] = (root_pos, rot, rms)
         tq = poses_to_qpos_np(pm, root_pos, rot)
-        ground = 0.0
-        if self.terrain is None or self.terrain.flat:
-            # flat ground at the feet's contact height: shift the motion, not the (static) plane
-            ground = self.ground_height(ch, model, tq, contacts)
-            tq[:, 2] -= ground
+        # vertical placement on the terrain: shift the motion, not the (static) ground
+        ground = self.ground_height(ch, model, tq, contacts, contact_quantile=self.cfg.ground_quantile,
+                                    terrain=terrain)
+        tq[:, 2] -= ground
+        if self.cfg.lift_penetration:
+            # a target that pushes a collider into the ground makes the contact solver launch the body:
+            # lift such frames just enough (the mocap reference used for the errors is not changed)
+            tq[:, 2] += np.maximum(0.0, -clearance(model, tq, geoms, terrain))
         sim_j = [j for j, k in enumerate(ch.kinds) if k != "above"]
         body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.sk.names[j]) for j in sim_j])
         ref = world[:, sim_j] - np.array([0.0, ground, 0.0])
-        qpos, imp_world, failed = self.track(model, pm, pd, geoms, body_ids, tq, ref)
-        qpos[:, 2] += ground
-        s_root, s_rot = qpos_to_poses_np(pm, qpos)
-        s_trans = _root_translations(self.sk, ch.kinds, ch.root, translations, s_root)
-        sim_clip = Clip(self.sk, s_rot, s_trans, self.fps, name=name)
+        return Targets(ch, model, pm, pd, geoms, body_ids, sim_j, tq, ref, world, ground, rms, translations)
+
+    def simulated_clip(self, t: "Targets", qpos: np.ndarray, name: str) -> Clip:
+        """The canonical clip (skeleton units = metres) of simulated qpos (F, nq) placed by ``t``."""
+        q = np.array(qpos, np.float64, copy=True)
+        q[:, 2] += t.ground
+        s_root, s_rot = qpos_to_poses_np(t.pm, q)
+        s_trans = _root_translations(self.sk, t.ch.kinds, t.ch.root, t.translations, s_root)
+        return Clip(self.sk, s_rot, s_trans, self.fps, name=name)
+
+    def replay(self, name: str, rotations: np.ndarray, translations: np.ndarray, prepare_cfg,
+               contacts: np.ndarray | None = None, terrain: Terrain | None = None) -> ClipResult:
+        """Replay one canonical clip (``targets`` for the arguments) and return its slots and errors."""
+        from pomp_jax.motion.dataset import clip_features
+        from pomp_jax.motion.skeleton import fk_clip
+        from pomp_jax.sim.contacts import impulses_in_root_frame
+
+        t0 = time.perf_counter()
+        t = self.targets(name, rotations, translations, contacts, terrain)
+        qpos, imp_world, failed = self.track(t.model, t.pm, t.pd, t.geoms, t.body_ids, t.target_qpos, t.ref)
+        sim_clip = self.simulated_clip(t, qpos, name)
         feats = clip_features(sim_clip, prepare_cfg)
         sim_world = fk_clip(sim_clip).astype(np.float64)
-        err = np.linalg.norm(sim_world[:, sim_j] - world[:, sim_j], axis=-1)        # (F, K)
+        err = np.linalg.norm(sim_world[:, t.sim_j] - t.world[:, t.sim_j], axis=-1)        # (F, K)
         yaw = feats["root_yaw"].astype(np.float64)
-        impulses = rotate_y(imp_world, -yaw[:, None])
+        impulses = impulses_in_root_frame(imp_world, yaw)
         slots = {"sim_positions": feats["positions"], "sim_velocities": feats["velocities"],
                  "impulses": impulses.astype(np.float32), "sim_failed": failed}
-        return ClipResult(name, slots, float(1000 * err.mean()), int(failed.sum()), float(1000 * rms.mean()),
-                          character_mass(model), (1000 * err.mean(-1)).astype(np.float32), ground, F,
-                          time.perf_counter() - t0)
+        F = qpos.shape[0]
+        return ClipResult(name, slots, float(1000 * err.mean()), int(failed.sum()), float(1000 * t.rms.mean()),
+                          character_mass(t.model), (1000 * err.mean(-1)).astype(np.float32),
+                          (1000 * err.mean(0)).astype(np.float32), t.ground, F, time.perf_counter() - t0)
+
+
+class Targets(NamedTuple):
+    """What ``ClipReplayer.targets`` prepares for one clip (MuJoCo objects and canonical arrays)."""
+
+    ch: Character
+    model: mujoco.MjModel
+    pm: PoseMap
+    pd: NumpyPD
+    geoms: np.ndarray            # (C,) collider geom ids
+    body_ids: np.ndarray         # (K,) bodies of the simulated joints
+    sim_j: list                  # (K,) skeleton indices of the simulated joints
+    target_qpos: np.ndarray      # (F, nq) retargeted, placed on the ground (shifted by -ground)
+    ref: np.ndarray              # (F, K, 3) mocap world joints in the shifted frame, metres
+    world: np.ndarray            # (F, J, 3) mocap world joints, metres
+    ground: float                # vertical shift applied to the motion (canonical y, m)
+    rms: np.ndarray              # (F,) retargeting residual, metres
+    translations: np.ndarray     # (F, J, 3) the clip's local translations
 
 
 def _ancestors(sk: Skeleton, j: int) -> list[int]:
@@ -284,26 +336,42 @@ def _ancestors(sk: Skeleton, j: int) -> list[int]:
     return out
 
 
-def lowest_points(model: mujoco.MjModel, qpos: np.ndarray, geoms) -> np.ndarray:
-    """(F,) lowest canonical height of the geoms ``geoms`` at each qpos (F, nq) (boxes, capsules, spheres)."""
+def lowest_points(model: mujoco.MjModel, qpos: np.ndarray, geoms) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest point of the geoms ``geoms`` at each qpos (F, nq) (boxes, capsules, spheres): canonical
+    height (F,) and the canonical (x, z) (F, 2) of the geom centre it belongs to."""
     d = mujoco.MjData(model)
     g = np.asarray(geoms)
     size = model.geom_size[g]
     typ = model.geom_type[g]
     out = np.empty(len(qpos))
+    xz = np.empty((len(qpos), 2))
+    box = typ == mujoco.mjtGeom.mjGEOM_BOX
+    cap = typ == mujoco.mjtGeom.mjGEOM_CAPSULE
+    sph = typ == mujoco.mjtGeom.mjGEOM_SPHERE
     for i, q in enumerate(qpos):
         d.qpos[:] = q
         mujoco.mj_kinematics(model, d)
         R = d.geom_xmat[g].reshape(-1, 3, 3)
         z = d.geom_xpos[g, 2].copy()
-        box = typ == mujoco.mjtGeom.mjGEOM_BOX
         z[box] -= np.einsum("gk,gk->g", np.abs(R[box, 2, :]), size[box])
-        cap = typ == mujoco.mjtGeom.mjGEOM_CAPSULE
         z[cap] -= size[cap, 0] + np.abs(R[cap, 2, 2]) * size[cap, 1]
-        sph = typ == mujoco.mjtGeom.mjGEOM_SPHERE
         z[sph] -= size[sph, 0]
-        out[i] = z.min()
-    return out
+        k = int(np.argmin(z))
+        out[i] = z[k]
+        xz[i] = d.geom_xpos[g[k], [1, 0]]          # MuJoCo (x, y, z) = canonical (z, x, y)
+    return out, xz
+
+
+def clearance(model: mujoco.MjModel, qpos: np.ndarray, geoms, terrain: Terrain | None = None) -> np.ndarray:
+    """(F,) height of the geoms' lowest point above the terrain (None or flat: above y = 0), metres."""
+    low, xz = lowest_points(model, qpos, geoms)
+    if terrain is None or terrain.flat:
+        return low
+    import jax.numpy as jnp
+
+    from pomp_jax.sim.terrain import height_at
+
+    return low - np.asarray(height_at(terrain, jnp.asarray(xz, jnp.float32)), np.float64)
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -329,18 +397,50 @@ def choose_reference_clip(ds, requested: str | None = None) -> str:
 _WORKER: dict = {}
 
 
+def clip_terrains(ds) -> tuple[dict[str, dict], list | None]:
+    """(per-clip fitted terrain records of the ``terrain`` stage, the regenerated patch library) or
+    ({}, None) when the dataset has no terrain stage (``pomp simulate`` then uses flat ground)."""
+    from pomp_jax.sim.terrain_fit import terrain_library
+
+    stage = ds.manifest.get("stages", {}).get("terrain")
+    if not stage:
+        return {}, None
+    library = terrain_library()
+    stored = [list(r) for r in stage.get("library", [])]
+    if stored != [[p.id, p.kind, p.seed] for p in library]:
+        raise DatasetError("the terrain stage was fitted with a different patch library than this version "
+                           "generates; refit it (sim.terrain_fit.fit_dataset_terrain)",
+                           path=ds.path / "manifest.json", field="stages.terrain.library")
+    return dict(stage.get("clips", {})), library
+
+
+def clip_terrain(record: dict | None, library: list | None) -> Terrain | None:
+    """The world heightfield of a clip's fitted patch (None for flat ground or no record)."""
+    from pomp_jax.sim.terrain_fit import TerrainFit, placed_terrain
+
+    if not record or library is None or record.get("kind") == "flat":
+        return None
+    fit = TerrainFit(int(record["patch"]), record["kind"], int(record["seed"]), float(record["yaw"]),
+                     tuple(float(v) for v in record["offset"]), float(record["rms_mm"]) / 1000.0, 0.0)
+    return placed_terrain(fit, library)
+
+
 def _worker_init(path: str, cfg: SimulateConfig, ref_clip: str) -> None:
     from pomp_jax.motion.dataset import PreparedDataset, PrepareConfig  # noqa: F401
 
     ds = PreparedDataset(path)
     ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
-    _WORKER.update(ds=ds, rep=ClipReplayer(ds.skeleton(), ds.fps, ref, cfg), pcfg=_prepare_config(ds))
+    terrains, library = clip_terrains(ds)
+    _WORKER.update(ds=ds, rep=ClipReplayer(ds.skeleton(), ds.fps, ref, cfg), pcfg=_prepare_config(ds),
+                   terrains=terrains, library=library)
 
 
 def _worker_run(name: str) -> ClipResult:
     ds, rep = _WORKER["ds"], _WORKER["rep"]
     a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
-    return rep.replay(name, a["local_rotations"], a["local_translations"], _WORKER["pcfg"], a["contacts"])
+    terrain = clip_terrain(_WORKER["terrains"].get(name), _WORKER["library"])
+    return rep.replay(name, a["local_rotations"], a["local_translations"], _WORKER["pcfg"], a["contacts"],
+                      terrain=terrain)
 
 
 def _prepare_config(ds):
@@ -385,9 +485,16 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
     stage = dict(ds.manifest.get("stages", {}).get("simulate", {}))
     done = dict(stage.get("clips", {})) if stage.get("hash") in (None, h) else {}
     summary = SimulateSummary()
+    terrains, _ = clip_terrains(ds)
+
+    def terrain_of(n: str) -> str:
+        t = terrains.get(n)
+        return "flat" if not t else f"{t['kind']}:{t['patch']}:{t['yaw']}:{t['offset']}"
+
     todo = []
     for n in names:
-        if done.get(n, {}).get("hash") == h and _has_slots(ds, n):
+        rec = done.get(n, {})
+        if rec.get("hash") == h and rec.get("terrain", "flat") == terrain_of(n) and _has_slots(ds, n):
             summary.skipped += 1
         else:
             todo.append(n)
@@ -410,7 +517,8 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
         ds.write_arrays(res.name, res.slots)
         done[res.name] = {"hash": h, "frames": res.frames, "mpjpe_mm": round(res.mpjpe_mm, 3),
                           "failures": res.failures, "retarget_rms_mm": round(res.retarget_rms_mm, 3),
-                          "mass": round(res.mass, 3), "ground_m": round(res.ground, 4), "seconds": round(res.seconds, 2)}
+                          "mass": round(res.mass, 3), "ground_m": round(res.ground, 4), "terrain": terrain_of(res.name),
+                          "seconds": round(res.seconds, 2)}
         res.slots = {}
         summary.results.append(res)
         summary.written += 1

@@ -4,7 +4,11 @@
 (``jax.vmap(sim_step, in_axes=(None, 0, 0))``). Its outputs (and the target it reads) pass through
 ``jax.lax.stop_gradient``: the simulator is a non-differentiable plug-in; gradients of surrounding code
 (e.g. the network producing the target) are unaffected. Impulses are per collider, (C, 3) N s per frame,
-expressed in the character's root frame (canonical axes rotated by the inverse root rotation).
+in canonical WORLD axes; ``impulses_in_root_frame(impulses, root_yaw)`` turns them into the character's root
+frame (heading only, the ``features.motion_features`` definition). The conversion is left to the caller on
+purpose: the root frame's heading is defined by the facing of the whole pose (hips and shoulders), which the
+data pipeline (``clip_features``) and the closed loop (``loop.facing_yaw``) compute; one conversion function
+keeps the stored impulses and the loop's impulses in the same frame.
 """
 
 from __future__ import annotations
@@ -22,11 +26,10 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from pomp_jax.sim.character import C2M, Character  # noqa: E402
-from pomp_jax.sim.contacts import geom_contact_forces  # noqa: E402
+from pomp_jax.sim.contacts import geom_contact_forces, impulses_in_root_frame  # noqa: E402,F401
 from pomp_jax.sim.pd import PDConfig, model_gains, pd_torques, with_root_damping  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes, xfrc  # noqa: E402
-from pomp_jax.sim.pose import Pose, PoseMap, make_pose_map, pose_to_qpos, qpos_to_pose, root_world_rotation  # noqa: E402
-from pomp_jax.motion import rotations as R  # noqa: E402
+from pomp_jax.sim.pose import Pose, PoseMap, make_pose_map, pose_to_qpos, qpos_to_pose  # noqa: E402
 from pomp_jax.sim.scene import SceneConfig, build_model  # noqa: E402
 from pomp_jax.sim.terrain import Terrain  # noqa: E402
 
@@ -115,7 +118,8 @@ def _sim_init(sim: Sim, pose: Pose, qvel: jax.Array) -> SimState:
 
 def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = None,
              pull: Pull | None = None) -> tuple[SimState, Pose, jax.Array]:
-    """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s, root frame)."""
+    """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s in canonical
+    world axes; see ``impulses_in_root_frame``)."""
     meta, m = sim.meta, sim.model
     pm, cfg = meta.pose_map, meta.config
     target = jax.tree_util.tree_map(jax.lax.stop_gradient, target)
@@ -133,7 +137,5 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
     d, forces = jax.lax.scan(sub, state.data, None, length=cfg.substeps)
     pose = qpos_to_pose(pm, d.qpos)
     world = forces.sum(0) * dt @ jnp.asarray(C2M, forces.dtype)         # (C, 3) canonical world, N s
-    qroot = root_world_rotation(pm, pose.rotations)
-    impulses = R.quat_rotate(jnp.broadcast_to(R.quat_conj(qroot), (world.shape[0], 4)), world)
-    out = (SimState(d, state.frame + 1), pose, impulses)
+    out = (SimState(d, state.frame + 1), pose, world)
     return jax.tree_util.tree_map(jax.lax.stop_gradient, out)
