@@ -371,7 +371,8 @@ class PreparedDataset:
         return sorted(n for n, c in self.manifest["clips"].items() if split in (None, c["split"]))
 
     def clip(self, name: str, keys: list[str] | None = None) -> dict[str, np.ndarray]:
-        """The arrays of one clip, plus ``content``/``style`` ids (-1 where unlabelled)."""
+        """The arrays of one clip, plus ``content``/``style`` ids per frame (-1 where unlabelled): from the
+        clip's labels, unless the clip file stores its own per-frame array (perturbed episodes do)."""
         try:
             rec = self.manifest["clips"][name]
         except KeyError:
@@ -386,7 +387,7 @@ class PreparedDataset:
             out = {k: z[k] for k in wanted if k in z.files}
         f = rec["frames"]
         for k in ("content", "style"):
-            if keys is None or k in keys:
+            if (keys is None or k in keys) and k not in out:
                 lab = rec["labels"].get(k)
                 out[k] = np.full(f, self.vocab.get(k, []).index(lab) if lab is not None else -1, np.int32)
         return out
