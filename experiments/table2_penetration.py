@@ -57,6 +57,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--terrains", nargs="+", default=["bumps", "boxes"])
     ap.add_argument("--terrain-seed", type=int, default=0)
     ap.add_argument("--dynamics", action="store_true", help="add the POMP row (dynamic module; MJX compile)")
+    ap.add_argument("--models", default="pfnn,pomp", help="models of the kinematic rows (default pfnn,pomp)")
     args = ap.parse_args(argv)
     if args.smoke:
         ds, paths, _ = smoke_setup(args, ("pomp", "pfnn"), encoder=False)
@@ -67,6 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
         ds, paths, _ = dataset_and_checkpoints(args, ("pomp", "pfnn"))
     out, fig = output_paths(args, NAME)
     runs = [("PFNN", "pfnn", False), ("POMP w/o DM", "pomp", False)] + ([("POMP", "pomp", True)] if args.dynamics else [])
+    runs = [r for r in runs if r[1] in args.models.split(",") or r[2]]
     per_terrain, details = {}, {}
     for kind in args.terrains:
         per_terrain[kind] = {}

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from pomp_jax.errors import PompInputError
 
 # A tiny model config (kinematic.train.TrainOptions.model_changes), as tests/test_kinematic_cli.py's.
@@ -66,9 +68,9 @@ def smoke_dataset(root: str | Path, seconds: float = 3.0, per_split: dict[str, i
 
 def untrained_checkpoint(ds, model: str, path: str | Path, seed: int = 0,
                          model_changes: tuple | None = None) -> Path:
-    """A ``pomp train``-format checkpoint of a randomly initialised model with the training split's real
-    normalisation and pair metadata (``--no-phase``): everything ``load_model`` and the evaluation read,
-    without a training compile. For plumbing tests and ``--smoke`` runs only."""
+    """A ``pomp train``-format checkpoint of a randomly initialised model (``_numpy_init``: host-side, no
+    compile) with the training split's real normalisation and pair metadata (``--no-phase``): everything
+    ``load_model`` and the evaluation read. For plumbing tests and ``--smoke`` runs only."""
     import json
     from dataclasses import asdict
 
@@ -83,13 +85,41 @@ def untrained_checkpoint(ds, model: str, path: str | Path, seed: int = 0,
     norm = kdata.normalisation(train.x, train.y, pcfg.std_floor)
     changes = (TINY_PFNN if model == "pfnn" else TINY) if model_changes is None else model_changes
     cfg = model_config(model, "small", train.layout, 0.3, **dict(changes))
-    params = init_params(model, cfg, jax.random.PRNGKey(seed))
+    params = _numpy_init(jax.eval_shape(lambda: init_params(model, cfg, jax.random.PRNGKey(seed))), cfg, seed)
     count = n_params(model, params)
     meta = {"model": model, "preset": "small", "model_config": json.loads(json.dumps(asdict(cfg))),
             "layout": asdict(train.layout), "normalisation": kdata.norm_to_meta(norm), "pairs": train.meta,
             "dataset": str(Path(ds.path).resolve()), "n_params": count, "untrained": True, "history": []}
     checkpoint.save(path, (jax.device_get(params),), meta)
     return Path(path)
+
+
+def _numpy_init(shapes, cfg, seed: int) -> dict:
+    """Random parameters of the tree ``shapes`` drawn on the host (no XLA compile): kernels normal with
+    variance 1 / fan-in (a conv's fan-in includes its kernel), biases 0, layer-norm scales 1, and the
+    Analytic-DPM Gamma table at its initial value."""
+    import jax
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+
+    def leaf(path, sd):
+        names = [str(getattr(k, "key", getattr(k, "idx", ""))) for k in path]
+        shape = tuple(sd.shape)
+        if names[-1] == "gamma":
+            from pomp_jax.kinematic import diffusion
+
+            return np.asarray(diffusion.initial_gamma(cfg), sd.dtype)
+        if names[-1] in ("b", "bias"):
+            return np.zeros(shape, sd.dtype)
+        if names[-1] == "scale":
+            return np.ones(shape, sd.dtype)
+        if len(shape) >= 2:
+            fan_in = shape[-2] * (shape[0] if any(n.startswith("conv") for n in names) else 1)
+            return (rng.standard_normal(shape) / np.sqrt(fan_in)).astype(sd.dtype)
+        return (0.1 * rng.standard_normal(shape)).astype(sd.dtype)
+
+    return jax.tree_util.tree_map_with_path(leaf, shapes)
 
 
 def smoke_models(ds, out_dir: str | Path, models=("pomp", "pomp-moe", "pfnn"), epochs: int = 0,
@@ -117,8 +147,12 @@ def smoke_models(ds, out_dir: str | Path, models=("pomp", "pomp-moe", "pfnn"), e
     return paths
 
 
-def smoke_encoder(ds, path: str | Path, epochs: int = 2, seconds: float = 1.0) -> Path:
-    """A tiny FMD encoder (``pomp fmd-encoder`` with 16-wide convolutions) trained on the train split."""
+def smoke_encoder(ds, path: str | Path, epochs: int = 0, seconds: float = 1.0) -> Path:
+    """A tiny FMD encoder (16-wide convolutions) with the train split's input statistics; ``epochs`` = 0
+    leaves it untrained (random features: FMD is still a distance, it just means less), > 0 trains it as
+    ``pomp fmd-encoder`` does."""
+    import jax
+
     from pomp_jax.eval import fmd_encoder as E
 
     path = Path(path)
@@ -128,7 +162,11 @@ def smoke_encoder(ds, path: str | Path, epochs: int = 2, seconds: float = 1.0) -
     heads = tuple(max(2, len(ds.vocab.get(k, [])), h) for k, h in zip(("content", "style"), E.num_classes(y)))
     cfg = E.FMDEncoderConfig(in_dim=x.shape[2], heads=heads, channels=(16,), kernel=3, embed_dim=8,
                              window_seconds=seconds)
-    params, hist = E.train_encoder(x, y, cfg, epochs=epochs, batch_size=64)
+    if epochs > 0:
+        params, hist = E.train_encoder(x, y, cfg, epochs=epochs, batch_size=64)
+    else:
+        mean, std = x.reshape(-1, x.shape[2]).mean(0), np.maximum(x.reshape(-1, x.shape[2]).std(0), 1e-3)
+        params, hist = E.init(jax.random.PRNGKey(0), cfg, mean, std), []
     E.save_encoder(path, params, cfg, {"dataset": str(ds.path), "history": hist, "fps": ds.fps, "smoke": True})
     return path
 

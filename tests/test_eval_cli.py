@@ -1,0 +1,132 @@
+"""`pomp eval` on a tiny synthetic dataset with tiny untrained checkpoints (pomp_jax.eval.smoke): the CLI's
+table and JSON, the clip controls, the masking of untrained inputs in loop.load_models, the mocap reference
+metrics, and the causal PFNN contact phase. Kinematic only (no MJX compile)."""
+
+from __future__ import annotations
+
+import json
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pomp_jax.eval import evaluate as EV
+from pomp_jax.eval.smoke import smoke_dataset, smoke_encoder, smoke_models
+
+_CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+               "jax_persistent_cache_min_entry_size_bytes")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compile_cache(tmp_path_factory):
+    """A persistent XLA cache shared with tests/test_experiments_smoke.py (same programs: model init, the
+    rollouts, the metrics), restored afterwards."""
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    old = {k: jax.config.values[k] for k in _CACHE_KEYS}
+    cc.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    yield
+    for k, v in old.items():
+        jax.config.update(k, v)
+    cc.reset_cache()
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    root = tmp_path_factory.mktemp("evalcli")
+    ds = smoke_dataset(root)
+    paths = smoke_models(ds, root / "models", ("pomp", "pfnn"))
+    enc = smoke_encoder(ds, root / "models" / "fmd_encoder.npz")
+    return ds, paths, enc
+
+
+def test_cli_pfnn_prints_table_and_writes_json(smoke, tmp_path, capsys):
+    from pomp_jax.cli import main
+
+    ds, paths, enc = smoke
+    out = tmp_path / "eval.json"
+    rc = main(["eval", str(paths["pfnn"]), str(ds.path), "--fmd-encoder", str(enc), "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert rc == 0 and "| pfnn |" in printed and "| mocap (same clips) |" in printed and "ms per frame" in printed
+    res = json.loads(out.read_text())
+    assert res["model"] == "pfnn" and res["clips"] == len(ds.clip_names("test")) and res["pfnn_phase"] == "contacts"
+    assert res["n_params"] > 0 and res["use_dynamics"] is False
+    for k in ("fmd", "fmd_mocap", "foot_skating", "penetration", "floating", "root_path_error_m", "runtime_ms"):
+        assert np.isfinite(res[k]), k
+    assert res["fmd"] >= 0 and res["fmd_windows"] > 0 and 0 <= res["penetration"] <= 1
+    assert res["metric_frames"] < res["clips"] * res["frames"]          # warm-up and padding excluded
+    # the mocap of the clips stands on the ground: no penetration, and it matches its own distribution best
+    assert res["mocap"]["penetration"] == 0.0 and res["fmd_mocap"] < res["fmd"]
+    assert not any(k.startswith("_") for k in res)
+
+
+def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(smoke):
+    from pomp_jax import loop as L
+
+    ds, paths, _ = smoke
+    models = L.load_models(paths["pomp"], fps=ds.fps, skeleton=ds.skeleton(), use_dynamics=False)
+    lay = models.config.layout
+    x_std = np.asarray(models.norm["x_std"])
+    assert np.isinf(x_std[lay.x_slices["phase_in"]]).all() and np.isinf(x_std[lay.x_slices["impulses"]]).all()
+    assert np.isfinite(x_std[lay.x_slices["positions"]]).all()
+    assert models.config.root == ds.skeleton().index("Hips")      # the data pipeline's root, not joint 0
+
+    cfg = EV.EvalConfig()
+    names = EV.select_eval_clips(ds, "test", None)
+    batch = EV.clip_controls(ds, names, None, cfg, lay)
+    f = batch.mask.shape[1]
+    # integrating the desired velocity over the horizon reproduces the clip's own root path
+    hz = int(round(cfg.horizon_s * ds.fps))
+    v = np.asarray(batch.controls.velocity)
+    pred = batch.root[:, :f - hz] + v[:, :f - hz] * hz / ds.fps
+    inside = batch.mask[:, hz:]
+    np.testing.assert_allclose(pred[inside], batch.root[:, hz:][inside], atol=1e-4)
+    assert batch.controls.gait.sum(-1).min() == 1.0 and batch.controls.style.sum(-1).min() == 1.0
+    hips = ds.skeleton().index("Hips")
+    np.testing.assert_allclose(batch.world[:, 0, hips, [0, 2]], 0.0, atol=1e-5)   # moved to the origin
+
+    # mocap metrics on the clips (same shapes as the CLI run: compiled once): on the ground, no penetration;
+    # sunk 5 cm, every frame has a foot below its standing height by more than 1 cm (planted feet: ~5 cm)
+    from pomp_jax.motion.features import foot_joints
+    feet = foot_joints(ds.skeleton())
+    heel = np.array(["toe" not in ds.skeleton().names[j].lower() for j in feet])
+    rest = EV.foot_rest_heights(ds, names)
+    m = EV.foot_metrics(batch.world, batch.mask, ds.fps, feet, rest, heel)
+    assert m["penetration"] == 0.0 and 0 < m["foot_skating"] < 5
+    sunk = batch.world.copy()
+    sunk[..., 1] -= 0.05
+    m2 = EV.foot_metrics(sunk, batch.mask, ds.fps, feet, rest, heel)
+    assert m2["penetration"] == 1.0 and 0.01 < m2["penetration_mean_depth_m"] < 0.06
+    assert m2["penetration_max_depth_m"] >= 0.05
+
+
+def test_contact_phase_jumps_at_touch_downs():
+    spec = EV.PFNNSpec("contacts", (0, 1), (True, False), (0.0, 0.0))
+    ph = EV.PFNNPhase(jnp.zeros(()), jnp.asarray(0.1), jnp.asarray(-1.0), jnp.zeros(()), jnp.zeros(2, bool),
+                      jnp.zeros(2))
+
+    class S(NamedTuple):                                    # the fields _contact_phase_update reads
+        frame: jax.Array
+        world_positions: jax.Array
+
+    step = jax.jit(lambda p, s, gp: EV._contact_phase_update(spec, p, s, gp, 30.0))
+
+    up = jnp.array([[0.0, 0.5, 0.0], [0.3, 0.5, 0.0]])     # both feet in the air
+    left_down = up.at[0, 1].set(0.0)
+    right_down = up.at[1, 1].set(0.0)
+    seq = [up, left_down, up, up, up, right_down]
+    phis, prev = [], up
+    for f, gp in enumerate(seq):
+        ph = step(ph, S(jnp.asarray(f, jnp.int32), prev), gp)
+        phis.append(float(ph.phi))
+        prev = gp
+    assert phis[0] == pytest.approx(0.1)                   # advances at the initial rate
+    assert phis[1] == pytest.approx(0.0)                   # left touch-down: 0
+    assert phis[2] == pytest.approx(0.1)                   # then the old rate (first event sets none)
+    assert phis[5] == pytest.approx(np.pi)                 # right touch-down: pi
+    assert float(ph.rate) == pytest.approx(np.pi / 4)      # pi over the 4 frames between the events

@@ -1,0 +1,74 @@
+"""The experiments' --smoke modes (tiny synthetic dataset, tiny untrained models; kinematic only, so no MJX
+compile) and experiments/make_results.py on their JSON. All in one process and one work folder, so the
+dataset, the checkpoints and the compiled rollouts are shared."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import jax
+import pytest
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+_CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+               "jax_persistent_cache_min_entry_size_bytes")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compile_cache(tmp_path_factory):
+    """The persistent XLA cache shared with tests/test_eval_cli.py; restored afterwards."""
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    old = {k: jax.config.values[k] for k in _CACHE_KEYS}
+    cc.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    yield
+    for k, v in old.items():
+        jax.config.update(k, v)
+    cc.reset_cache()
+
+
+def _script(name: str):
+    if str(EXPERIMENTS) not in sys.path:
+        sys.path.insert(0, str(EXPERIMENTS))
+    return importlib.import_module(name)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp("expsmoke")
+
+
+def test_table1_and_table2_smoke(work):
+    t1 = _script("table1_quality").main(["--smoke", "--work", str(work), "--models", "pfnn,pomp"])
+    saved = json.loads((work / "table1.json").read_text())
+    assert saved["smoke"] is True and set(saved["rows"]) == {"PFNN", "POMP", "mocap (same clips)"}
+    for m in ("PFNN", "POMP"):
+        row = t1["rows"][m]
+        assert row["fmd"] >= 0 and row["foot_skating"] >= 0 and row["runtime_ms"] > 0 and row["styles"].endswith("/2")
+    assert saved["details"]["pomp"]["n_params"] > 0 and "--smoke" in saved["command"]
+    assert (work / "table1.png").stat().st_size > 0 and "| PFNN |" in saved["table"]
+
+    t2 = _script("table2_penetration").main(["--smoke", "--work", str(work), "--models", "pfnn"])
+    assert t2["terrains"] == ["bumps"] and "PFNN (bumps)" in t2["rows"] and "POMP (bumps)" not in t2["rows"]
+    assert 0.0 <= t2["rows"]["PFNN (bumps)"]["penetration"] <= 1.0 and (work / "table2.png").exists()
+
+
+def test_fig3_fig4_and_results_page(work):
+    f3 = _script("fig3_ablation").main(["--smoke", "--work", str(work)])
+    (run,) = f3["runs"]
+    assert run["variant"] == "w/o DM" and run["frames"] == 80 and len(run["root_z"]) == 80
+    assert run["obstacle_frame"] == 40 and run["resets"] == 0 and 0 <= run["penetration_after_40"] <= 1
+    f4 = _script("fig4_pem_velocity").main(["--smoke", "--work", str(work)])
+    (r4,) = f4["runs"]
+    assert r4["gap_all"] == 0.0            # kinematic only: the simulated pose is the target pose
+
+    files = [str(work / f"{n}.json") for n in ("table1", "table2", "fig3", "fig4")]
+    text = _script("make_results").main(files + ["--out", str(work / "results.md")])
+    assert text.count("**SMOKE RUN**") == 4 and "| PFNN | 10.25 |" in text and "Bandai-Namco" in text
+    assert "table1_quality.py --smoke" in text and "Not run yet" not in text
