@@ -283,7 +283,10 @@ class ClipReplayer:
         q = np.array(qpos, np.float64, copy=True)
         q[:, 2] += t.ground
         s_root, s_rot = qpos_to_poses_np(t.pm, q)
-        s_trans = _root_translations(self.sk, t.ch.kinds, t.ch.root, t.translations, s_root)
+        trans = t.translations
+        if len(trans) != len(q):           # a longer simulated episode: the clip's (constant) bone offsets
+            trans = np.repeat(trans[:1], len(q), axis=0)
+        s_trans = _root_translations(self.sk, t.ch.kinds, t.ch.root, trans, s_root)
         return Clip(self.sk, s_rot, s_trans, self.fps, name=name)
 
     def replay(self, name: str, rotations: np.ndarray, translations: np.ndarray, prepare_cfg,
@@ -478,6 +481,8 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
 
     ds = PreparedDataset(path)
     names = clips if clips is not None else ds.clip_names(split)
+    # perturbed episodes (``perturb_replay``) are simulated motion already and carry their own slots
+    names = [n for n in names if ds.manifest["clips"][n].get("origin") != "perturb"]
     if limit is not None:
         names = names[: int(limit)]
     ref_clip = choose_reference_clip(ds, cfg.reference_clip)
@@ -575,6 +580,9 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--retarget-steps", type=int, default=SimulateConfig.retarget_steps,
                         help="LM steps per frame of retargeting (0: use the mocap rotations as they are)")
     parser.add_argument("--workers", type=int, default=1, help="processes replaying clips (default 1)")
+    parser.add_argument("--perturb", metavar="CONFIG", default=None,
+                        help="instead of the plain replay, run the perturbed episodes (bumps, pulls, falls, get-ups) "
+                             "of this JSON config and add them as extra clips (see docs/physics.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -585,6 +593,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise PompInputError(f"--substeps must be >= 1, got {args.substeps}", field="substeps")
     cfg = SimulateConfig(root_bound=args.root_bound, substeps=args.substeps,
                          retarget_steps=max(0, args.retarget_steps))
+    if getattr(args, "perturb", None):
+        from pomp_jax.sim.perturb_replay import cmd_perturb
+
+        return cmd_perturb(args, cfg)
     s = simulate_dataset(args.dataset, cfg, split=args.split, limit=args.limit, workers=max(1, args.workers),
                          progress=not args.no_progress)
     frames = sum(r.frames for r in s.results)

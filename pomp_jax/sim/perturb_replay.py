@@ -1,0 +1,602 @@
+"""``pomp simulate DATASET --perturb CONFIG``: perturbed replays (bumps, pulls), falls and get-ups as extra clips.
+
+The paper extends its data with ~90k frames of falling, getting up and rebalancing (sections 3.1, 4.1) so that
+the kinematic module learns to respond to contact impulses. Here, per episode (C MuJoCo, the replay's model,
+PD and retargeted targets, ``replay.ClipReplayer.targets``):
+
+1. a base clip of the chosen contents is tracked with the replay's residual root bound;
+2. at a random time a **bump** hits a random body part: an impulse ``J`` N s (log-uniform in
+   ``bump.impulse_ns``) spread over ``bump.duration_s`` as a constant force, horizontal direction uniform,
+   a vertical component from ``bump.vertical``; with probability ``pull.probability`` an **end-effector pull**
+   (a bounded spring, ``perturb.Pull``'s law) drags a hand toward a point ``pull.distance_m`` away;
+3. from the bump on, the residual root bound drops to ``free_root_bound`` (0: fully physical) so the
+   character can lose balance; it keeps tracking the clip's mocap. If its pelvis stays above
+   ``fall_height`` x its standing height for ``recover_s`` after the bump ended, it **recovered**: the residual
+   comes back and the episode ends with the clip;
+4. otherwise it **falls** (pelvis below the threshold): the target freezes at the pose it lies in (lying) for
+   ``lie_s``; then, face up or face down (the body's front against the vertical), the matching get-up clip of the
+   dataset (content containing ``getup`` and ``faceup`` / ``facedown``, e.g. DeepMimic's on the training
+   skeleton) is rotated and moved to where the character lies, blended in from the lying pose over ``blend_s``
+   and tracked with the residual bound ``getup_root_bound``; its last frame is held ``tail_s``. The get-up
+   **succeeded** when, at the end, the pelvis is back above 0.8 x the standing height and the head above it.
+
+Per frame a state label: the base clip's own content, ``bumping`` (from the bump until recovery or fall),
+``lying``, ``getting-up``. Every episode is stored as an extra clip of the dataset (``perturb_<seed>_<k>_<base>``,
+same split as its base clip) holding the prepare arrays of the SIMULATED motion (it is the motion the kinematic
+module should learn to produce), the sim slots (the same motion, its impulses, ``sim_failed``) and per-frame
+``state`` (int8, -1 = the clip's content, else an index into ``STATES``) and ``content`` (index into the
+dataset's content vocabulary, which gains the three state names). Episode k draws from
+``numpy.random.default_rng([seed, k])``, so any episode is reproducible alone; resume skips episodes whose
+record has the run's config hash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from pomp_jax.checkpoint import atomic_write_npz
+from pomp_jax.errors import DatasetError, PompInputError
+from pomp_jax.sim.character import C2M
+from pomp_jax.sim.contacts import c_geom_contact_forces, impulses_in_root_frame
+from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, Targets
+
+STATES = ("bumping", "lying", "getting-up")
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class BumpDistribution:
+    """Random bumps. ``bodies``: (collider name, weight) pairs; names not on the character are ignored."""
+
+    impulse_ns: tuple[float, float] = (20.0, 400.0)      # log-uniform magnitude, N s
+    duration_s: tuple[float, float] = (0.1, 0.2)         # the impulse is a constant force over this time
+    vertical: tuple[float, float] = (-0.2, 0.3)          # vertical component of the direction before normalising
+    time: tuple[float, float] = (0.2, 0.5)               # bump start as a fraction of the base clip
+    bodies: tuple[tuple[str, float], ...] = (("pelvis", 2.0), ("abdomen", 2.0), ("chest", 3.0), ("head", 1.0),
+                                             ("upper_arm_l", 1.0), ("upper_arm_r", 1.0), ("thigh_l", 0.5),
+                                             ("thigh_r", 0.5))
+
+
+@dataclass(frozen=True)
+class PullDistribution:
+    """End-effector pulls: a spring of ``stiffness`` N/m bounded by ``max_force`` N toward a point."""
+
+    probability: float = 0.25
+    effectors: tuple[str, ...] = ("hand_l", "hand_r")   # collider names
+    distance_m: tuple[float, float] = (0.2, 0.6)
+    duration_s: tuple[float, float] = (0.5, 1.5)
+    stiffness: float = 400.0
+    max_force: float = 150.0
+
+
+@dataclass(frozen=True)
+class PerturbConfig:
+    """One perturbation run (JSON: the same field names; nested ``bump`` / ``pull`` objects)."""
+
+    seed: int = 0
+    episodes: int = 100
+    contents: tuple[str, ...] = ("walk", "run")     # base clips: content prefixes (empty: every clip)
+    split: str | None = "train"
+    bump: BumpDistribution = field(default_factory=BumpDistribution)
+    pull: PullDistribution = field(default_factory=PullDistribution)
+    free_root_bound: float = 0.0       # residual root bound (body weights) from the bump on
+    recover_s: float = 1.0             # standing this long after the bump: recovered
+    fall_height: float = 0.55          # pelvis below this fraction of its standing height: lying
+    lie_s: float = 0.7                 # lying this long before the get-up starts
+    getup: bool = True
+    getup_root_bound: float = 1.0      # residual root bound while getting up (body weights)
+    blend_s: float = 0.5
+    tail_s: float = 1.0
+    max_seconds: float = 15.0          # an episode never runs longer
+
+
+def _fail(field_name: str, msg: str, path) -> PompInputError:
+    return PompInputError(msg, path=path, field=field_name)
+
+
+def _pair(v, name: str, path, positive: bool = False) -> tuple[float, float]:
+    if (not isinstance(v, (list, tuple)) or len(v) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+        raise _fail(name, f"{v!r}; expected [low, high] finite numbers", path)
+    lo, hi = float(v[0]), float(v[1])
+    if lo > hi or (positive and lo < 0):
+        raise _fail(name, f"{v!r}; expected low <= high{' and low >= 0' if positive else ''}", path)
+    return lo, hi
+
+
+def _sub(cls, d, prefix: str, path):
+    if not isinstance(d, dict):
+        raise _fail(prefix, f"{type(d).__name__}; expected an object", path)
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(d) - set(known))
+    if unknown:
+        raise _fail(f"{prefix}.{unknown[0]}" if prefix else unknown[0],
+                    f"unknown field; expected one of {sorted(known)}", path)
+    out = {}
+    base = cls()
+    for k, v in d.items():
+        name = f"{prefix}.{k}" if prefix else k
+        default = getattr(base, k)
+        if k in ("bump", "pull"):
+            out[k] = _sub(BumpDistribution if k == "bump" else PullDistribution, v, name, path)
+        elif k == "bodies":
+            if not isinstance(v, list) or not all(isinstance(b, (list, tuple)) and len(b) == 2
+                                                  and isinstance(b[0], str) and isinstance(b[1], (int, float))
+                                                  and b[1] >= 0 for b in v) or not v:
+                raise _fail(name, f"{v!r}; expected a non-empty list of [collider name, weight >= 0]", path)
+            out[k] = tuple((str(b[0]), float(b[1])) for b in v)
+        elif k in ("contents", "effectors"):
+            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                raise _fail(name, f"{v!r}; expected a list of strings", path)
+            out[k] = tuple(v)
+        elif isinstance(default, tuple):
+            out[k] = _pair(v, name, path, positive=k != "vertical")
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                raise _fail(name, f"{v!r}; expected true or false", path)
+            out[k] = v
+        elif k == "split":
+            if v not in (None, "train", "val", "test"):
+                raise _fail(name, f"{v!r}; expected null, train, val or test", path)
+            out[k] = v
+        elif isinstance(default, int):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise _fail(name, f"{v!r}; expected an integer >= 0", path)
+            out[k] = v
+        else:
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+                raise _fail(name, f"{v!r}; expected a finite number >= 0", path)
+            out[k] = float(v)
+    return cls(**out)
+
+
+def load_perturb_config(path: str | Path) -> PerturbConfig:
+    """Read a JSON perturbation config; every error names the file and the field."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except OSError as e:
+        raise PompInputError(f"cannot read perturbation config: {e.strerror or e}", path=path) from None
+    except json.JSONDecodeError as e:
+        raise PompInputError(f"invalid JSON: {e.msg}", path=path, line=e.lineno) from None
+    cfg = _sub(PerturbConfig, d, "", path)
+    if not 0.0 <= cfg.pull.probability <= 1.0:
+        raise _fail("pull.probability", f"{cfg.pull.probability}; expected 0..1", path)
+    if not 0.0 < cfg.fall_height < 1.0:
+        raise _fail("fall_height", f"{cfg.fall_height}; expected between 0 and 1", path)
+    return cfg
+
+
+def perturb_hash(cfg: PerturbConfig, sim_cfg: SimulateConfig, fps: float) -> str:
+    rec = {"version": VERSION, "fps": fps, "perturb": asdict(cfg), "sim": asdict(sim_cfg)}
+    return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------------------------------
+# One episode
+
+
+class Bump(NamedTuple):
+    collider: str
+    body: int              # MuJoCo body id
+    start: int             # frame
+    frames: int
+    impulse_ns: float
+    direction: np.ndarray  # (3,) canonical unit vector
+
+
+class PullDraw(NamedTuple):
+    collider: str
+    body: int
+    start: int
+    frames: int
+    offset: np.ndarray     # (3,) canonical metres from the effector's position at the pull start
+
+
+class Episode(NamedTuple):
+    qpos: np.ndarray            # (F, nq) simulated, in the targets' shifted frame
+    impulses: np.ndarray        # (F, C, 3) world canonical N s
+    state: np.ndarray           # (F,) int8: -1 own content, else index into STATES
+    failed: np.ndarray          # (F,) bool: non-finite state, reset
+    outcome: str                # "recovered" | "fell" (no get-up clip) | "got-up" | "stayed-down" | "unperturbed"
+    face: str | None            # "up" | "down" for falls
+    record: dict
+
+
+def draw_bump(rng: np.random.Generator, cfg: BumpDistribution, model, frames: int, fps: float,
+              impulse_ns: float | None = None) -> Bump:
+    """A random bump for a clip of ``frames`` frames (``impulse_ns`` fixes the magnitude)."""
+    names = [(n, w) for n, w in cfg.bodies if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) >= 0]
+    if not names:
+        raise PompInputError(f"none of the bump bodies {[n for n, _ in cfg.bodies]} is a collider of the character",
+                             field="bump.bodies")
+    w = np.array([x for _, x in names], np.float64)
+    k = int(rng.choice(len(names), p=w / w.sum()))
+    lo, hi = cfg.impulse_ns
+    mag = float(np.exp(rng.uniform(np.log(max(lo, 1e-6)), np.log(max(hi, 1e-6))))) if lo > 0 else float(rng.uniform(lo, hi))
+    ang = rng.uniform(0.0, 2 * np.pi)
+    d = np.array([np.sin(ang), rng.uniform(*cfg.vertical), np.cos(ang)])
+    d /= np.linalg.norm(d)
+    nb = max(1, int(round(rng.uniform(*cfg.duration_s) * fps)))
+    start = int(rng.uniform(*cfg.time) * frames)
+    gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + names[k][0])
+    return Bump(names[k][0], int(model.geom_bodyid[gid]), start, nb, mag if impulse_ns is None else float(impulse_ns), d)
+
+
+def draw_pull(rng: np.random.Generator, cfg: PullDistribution, model, frames: int, fps: float) -> PullDraw | None:
+    effs = [n for n in cfg.effectors if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) >= 0]
+    if not effs or rng.uniform() >= cfg.probability:
+        return None
+    n = effs[int(rng.integers(len(effs)))]
+    ang = rng.uniform(0.0, 2 * np.pi)
+    off = np.array([np.sin(ang), rng.uniform(0.0, 0.5), np.cos(ang)])
+    off *= rng.uniform(*cfg.distance_m) / np.linalg.norm(off)
+    gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n)
+    return PullDraw(n, int(model.geom_bodyid[gid]), int(rng.uniform(0.1, 0.6) * frames),
+                    max(1, int(round(rng.uniform(*cfg.duration_s) * fps))), off)
+
+
+def _lateral_bodies(model, ch, sk) -> list[int]:
+    """(left, right) MuJoCo bodies of the character's lateral pair (family file, else the first mirror pair)."""
+    if ch.spec.lateral:
+        names = list(ch.spec.lateral)
+    else:
+        from pomp_jax.motion.features import left_right_pairs
+
+        pairs = left_right_pairs(sk.names)
+        if not pairs:
+            raise PompInputError("the skeleton has no left/right joint pair to tell front from back",
+                                 field="skeleton.names")
+        names = [sk.names[pairs[0][0]], sk.names[pairs[0][1]]]
+    return [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names]
+
+
+def _head_body(model) -> int:
+    """The highest body of the reference pose (qpos0): the head."""
+    d = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, d)
+    return int(1 + np.argmax(d.xpos[1:, 2]))
+
+
+def _front_up(model, d, ch, sk) -> float:
+    """Dot of the body's front (cross(left - right hip, pelvis -> head)) with the vertical: > 0 face up."""
+    left, right = _lateral_bodies(model, ch, sk)
+    across = d.xpos[left] - d.xpos[right]
+    up = d.xpos[_head_body(model)] - d.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, sk.names[ch.root])]
+    front = np.cross(across, up)                   # MuJoCo frame: a right-handed (left, up) pair gives front
+    n = np.linalg.norm(front)
+    return float(front[2] / n) if n > 1e-9 else 0.0
+
+
+def _yaw_of(model, qpos: np.ndarray, ch, sk) -> float:
+    """Heading (MuJoCo frame, about +z) of the body's front projected on the ground."""
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(model, d)
+    left, right = _lateral_bodies(model, ch, sk)
+    across = d.xpos[left] - d.xpos[right]
+    front = np.cross(across, [0.0, 0.0, 1.0])
+    return float(np.arctan2(front[1], front[0]))
+
+
+def align_clip(model, target_qpos: np.ndarray, to_xy: np.ndarray, dyaw: float) -> np.ndarray:
+    """Rotate qpos (F, nq) of a free-root character about the vertical through frame 0's root by ``dyaw`` and
+    move that root to ``to_xy`` (MuJoCo x, y)."""
+    q = np.array(target_qpos, np.float64, copy=True)
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    o = q[0, :3].copy()
+    q[:, :3] = (q[:, :3] - o) @ Rz.T + np.array([to_xy[0], to_xy[1], o[2]])
+    qz = np.array([np.cos(dyaw / 2), 0.0, 0.0, np.sin(dyaw / 2)])
+    for i in range(len(q)):
+        r = np.empty(4)
+        mujoco.mju_mulQuat(r, qz, q[i, 3:7])
+        q[i, 3:7] = r
+    return q
+
+
+def blend_qpos(model, a: np.ndarray, b: np.ndarray, w: float) -> np.ndarray:
+    """Interpolate two qpos (free root + ball joints) with weight w in [0, 1] (slerp on every quaternion)."""
+    v = np.zeros(model.nv)
+    mujoco.mj_differentiatePos(model, v, 1.0, a, b)
+    out = np.array(a, np.float64, copy=True)
+    mujoco.mj_integratePos(model, out, v, float(w))
+    return out
+
+
+def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.random.Generator,
+                getups: dict[str, np.ndarray], impulse_ns: float | None = None) -> Episode:
+    """Simulate one perturbed episode of the base clip prepared in ``t`` (module doc). ``getups``: face
+    ("up" / "down") -> get-up target qpos (G, nq) on the same model (``ClipReplayer.targets`` of the get-up
+    clip, placed on the same ground)."""
+    model, ch, sk = t.model, t.ch, rep.sk
+    fps = rep.fps
+    F = t.target_qpos.shape[0]
+    bump = draw_bump(rng, cfg.bump, model, F, fps, impulse_ns)
+    pull = draw_pull(rng, cfg.pull, model, F, fps)
+    pd_track = t.pd
+    pd_free = rep.make_pd(ch, model, t.pm, cfg.free_root_bound)
+    pd_getup = rep.make_pd(ch, model, t.pm, cfg.getup_root_bound)
+    # make_pd writes the joint damping into the model; all three share the same joint gains
+    d = mujoco.MjData(model)
+    dt = model.opt.timestep
+    frame_dt = 1.0 / fps
+    ref_vel = np.zeros((F, model.nv))
+    for i in range(1, F):
+        mujoco.mj_differentiatePos(model, ref_vel[i], frame_dt, t.target_qpos[i - 1], t.target_qpos[i])
+    ref_vel[0] = ref_vel[1] if F > 1 else 0.0
+    d.qpos[:] = t.target_qpos[0]
+    d.qvel[:] = ref_vel[0]
+    mujoco.mj_forward(model, d)
+    stand_h = float(np.median(t.target_qpos[:, 2]))
+    low_h = cfg.fall_height * stand_h
+    head = _head_body(model)
+    root_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, sk.names[ch.root])
+    max_frames = int(cfg.max_seconds * fps)
+    force = bump.direction @ C2M.T * (bump.impulse_ns / (bump.frames * frame_dt))      # MuJoCo world, N
+    geom_body = model.geom_bodyid[np.asarray(t.geoms)]
+    bump_c = int(np.flatnonzero(geom_body == bump.body)[0])
+    pull_c = None if pull is None else int(np.flatnonzero(geom_body == pull.body)[0])
+    qs, imps, states, fails = [d.qpos.copy()], [np.zeros((len(t.geoms), 3))], [-1], [False]
+    phase, since, face, outcome = "track", 0, None, "recovered"
+    frozen = None
+    getup_q = None
+    pull_target = None
+    i = 0
+    while True:
+        i += 1
+        if i >= max_frames:
+            outcome = {"bumped": "recovered", "lying": "stayed-down", "getup": "stayed-down"}.get(phase, outcome)
+            break
+        # --- state machine (decided on the state at the start of the frame)
+        h = float(d.xpos[root_body, 2])
+        if phase == "track" and i >= bump.start and bump.impulse_ns > 0:
+            phase, since = "bumped", 0
+        elif phase == "bumped":
+            if h < low_h:
+                phase, since = "lying", 0
+            elif since >= bump.frames + int(cfg.recover_s * fps):
+                phase = "recovered"
+        elif phase == "lying" and since >= int(cfg.lie_s * fps):
+            face = "up" if _front_up(model, d, ch, sk) > 0 else "down"
+            if not cfg.getup or face not in getups:
+                outcome = "fell"
+                break
+            g = getups[face]
+            dyaw = _yaw_of(model, d.qpos, ch, sk) - _yaw_of(model, g[0], ch, sk)
+            getup_q = align_clip(model, g, d.qpos[:2], dyaw)
+            blend_from = d.qpos.copy()
+            phase, since = "getup", 0
+        if phase in ("recovered", "track") and i >= F:
+            outcome = "recovered" if phase == "recovered" else "unperturbed"
+            break
+        # --- target and PD of this frame
+        if phase in ("track", "bumped", "recovered"):
+            k = min(i, F - 1)
+            tq, tv = t.target_qpos[k], (ref_vel[k] if i < F else None)
+            pd = pd_free if phase == "bumped" else pd_track
+            label = 0 if phase == "bumped" else -1
+        elif phase == "lying":
+            if frozen is None:
+                frozen = d.qpos.copy()
+            tq, tv, pd, label = frozen, None, pd_free, 1
+        else:
+            nb = max(1, int(cfg.blend_s * fps))
+            G = len(getup_q)
+            if since < nb:
+                tq = blend_qpos(model, blend_from, getup_q[0], (since + 1) / nb)
+            else:
+                tq = getup_q[min(since - nb, G - 1)]
+            tv, pd, label = None, pd_getup, 2
+            if since - nb >= G - 1 + int(cfg.tail_s * fps):
+                ok = float(d.xpos[root_body, 2]) > 0.8 * stand_h and d.xpos[head, 2] > d.xpos[root_body, 2]
+                outcome = "got-up" if ok else "stayed-down"
+                break
+        # --- external forces
+        # external forces; their impulse is recorded on the collider they act on, as a contact with the
+        # object that bumps / pulls the character would be
+        d.xfrc_applied[:] = 0.0
+        acc = np.zeros((len(t.geoms), 3))
+        ext = np.zeros((len(t.geoms), 3))
+        if bump.start <= i < bump.start + bump.frames:
+            d.xfrc_applied[bump.body, :3] = force
+            ext[bump_c] += force
+        if pull is not None and pull.start <= i < pull.start + pull.frames:
+            if pull_target is None:
+                pull_target = d.xpos[pull.body] + pull.offset @ C2M.T
+            f = cfg.pull.stiffness * (pull_target - d.xpos[pull.body])
+            f = f * min(1.0, cfg.pull.max_force / max(float(np.linalg.norm(f)), 1e-9))
+            d.xfrc_applied[pull.body, :3] += f
+            ext[pull_c] += f
+        good = d.qpos.copy(), d.qvel.copy()
+        for _ in range(rep.cfg.substeps):
+            d.qfrc_applied[:] = pd(d.qpos, d.qvel, tq, tv)
+            mujoco.mj_step(model, d)
+            if d.ncon:
+                acc += c_geom_contact_forces(model, d)[t.geoms]
+        bad = not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
+        if bad:                                          # reset to the last good state at rest
+            d.qpos[:], d.qvel[:] = good[0], 0.0
+            mujoco.mj_forward(model, d)
+            acc[:] = 0.0
+        since += 1
+        qs.append(d.qpos.copy())
+        imps.append((acc * dt + ext * frame_dt) @ C2M)
+        states.append(label)
+        fails.append(bad)
+    rec = {"bump": {"collider": bump.collider, "frame": bump.start, "frames": bump.frames,
+                    "impulse_ns": round(bump.impulse_ns, 3), "direction": [round(float(x), 4) for x in bump.direction]},
+           "pull": None if pull is None else {"collider": pull.collider, "frame": pull.start, "frames": pull.frames,
+                                              "offset_m": [round(float(x), 4) for x in pull.offset]},
+           "outcome": outcome, "face": face}
+    imps[0] = imps[1] if len(imps) > 1 else imps[0]
+    return Episode(np.array(qs), np.array(imps), np.array(states, np.int8), np.array(fails), outcome, face, rec)
+
+
+# ------------------------------------------------------------------------------------------------------
+# The dataset stage
+
+
+@dataclass
+class PerturbSummary:
+    written: int = 0
+    skipped: int = 0
+    outcomes: dict = field(default_factory=dict)
+    frames: dict = field(default_factory=dict)       # label -> frames
+    errors: list = field(default_factory=list)
+
+
+def _base_clips(ds, cfg: PerturbConfig) -> list[str]:
+    clips = ds.manifest["clips"]
+    out = []
+    for n in ds.clip_names(cfg.split):
+        rec = clips[n]
+        if rec.get("origin") == "perturb":
+            continue
+        c = rec.get("labels", {}).get("content", "")
+        if not cfg.contents or any(c.startswith(p) for p in cfg.contents):
+            out.append(n)
+    return out
+
+
+def _getup_clips(ds) -> dict[str, str]:
+    """face -> name of the dataset's get-up clip (content with 'getup' and 'faceup' / 'facedown')."""
+    out: dict[str, str] = {}
+    for n in ds.clip_names():
+        rec = ds.manifest["clips"][n]
+        c = (rec.get("labels", {}).get("content", "") + " " + n).lower().replace("_", "-")
+        if "getup" in c.replace("-", "") and not rec.get("mirrored"):
+            if "faceup" in c.replace("-", ""):
+                out.setdefault("up", n)
+            elif "facedown" in c.replace("-", ""):
+                out.setdefault("down", n)
+    return out
+
+
+def getup_targets(ds, name: str, ref: np.ndarray, sim_cfg: SimulateConfig, terrain=None) -> np.ndarray:
+    """Target qpos (G, nq) of a dataset get-up clip, retargeted and placed on the ground like any replay
+    (ground from the feet's lowest points; frames that would sink are lifted)."""
+    g = ds.clip(name, ["local_rotations", "local_translations"])
+    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, sim_cfg)
+    return rep.targets(name, g["local_rotations"], g["local_translations"], None, terrain).target_qpos
+
+
+def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfig = SimulateConfig(), *,
+                    progress: bool = True) -> PerturbSummary:
+    """Run ``cfg.episodes`` perturbed episodes and store each as an extra clip (module doc)."""
+    from pomp_jax.motion.dataset import PreparedDataset, clip_features
+    from pomp_jax.sim.replay import _prepare_config, choose_reference_clip, clip_terrain, clip_terrains
+
+    ds = PreparedDataset(path)
+    bases = _base_clips(ds, cfg)
+    if not bases:
+        raise DatasetError(f"no base clips with contents {list(cfg.contents)} in split {cfg.split!r}", path=ds.path)
+    h = perturb_hash(cfg, sim_cfg, ds.fps)
+    ref_clip = choose_reference_clip(ds, sim_cfg.reference_clip)
+    ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
+    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, sim_cfg)
+    pcfg = _prepare_config(ds)
+    terrains, library = clip_terrains(ds)
+    getup_names = _getup_clips(ds) if cfg.getup else {}
+    getup_cache: dict = {}
+    vocab = ds.manifest.setdefault("vocab", {})
+    content_vocab = sorted(set(vocab.get("content", [])) | set(STATES))
+    vocab["content"] = content_vocab
+    clips = ds.manifest["clips"]
+    summary = PerturbSummary()
+    stage = dict(ds.manifest.get("stages", {}).get("perturb", {}))
+    done = dict(stage.get("episodes", {})) if stage.get("hash") == h else {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.episodes, desc="perturb", unit="episode")
+
+    def record() -> None:
+        outcomes: dict[str, int] = {}
+        frames: dict[str, int] = {}
+        for e in done.values():
+            outcomes[e["outcome"]] = outcomes.get(e["outcome"], 0) + 1
+            for k, v in e["frames_by_state"].items():
+                frames[k] = frames.get(k, 0) + v
+        summary.outcomes, summary.frames = outcomes, frames
+        ds.record_stage("perturb", {"hash": h, "config": json.loads(json.dumps(asdict(cfg), default=str)),
+                                    "getup_clips": getup_names, "episodes_done": len(done), "outcomes": outcomes,
+                                    "frames_by_state": frames, "errors": dict(summary.errors), "episodes": done})
+
+    try:
+        for k in range(cfg.episodes):
+            rng = np.random.default_rng([cfg.seed, k])
+            base = bases[int(rng.integers(len(bases)))]
+            name = f"perturb_{cfg.seed}_{k:04d}_{base}"
+            if name in done and name in clips and (ds.path / clips[name]["file"]).exists():
+                summary.skipped += 1
+                if bar:
+                    bar.update()
+                continue
+            t0 = time.perf_counter()
+            try:
+                a = ds.clip(base, ["local_rotations", "local_translations", "contacts"])
+                terrain = clip_terrain(terrains.get(base), library)
+                t = rep.targets(base, a["local_rotations"], a["local_translations"], a["contacts"], terrain)
+                key = None if terrain is None else base
+                if key not in getup_cache:
+                    getup_cache.clear()
+                    getup_cache[key] = {face: getup_targets(ds, gname, ref, sim_cfg, terrain)
+                                        for face, gname in getup_names.items()}
+                ep = run_episode(rep, t, cfg, rng, getup_cache[key])
+            except (PompInputError, ValueError, FloatingPointError) as e:
+                summary.errors.append((name, str(e)))
+                if bar:
+                    bar.update()
+                continue
+            sim_clip = rep.simulated_clip(t, ep.qpos, name)
+            feats = clip_features(sim_clip, pcfg)
+            yaw = feats["root_yaw"].astype(np.float64)
+            base_content = clips[base]["labels"].get("content")
+            own = content_vocab.index(base_content) if base_content in content_vocab else -1
+            content = np.where(ep.state >= 0, [content_vocab.index(STATES[max(s, 0)]) for s in ep.state], own)
+            arrays = dict(feats)
+            arrays.update({"sim_positions": feats["positions"], "sim_velocities": feats["velocities"],
+                           "impulses": impulses_in_root_frame(ep.impulses, yaw).astype(np.float32),
+                           "sim_failed": ep.failed, "state": ep.state, "content": content.astype(np.int32)})
+            file = f"clips/{name}.npz"
+            atomic_write_npz(ds.path / file, arrays)
+            by_state = {("own" if s < 0 else STATES[s]): int(np.sum(ep.state == s)) for s in (-1, 0, 1, 2)}
+            clips[name] = {"source": f"perturb:{base}", "frames": int(len(ep.qpos)), "fps": ds.fps,
+                           "labels": dict(clips[base]["labels"]), "split": clips[base]["split"], "file": file,
+                           "mirrored": False, "origin": "perturb", "base": base, "seed": [cfg.seed, k]}
+            done[name] = {**ep.record, "base": base, "frames": int(len(ep.qpos)), "frames_by_state": by_state,
+                          "seconds": round(time.perf_counter() - t0, 2)}
+            summary.written += 1
+            record()
+            if bar:
+                bar.update()
+                bar.set_postfix(outcome=ep.outcome)
+    finally:
+        if bar:
+            bar.close()
+        record()
+    return summary
+
+
+def cmd_perturb(args, sim_cfg: SimulateConfig) -> int:
+    cfg = load_perturb_config(args.perturb)
+    s = perturb_dataset(args.dataset, cfg, sim_cfg, progress=not args.no_progress)
+    print(f"perturbed episodes: {s.written} written, {s.skipped} skipped, errors {len(s.errors)}; "
+          f"outcomes {s.outcomes}; frames by state {s.frames}")
+    for n, e in s.errors[:10]:
+        print(f"  {n}: {e}")
+    return 0 if not s.errors else 1
+
+
+__all__ = ["PerturbConfig", "BumpDistribution", "PullDistribution", "load_perturb_config", "run_episode",
+           "perturb_dataset", "getup_targets", "STATES"]

@@ -1,0 +1,140 @@
+"""Perturbed replays (issue 8): zero bump = plain tracking, seeds reproduce, a strong push knocks a standing
+character down, episodes become dataset clips with state labels, config errors name the field."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion.bvh import write_bvh
+from pomp_jax.motion.dataset import PreparedDataset, prepare
+from pomp_jax.motion.synthetic import synthetic_walk
+from pomp_jax.motion.types import Clip
+from pomp_jax.sim.perturb_replay import (STATES, BumpDistribution, PerturbConfig, PullDistribution,
+                                         load_perturb_config, perturb_dataset, run_episode)
+from pomp_jax.sim.replay import (ClipReplayer, SimulateConfig, add_simulate_arguments,
+                                 choose_reference_clip, cmd_simulate, simulate_dataset)
+
+FAST = SimulateConfig(retarget_steps=0)    # the same skeleton: no LM fit (its compile takes minutes here)
+BODIES = (("chest", 1.0), ("spine", 1.0))  # the synthetic skeleton's fallback colliders
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("perturb")
+    src = root / "src"
+    src.mkdir()
+    walk = synthetic_walk(seconds=2.0, fps=30.0, speed_mps=1.0, name="walk_normal_000")
+    write_bvh(src / "walk_normal_000.bvh", walk)
+    # a standing clip: the walk's first frame held for 2 s
+    n = walk.num_frames
+    stand = Clip(walk.skeleton, np.repeat(walk.rotations[:1], n, 0), np.repeat(walk.translations[:1], n, 0),
+                 walk.fps, name="stand_normal_000")
+    write_bvh(src / "stand_normal_000.bvh", stand)
+    prepare(src, root / "ds", progress=False)
+    return root / "ds"
+
+
+def _targets(dataset, name):
+    ds = PreparedDataset(dataset)
+    ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
+    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, FAST)
+    a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
+    return rep, rep.targets(name, a["local_rotations"], a["local_translations"], a["contacts"])
+
+
+def test_a_zero_bump_changes_nothing(dataset):
+    rep, t = _targets(dataset, "walk_normal_000")
+    cfg = PerturbConfig(bump=BumpDistribution(bodies=BODIES), pull=PullDistribution(probability=0.0))
+    ep = run_episode(rep, t, cfg, np.random.default_rng(0), {}, impulse_ns=0.0)
+    qpos, imp, failed = rep.track(t.model, t.pm, t.pd, t.geoms, t.body_ids, t.target_qpos, t.ref)
+    assert not failed.any() and ep.outcome == "unperturbed"
+    np.testing.assert_array_equal(ep.qpos, qpos)
+    np.testing.assert_allclose(ep.impulses[1:], imp[1:], atol=1e-9)
+    assert (ep.state == -1).all()
+
+
+def test_a_fixed_seed_reproduces_an_episode_and_another_seed_differs(dataset):
+    rep, t = _targets(dataset, "walk_normal_000")
+    cfg = PerturbConfig(bump=BumpDistribution(bodies=BODIES, impulse_ns=(50.0, 150.0)), getup=False,
+                        max_seconds=3.0)
+    a = run_episode(rep, t, cfg, np.random.default_rng([3, 1]), {})
+    b = run_episode(rep, t, cfg, np.random.default_rng([3, 1]), {})
+    c = run_episode(rep, t, cfg, np.random.default_rng([3, 2]), {})
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    assert a.record == b.record
+    assert a.record["bump"] != c.record["bump"]
+    # the bump's impulse is recorded on the collider it hit, like a contact with the object that hit it
+    bump = a.record["bump"]
+    hit = [i for i, n in enumerate(t.ch.colliders) if n == bump["collider"]][0]
+    fr = slice(bump["frame"], bump["frame"] + bump["frames"])
+    along = a.impulses[fr, hit] @ np.asarray(bump["direction"])
+    assert abs(along.sum() - bump["impulse_ns"]) < 0.05 * bump["impulse_ns"]
+
+
+def test_a_strong_push_knocks_a_standing_character_down(dataset):
+    rep, t = _targets(dataset, "stand_normal_000")
+    cfg = PerturbConfig(bump=BumpDistribution(bodies=(("chest", 1.0),), impulse_ns=(250.0, 250.0),
+                                              vertical=(0.0, 0.0), time=(0.2, 0.2)),
+                        pull=PullDistribution(probability=0.0), getup=False, max_seconds=4.0)
+    ep = run_episode(rep, t, cfg, np.random.default_rng(0), {})
+    stand = np.median(t.target_qpos[:, 2])
+    assert ep.outcome == "fell", ep.record
+    assert ep.qpos[-1, 2] < cfg.fall_height * stand            # the pelvis ends near the ground
+    assert (ep.state == STATES.index("lying")).sum() > 0
+    assert ep.state[0] == -1 and (ep.state == STATES.index("bumping")).sum() > 0
+    # a small nudge is absorbed: it never falls and ends with the clip
+    small = replace(cfg, bump=replace(cfg.bump, impulse_ns=(5.0, 5.0)))
+    ep2 = run_episode(rep, t, small, np.random.default_rng(0), {})
+    assert ep2.outcome == "recovered" and (ep2.state != STATES.index("lying")).all()
+    assert ep2.qpos[:, 2].min() > cfg.fall_height * stand
+
+
+def test_episodes_become_dataset_clips_with_state_labels_and_resume(dataset, tmp_path):
+    cfg_path = tmp_path / "perturb.json"
+    cfg_path.write_text(json.dumps({"seed": 7, "episodes": 2, "contents": ["walk", "stand"], "getup": False,
+                                    "max_seconds": 3.0, "bump": {"bodies": [list(b) for b in BODIES],
+                                                                 "impulse_ns": [30.0, 300.0]}}))
+    p = argparse.ArgumentParser()
+    add_simulate_arguments(p)
+    args = p.parse_args([str(dataset), "--retarget-steps", "0", "--no-progress", "--perturb", str(cfg_path)])
+    assert cmd_simulate(args) == 0
+    ds = PreparedDataset(dataset)
+    added = [n for n, r in ds.manifest["clips"].items() if r.get("origin") == "perturb"]
+    assert len(added) == 2 and all(n.startswith("perturb_7_") for n in added)
+    assert set(STATES) <= set(ds.vocab["content"])
+    stage = ds.manifest["stages"]["perturb"]
+    assert stage["episodes_done"] == 2 and sum(stage["outcomes"].values()) == 2
+    for n in added:
+        c = ds.clip(n)
+        F = ds.manifest["clips"][n]["frames"]
+        assert c["positions"].shape[0] == F and c["impulses"].shape[0] == F and c["impulses"].shape[2] == 3
+        assert c["state"].shape == (F,) and c["content"].shape == (F,)
+        # per-frame content: the state's label where a state is set
+        st = c["state"]
+        for s_idx, s_name in enumerate(STATES):
+            if (st == s_idx).any():
+                assert (c["content"][st == s_idx] == ds.vocab["content"].index(s_name)).all()
+        assert ds.manifest["clips"][n]["split"] == ds.manifest["clips"][ds.manifest["clips"][n]["base"]]["split"]
+    # resume: nothing redone; the plain replay leaves the perturbed clips alone
+    again = perturb_dataset(dataset, load_perturb_config(cfg_path), FAST, progress=False)
+    assert again.skipped == 2 and again.written == 0
+    s = simulate_dataset(dataset, FAST, progress=False)
+    assert s.written + s.skipped == 2
+
+
+@pytest.mark.parametrize("body,field", [({"episodes": -1}, "episodes"), ({"bump": {"impulse_ns": [5, 1]}},
+                                                                         "bump.impulse_ns"),
+                                        ({"bump": {"weight": 1}}, "bump.weight"), ({"fall_height": 2.0}, "fall_height"),
+                                        ({"pull": {"probability": 1.5}}, "pull.probability")])
+def test_config_errors_name_the_field(tmp_path, body, field):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(body))
+    with pytest.raises(PompInputError) as e:
+        load_perturb_config(path)
+    assert field in str(e.value) and "bad.json" in str(e.value)
