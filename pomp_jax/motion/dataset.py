@@ -10,6 +10,11 @@ Layout of a prepared dataset ``OUT/``::
 Every file is written atomically; the manifest is rewritten every few clips, so an interrupted run resumes
 where it stopped (a clip whose source hash and output file are both present is skipped). A clip that fails
 to parse is recorded under ``failures`` with its error and never stops the batch.
+
+Sources are BVH files (folders, single files, tar archives) and DeepMimic motion files (folders or single
+files, recognised by content: a JSON object with ``"Frames"``); ``prepare`` takes one source or several.
+With ``onto`` (``pomp prepare --onto REFERENCE``) a clip whose skeleton differs from the reference's is
+retargeted onto it (``motion/onto.py``) and its IK residual is recorded in its manifest record.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import tarfile
 import tempfile
 import time
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Iterator
 
@@ -74,6 +80,14 @@ def labels_from_name(name: str, pattern: str = BANDAI_NAME.pattern) -> dict[str,
     return {k: v for k, v in m.groupdict().items() if k in ("content", "style") and v}
 
 
+def deepmimic_labels_from_name(name: str, character: str = "humanoid3d") -> dict[str, str]:
+    """DeepMimic clip labels: content is the motion name without its character prefix, underscores turned
+    into hyphens (``humanoid3d_getup_faceup`` -> ``getup-faceup``, ``humanoid3d_walk`` -> ``walk``); no style."""
+    base = name[len(character) + 1:] if name.startswith(character + "_") else name
+    content = base.replace("_", "-").strip("-")
+    return {"content": content} if content else {}
+
+
 def read_label_map(path: str | Path) -> dict[str, dict[str, str]]:
     """A user label map: JSON ``{clip name: {"content": ..., "style": ...}}``. Errors name the file and key."""
     path = Path(path)
@@ -106,25 +120,63 @@ class SourceItem:
     name: str          # clip name (file stem)
     origin: str        # human-readable location, e.g. "archive.tar.xz:./clip.bvh"
     data: bytes
+    kind: str = "bvh"  # "bvh" or "deepmimic"
+    character: str | None = None    # DeepMimic: the character file (None: not found, see ``tried``)
+    tried: tuple[str, ...] = ()     # DeepMimic: character paths looked for when none was found
 
 
-def iter_sources(src: str | Path) -> Iterator[SourceItem]:
-    """Yield the BVH files of a folder (recursively, sorted) or of a .tar/.tar.gz/.tar.xz archive (in order)."""
+_MOTION_SUFFIXES = (".txt", ".json")
+
+
+def _deepmimic_item(p: Path, data: bytes, character: str | Path | None, src: Path) -> SourceItem:
+    from pomp_jax.motion.deepmimic import find_deepmimic_character
+
+    if character is not None:
+        return SourceItem(p.stem, str(p), data, "deepmimic", str(character))
+    found, tried = find_deepmimic_character(p, roots=(src,) if src.is_dir() else ())
+    return SourceItem(p.stem, str(p), data, "deepmimic", None if found is None else str(found),
+                      tuple(str(t) for t in tried))
+
+
+def iter_sources(src: str | Path, *, deepmimic_character: str | Path | None = None) -> Iterator[SourceItem]:
+    """Yield the motion files of a folder (recursively, sorted), of a single file, or of a .tar/.tar.gz/.tar.xz
+    archive (BVH members, in order). Motion files are ``.bvh`` files and DeepMimic motions (``.txt``/``.json``
+    holding a JSON object with ``"Frames"``; other text files, such as DeepMimic character files or CMU's
+    ``_gait.txt`` sidecars, are passed over). A DeepMimic motion's character is ``deepmimic_character`` or
+    found by :func:`~pomp_jax.motion.deepmimic.find_deepmimic_character`."""
+    from pomp_jax.motion.deepmimic import is_deepmimic_motion
+
     src = Path(src)
     if not src.exists():
-        raise PompInputError("source not found; expected a folder of .bvh files or a .tar.xz of them", path=src)
+        raise PompInputError("source not found; expected a folder of .bvh or DeepMimic motion files, or a "
+                             ".tar.xz of .bvh files", path=src)
+    if deepmimic_character is not None and not Path(deepmimic_character).is_file():
+        raise PompInputError("DeepMimic character file not found", path=deepmimic_character,
+                             field="--deepmimic-character")
     if src.is_dir():
-        files = sorted(p for p in src.rglob("*") if p.suffix.lower() == ".bvh")
-        if not files:
-            raise PompInputError("no .bvh files in this folder", path=src)
-        for p in files:
-            yield SourceItem(p.stem, str(p), p.read_bytes())
+        found = False
+        for p in sorted(p for p in src.rglob("*") if p.is_file() and p.suffix.lower() in (".bvh",) + _MOTION_SUFFIXES):
+            data = p.read_bytes()
+            if p.suffix.lower() == ".bvh":
+                found = True
+                yield SourceItem(p.stem, str(p), data)
+            elif is_deepmimic_motion(data):
+                found = True
+                yield _deepmimic_item(p, data, deepmimic_character, src)
+        if not found:
+            raise PompInputError("no .bvh files and no DeepMimic motion files (JSON with \"Frames\") in this "
+                                 "folder", path=src)
         return
     if not tarfile.is_tarfile(src):
         if src.suffix.lower() == ".bvh":
             yield SourceItem(src.stem, str(src), src.read_bytes())
             return
-        raise PompInputError("not a folder, a .bvh file or a tar archive", path=src)
+        data = src.read_bytes()
+        if is_deepmimic_motion(data):
+            yield _deepmimic_item(src, data, deepmimic_character, src)
+            return
+        raise PompInputError("not a folder, a .bvh file, a DeepMimic motion file (JSON with \"Frames\") or a "
+                             "tar archive", path=src)
     found = False
     with tarfile.open(src, "r:*") as tar:
         for member in tar:
@@ -139,24 +191,56 @@ def iter_sources(src: str | Path) -> Iterator[SourceItem]:
         raise PompInputError("no .bvh members in this archive", path=src)
 
 
+def source_digest(item: SourceItem) -> str:
+    """sha256 of what a clip is made from: the file, and for DeepMimic also its character file."""
+    h = hashlib.sha256(item.data)
+    if item.kind == "deepmimic" and item.character is not None:
+        h.update(Path(item.character).read_bytes())
+    return h.hexdigest()
+
+
 # ------------------------------------------------------------------------------------------------------
 # One clip
 
 
+@lru_cache(maxsize=8)
+def _deepmimic_character(path: str, mtime: float):
+    from pomp_jax.motion.deepmimic import read_deepmimic_character
+
+    return read_deepmimic_character(path)
+
+
 def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | None = None):
-    """Parse, canonicalise (metres, Y up, ground at y = 0) and resample one source clip."""
+    """Parse, canonicalise (metres, Y up, forward +Z, ground at y = 0) and resample one source clip.
+
+    DeepMimic motions are read on their character (``item.character``), always in metres (``cfg.scale`` and
+    ``cfg.fps_override`` are for BVH files), turned from their +X forward to +Z, and labelled by
+    :func:`deepmimic_labels_from_name` unless ``cfg.label_pattern`` is not the default."""
     from pomp_jax.motion.bvh import parse_bvh
     from pomp_jax.motion.canonical import canonicalize, resample
 
-    try:
-        text = item.data.decode("utf-8")
-    except UnicodeDecodeError:
-        text = item.data.decode("latin-1")
-    clip = parse_bvh(text, source=item.origin, fps=cfg.fps_override)
-    clip = canonicalize(clip, scale=cfg.scale)
+    if item.kind == "deepmimic":
+        from pomp_jax.motion.deepmimic import parse_deepmimic
+
+        if item.character is None:
+            raise PompInputError("no DeepMimic character file found (looked for " + ", ".join(item.tried) +
+                                 "); pass --deepmimic-character PATH", path=item.origin)
+        char = _deepmimic_character(item.character, os.path.getmtime(item.character))
+        clip = canonicalize(parse_deepmimic(item.data, char, source=item.origin), forward="+x", scale=1.0)
+        if cfg.label_pattern == BANDAI_NAME.pattern:
+            labels = deepmimic_labels_from_name(item.name, Path(item.character).stem)
+        else:
+            labels = labels_from_name(item.name, cfg.label_pattern)
+    else:
+        try:
+            text = item.data.decode("utf-8")
+        except UnicodeDecodeError:
+            text = item.data.decode("latin-1")
+        clip = parse_bvh(text, source=item.origin, fps=cfg.fps_override)
+        clip = canonicalize(clip, scale=cfg.scale)
+        labels = labels_from_name(item.name, cfg.label_pattern)
     if abs(clip.fps - cfg.target_fps) > 1e-6:
         clip = resample(clip, cfg.target_fps)
-    labels = labels_from_name(item.name, cfg.label_pattern)
     labels.update((label_map or {}).get(item.name, {}))
     return clip.replace(name=item.name, labels=labels)
 
@@ -210,16 +294,38 @@ class PrepareSummary:
     seconds: float = 0.0
 
 
-def prepare(src: str | Path, out: str | Path, cfg: PrepareConfig = PrepareConfig(), *,
-            progress: bool = True, limit: int | None = None, flush_every: int = 25,
-            label_map: dict[str, dict[str, str]] | None = None) -> PrepareSummary:
-    """Turn the BVH clips of ``src`` into a prepared dataset in ``out`` (resumable; see module doc).
+def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: str | Path,
+            cfg: PrepareConfig = PrepareConfig(), *, progress: bool = True, limit: int | None = None,
+            flush_every: int = 25, label_map: dict[str, dict[str, str]] | None = None,
+            deepmimic_character: str | Path | None = None, onto=None, onto_map=None,
+            onto_scale: float | str = "auto") -> PrepareSummary:
+    """Turn the clips of ``src`` (one source or several, in order) into a prepared dataset in ``out``
+    (resumable; see module doc).
 
     label_map: {clip name: {"content": ..., "style": ...}} overriding labels parsed from clip names.
+    deepmimic_character: character file for every DeepMimic motion (default: found beside the motions).
+    onto: the training skeleton, an ``onto.OntoReference`` or a path for ``onto.load_reference`` (a BVH file,
+        a prepared dataset folder, e.g. ``out`` itself once it holds clips); clips of another skeleton are
+        retargeted onto it and record ``retarget`` (map, scale, IK residual in mm) in the manifest.
+    onto_map: a skeleton map (``onto.SkeletonMap`` or JSON path) instead of the shipped ones.
+    onto_scale: "auto" (stature ratio) or a number multiplying the source's positions.
     """
     from tqdm.auto import tqdm
 
+    sources = [src] if isinstance(src, (str, Path)) else list(src)
+    if not sources:
+        raise PompInputError("no source given; expected at least one folder, file or archive")
     out = Path(out)
+    ref = smap = None
+    if onto is not None:
+        from pomp_jax.motion import onto as onto_mod
+
+        ref = onto if isinstance(onto, onto_mod.OntoReference) else onto_mod.load_reference(onto, scale=cfg.scale)
+        if onto_map is not None:
+            smap = onto_map if isinstance(onto_map, onto_mod.SkeletonMap) else onto_mod.read_skeleton_map(onto_map)
+    elif onto_map is not None:
+        raise PompInputError("a skeleton map needs a reference skeleton; pass --onto REFERENCE too",
+                             field="--onto-map")
     (out / "clips").mkdir(parents=True, exist_ok=True)
     mpath = out / "manifest.json"
     if mpath.exists():
@@ -235,34 +341,46 @@ def prepare(src: str | Path, out: str | Path, cfg: PrepareConfig = PrepareConfig
     summary = PrepareSummary()
     t0 = time.perf_counter()
     bar = tqdm(desc="prepare", unit="clip", disable=not progress, dynamic_ncols=True)
+    onto_opts = None if ref is None else (ref, smap, onto_scale)
 
     def flush() -> None:
-        manifest["sources"] = sorted(set(manifest.get("sources", [])) | {str(src)})
+        manifest["sources"] = sorted(set(manifest.get("sources", [])) | {str(s) for s in sources})
         _atomic_write_text(mpath, json.dumps(manifest, indent=1))
 
+    def items():
+        for s in sources:
+            yield from iter_sources(s, deepmimic_character=deepmimic_character)
+
     try:
-        for n_seen, item in enumerate(iter_sources(src)):
+        for n_seen, item in enumerate(items()):
             if limit is not None and n_seen >= limit:
                 break
-            digest = hashlib.sha256(item.data).hexdigest()
+            try:
+                digest = source_digest(item)
+            except OSError as e:
+                digest = hashlib.sha256(item.data).hexdigest()
+                failures[item.name] = {"source": item.origin, "sha256": digest,
+                                       "error": f"{item.character}: cannot read the character file ({e})"}
+                summary.failed.append(failures[item.name])
+                continue
             rec = clips.get(item.name)
             if rec and rec["sha256"] == digest and (out / rec["file"]).exists():
                 summary.skipped += 1
                 bar.update(1)
                 continue
             try:
-                results = _prepare_one(item, cfg, manifest, label_map)
+                results = _prepare_one(item, cfg, manifest, label_map, onto_opts)
             except (PompInputError, ValueError, KeyError) as e:  # a bad clip never stops the batch
                 failures[item.name] = {"source": item.origin, "sha256": digest, "error": str(e)}
                 summary.failed.append(failures[item.name])
                 bar.update(1)
                 continue
-            for name, feats, clip in results:
+            for name, feats, clip, extra in results:
                 file = f"clips/{name}.npz"
                 atomic_write_npz(out / file, feats)
                 clips[name] = {"source": item.origin, "sha256": digest, "frames": int(clip.num_frames),
                                "fps": float(clip.fps), "labels": clip.labels, "split": split_of(name, cfg.split),
-                               "file": file, "mirrored": name.endswith("_mirror")}
+                               "file": file, "mirrored": name.endswith("_mirror"), **extra}
                 summary.frames += int(clip.num_frames)
             failures.pop(item.name, None)
             summary.written += 1
@@ -281,20 +399,33 @@ def prepare(src: str | Path, out: str | Path, cfg: PrepareConfig = PrepareConfig
     return summary
 
 
-def _prepare_one(item: SourceItem, cfg: PrepareConfig, manifest: dict, label_map: dict | None):
+def _same_topology(a, b) -> bool:
+    return (tuple(a.names), tuple(a.parents)) == (tuple(b.names), tuple(b.parents))
+
+
+def _prepare_one(item: SourceItem, cfg: PrepareConfig, manifest: dict, label_map: dict | None, onto_opts=None):
     from pomp_jax.motion.canonical import mirror
 
     clip = load_canonical_clip(item, cfg, label_map)
+    extra: dict = {}
+    if onto_opts is not None and not _same_topology(clip.skeleton, onto_opts[0].skeleton):
+        from pomp_jax.motion.onto import retarget_onto
+
+        ref, smap, scale = onto_opts
+        res = retarget_onto(clip, ref, smap, scale=scale)
+        extra["retarget"] = {"onto": ref.source, "source_joints": clip.skeleton.num_joints, **res.summary()}
+        clip = res.clip
     sk_rec = _skeleton_record(clip.skeleton)
     if manifest["skeleton"] is None:
         manifest["skeleton"] = sk_rec
     elif (manifest["skeleton"]["names"], manifest["skeleton"]["parents"]) != (sk_rec["names"], sk_rec["parents"]):
-        raise DatasetError("skeleton differs from the dataset's (joint names or hierarchy); prepare clips of "
-                           "another skeleton into another folder", path=item.origin)
-    out = [(item.name, clip_features(clip, cfg), clip)]
+        raise DatasetError("skeleton differs from the dataset's (joint names or hierarchy); pass --onto REFERENCE "
+                           "(e.g. this dataset's folder) to retarget it onto the dataset's skeleton, or prepare "
+                           "clips of another skeleton into another folder", path=item.origin)
+    out = [(item.name, clip_features(clip, cfg), clip, extra)]
     if cfg.mirror:
         m = mirror(clip).replace(name=item.name + "_mirror")
-        out.append((m.name, clip_features(m, cfg), m))
+        out.append((m.name, clip_features(m, cfg), m, extra))
     return out
 
 
@@ -326,7 +457,8 @@ def _finalise(out: Path, manifest: dict) -> None:
     if stats:
         atomic_write_npz(out / "stats.npz", stats)
     manifest["stages"]["prepare"] = {"clips": len(clips), "frames": int(sum(c["frames"] for c in clips.values())),
-                                     "train_frames": int(sums.get("positions", [0])[0]) if sums else 0}
+                                     "train_frames": int(sums.get("positions", [0])[0]) if sums else 0,
+                                     "retargeted": sum("retarget" in c for c in clips.values())}
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -25,7 +25,8 @@ import numpy as np
 from ..errors import MotionFormatError
 from .types import Clip, Skeleton
 
-__all__ = ["DeepMimicCharacter", "read_deepmimic_character", "read_deepmimic", "JOINT_PARAM_SIZES"]
+__all__ = ["DeepMimicCharacter", "read_deepmimic_character", "read_deepmimic", "parse_deepmimic",
+           "is_deepmimic_motion", "find_deepmimic_character", "JOINT_PARAM_SIZES", "DEFAULT_CHARACTER"]
 
 JOINT_PARAM_SIZES = {"none": 7, "spherical": 4, "revolute": 1, "fixed": 0, "prismatic": 1, "planar": 3}
 
@@ -45,11 +46,48 @@ class DeepMimicCharacter:
         return 1 + sum(JOINT_PARAM_SIZES[t] if p >= 0 else 7 for t, p in zip(self.types, self.skeleton.parents))
 
 
-def _load_json(path: Path):
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise MotionFormatError(f"cannot read file: {e.strerror or e}", path=path) from None
+#: character file name used when a motion's name does not name its character (``humanoid3d_walk`` does)
+DEFAULT_CHARACTER = "humanoid3d.txt"
+
+
+def is_deepmimic_motion(data: bytes) -> bool:
+    """Whether file bytes look like a DeepMimic motion: a JSON object (first non-blank byte ``{``) with a
+    ``"Frames"`` key. Cheap (no parse); a file that passes but is malformed fails later with a named error."""
+    head = data.lstrip()[:1]
+    return head == b"{" and b'"Frames"' in data
+
+
+def find_deepmimic_character(motion_path: str | Path, roots: tuple[str | Path, ...] = ()) -> tuple[Path | None,
+                                                                                                   list[Path]]:
+    """The character file of a motion, by DeepMimic's layout: ``characters/NAME.txt`` in the motion's folder,
+    its parent (``data/motions`` beside ``data/characters``) or any of ``roots``, where NAME is the motion
+    name's first ``_``-separated part (``humanoid3d_walk`` -> ``humanoid3d``), else ``humanoid3d``.
+    Returns (the first that exists or None, every path tried)."""
+    motion_path = Path(motion_path)
+    prefix = motion_path.stem.split("_")[0]
+    names = [f"{prefix}.txt"] + ([DEFAULT_CHARACTER] if f"{prefix}.txt" != DEFAULT_CHARACTER else [])
+    tried: list[Path] = []
+    for d in (motion_path.parent, motion_path.parent.parent, *map(Path, roots)):
+        for n in names:
+            c = d / "characters" / n
+            if c not in tried:
+                tried.append(c)
+                if c.is_file():
+                    return c, tried
+    return None, tried
+
+
+def _load_json(path: Path, text: str | bytes | None = None):
+    if text is None:
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise MotionFormatError(f"cannot read file: {e.strerror or e}", path=path) from None
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise MotionFormatError(f"not UTF-8 text (byte {e.start}); expected JSON", path=path) from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
@@ -133,7 +171,14 @@ def _resample_keyframes(times: np.ndarray, rotations: np.ndarray, translations: 
 
 def read_deepmimic(motion_path: str | Path, character_path: str | Path | DeepMimicCharacter, *,
                    fps: float | None = None) -> Clip:
-    """Read a DeepMimic motion on its character into a Clip (metres, Y up, the character faces +X).
+    """Read a DeepMimic motion file on its character into a Clip (see :func:`parse_deepmimic`)."""
+    return parse_deepmimic(None, character_path, source=motion_path, fps=fps)
+
+
+def parse_deepmimic(text: str | bytes | None, character_path: str | Path | DeepMimicCharacter, *,
+                    source: str | Path = "<string>", fps: float | None = None) -> Clip:
+    """Parse a DeepMimic motion (JSON text, or None to read the file ``source``) on its character into a Clip
+    (metres, Y up, the character faces +X).
 
     fps: frame rate; default 1 / median dt, snapped to an integer within 0.1% (files store 0.016666 for
     60 fps). Rows are keyframes lasting ``dt``; where the dts differ by more than 1% (humanoid3d_roll) the
@@ -143,8 +188,8 @@ def read_deepmimic(motion_path: str | Path, character_path: str | Path | DeepMim
     """
     char = character_path if isinstance(character_path, DeepMimicCharacter) else \
         read_deepmimic_character(character_path)
-    path = Path(motion_path)
-    raw = _load_json(path)
+    path = Path(source)
+    raw = _load_json(path, text)
     frames = raw.get("Frames") if isinstance(raw, dict) else None
     if not isinstance(frames, list) or not frames:
         raise MotionFormatError("no frames; expected a non-empty list of rows", path=path, field="Frames")
