@@ -8,28 +8,18 @@ layout (d_x = 544, d_y = 388, d_gate = 130) unless given.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import optax
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import time_calls, training_step  # noqa: E402
 from pomp_jax.kinematic import (PAPER_D_GATE, PAPER_D_X, PAPER_D_Y, KinematicConfig, count_params, kinematic_apply,
                                 kinematic_init, kinematic_loss)
-
-
-def _time(f, repeats: int) -> tuple[float, float]:
-    """(compile+first call seconds, median seconds of the next ``repeats`` calls)."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(f())
-    first = time.perf_counter() - t0
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(f())
-        ts.append(time.perf_counter() - t)
-    return first, statistics.median(ts)
 
 
 def bench_latency(cfg: KinematicConfig, name: str, repeats: int) -> None:
@@ -39,7 +29,7 @@ def bench_latency(cfg: KinematicConfig, name: str, repeats: int) -> None:
     g = x[:, :cfg.d_gate]
     for steps in (1, 5):
         f = jax.jit(lambda p, x, g, k, steps=steps: kinematic_apply(p, cfg, x, g, key=k, steps=steps))
-        first, med = _time(lambda: f(params, x, g, jax.random.PRNGKey(2)), repeats)
+        first, med = time_calls(lambda: f(params, x, g, jax.random.PRNGKey(2)), repeats)
         print(f"[{name}] one frame, {steps} step(s): {med * 1e3:.2f} ms median over {repeats} "
               f"(first call incl. compile {first:.1f} s)")
 
@@ -57,17 +47,9 @@ def bench_training(cfg: KinematicConfig, batch: int, steps: int) -> None:
         up, s = opt.update(grads, s, p)
         return optax.apply_updates(p, up), s, loss
 
-    t0 = time.perf_counter()
-    params, state, loss = step(params, state, jax.random.PRNGKey(0))
-    jax.block_until_ready(loss)
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for i in range(steps):
-        params, state, loss = step(params, state, jax.random.PRNGKey(i + 1))
-    jax.block_until_ready(loss)
-    dt = time.perf_counter() - t0
-    print(f"[small] training: {batch * steps / dt:,.0f} samples/s (batch {batch}, {steps} steps, "
-          f"{dt / steps * 1e3:.1f} ms/step, train_steps={cfg.train_steps}; compile {first:.1f} s)")
+    first, dt = time_calls(training_step(step, params, state), steps)
+    print(f"[small] training: {batch / dt:,.0f} samples/s (batch {batch}, median of {steps} steps, "
+          f"{dt * 1e3:.1f} ms/step, train_steps={cfg.train_steps}; compile {first:.1f} s)")
 
 
 def main() -> None:

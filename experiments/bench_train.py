@@ -11,12 +11,16 @@ With ``--curves CKPT.npz ... --plot OUT.png`` it instead plots the per-epoch tra
 from __future__ import annotations
 
 import argparse
-import time
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import optax
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import time_calls, training_step  # noqa: E402
 from pomp_jax.kinematic.model import make_loss_fn
 from pomp_jax.kinematic.pfnn import pfnn_loss
 from pomp_jax.kinematic.train import init_params, model_config, n_params
@@ -40,17 +44,9 @@ def bench(model: str, preset: str, layout: MotionLayout, batch: int, steps: int)
         u, s = tx.update(g, s, p)
         return optax.apply_updates(p, u), s, l
 
-    t0 = time.perf_counter()
-    params, state, l = step(params, state, jax.random.PRNGKey(0))
-    jax.block_until_ready(l)
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for i in range(steps):
-        params, state, l = step(params, state, jax.random.PRNGKey(i + 1))
-    jax.block_until_ready(l)
-    dt = time.perf_counter() - t0
-    print(f"[{model} {preset}] {n_params(model, params):,} params: {batch * steps / dt:,.0f} samples/s "
-          f"(batch {batch}, {dt / steps * 1e3:.0f} ms/step over {steps} steps; compile {first:.1f} s)", flush=True)
+    first, dt = time_calls(training_step(step, params, state), steps)
+    print(f"[{model} {preset}] {n_params(model, params):,} params: {batch / dt:,.0f} samples/s "
+          f"(batch {batch}, {dt * 1e3:.0f} ms/step, median of {steps} steps; compile {first:.1f} s)", flush=True)
 
 
 def plot_curves(paths: list[str], out: str) -> None:

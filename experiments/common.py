@@ -126,6 +126,20 @@ def time_calls(f: Callable[[], Any], repeats: int) -> tuple[float, float]:
     return first, statistics.median(ts) if ts else float("nan")
 
 
+def training_step(step: Callable, params: Any, state: Any) -> Callable[[], Any]:
+    """A thunk for ``time_calls`` that runs ``step(params, state, key) -> (params, state, loss)`` on the
+    carried state, a new key per call, and returns the loss."""
+    import jax
+
+    carry = {"p": params, "s": state, "i": 0}
+
+    def one():
+        carry["p"], carry["s"], loss = step(carry["p"], carry["s"], jax.random.PRNGKey(carry["i"]))
+        carry["i"] += 1
+        return loss
+    return one
+
+
 def dataset_and_checkpoints(args: argparse.Namespace, models) -> tuple[Any, dict[str, Path], Path | None]:
     """Real run: the prepared dataset, checkpoints (--checkpoints NAME=PATH, else DATASET/models/<m>-small.npz)
     and the FMD encoder (--fmd-encoder, else DATASET/models/fmd_encoder.npz when present)."""

@@ -18,7 +18,6 @@ content label).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "experiments"))
+
+from common import write_json  # noqa: E402
 
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.motion.features import foot_joints  # noqa: E402
@@ -189,10 +191,7 @@ def main(argv: list[str] | None = None) -> dict:
     figure5(ds, params, cfg, stats, name, per_clip, res["dominant_channel"], figs / "phase_fig5.png")
     manifold(per_clip, figs / "phase_manifold.png")
     res["figure_clip"] = name
-    text = json.dumps(res, indent=1)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    write_json(res, args.json)
     return res
 
 

@@ -13,12 +13,14 @@ with the aligned-PAE ("after"), a^k being the stage-1 amplitude of the mocap win
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "experiments"))
+
+from common import write_json  # noqa: E402
 
 from pomp_jax.errors import DatasetError  # noqa: E402
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
@@ -49,10 +51,7 @@ def main(argv: list[str] | None = None) -> dict:
                          drop_failed=True)
     res = dict(amplitude_gap(stage1, aligned, cfg, src), split=args.split, stage1=str(s1_path),
                aligned=str(al_path))
-    text = json.dumps(res, indent=1)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    write_json(res, args.json)
     return res
 
 
