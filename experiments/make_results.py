@@ -49,10 +49,34 @@ def _provenance(r: dict) -> list[str]:
              f"({hw.get('device', '?')}); run {r.get('date', '?')}"]
     if r.get("fmd_encoder"):
         lines.append(f"- FMD encoder: `{r['fmd_encoder']}`")
-    small = sorted({d.get("checkpoint") for d in r.get("details", {}).values() if isinstance(d, dict)} - {None})
-    if small:
-        lines.append("- checkpoints: " + ", ".join(f"`{p}`" for p in small))
+    seen = {}
+    for d in r.get("details", {}).values():
+        if isinstance(d, dict) and d.get("checkpoint") and d["checkpoint"] not in seen:
+            pr = d.get("pairs") or {}
+            seen[d["checkpoint"]] = (f"{d.get('model')}, {d.get('n_params', 0):,} parameters, trained on "
+                                     f"{pr.get('clips', '?')} clips / {pr.get('pairs', '?')} pairs, phase inputs "
+                                     f"{pr.get('phase', '?')}")
+    for path, what in seen.items():
+        lines.append(f"- checkpoint `{path}`: {what}")
     return lines
+
+
+def _ordering(r: dict) -> list[str]:
+    """Which model is best on each metric, read from the rows (lower is better)."""
+    rows = {k: v for k, v in r.get("rows", {}).items() if not k.startswith("mocap")}
+    out = []
+    for key, label in (("fmd", "FMD"), ("foot_skating", "foot skating"), ("penetration", "penetration")):
+        vals = {k: v[key] for k, v in rows.items() if isinstance(v.get(key), (int, float))}
+        if len(vals) >= 2:
+            order = sorted(vals, key=vals.get)
+            out.append(f"{label}: " + " < ".join(f"{k} ({vals[k]:.3g})" for k in order))
+    ref = next((v for k, v in r.get("rows", {}).items() if k.startswith("mocap")), None)
+    text = ["Measured ordering (lower is better): " + "; ".join(out) + "."] if out else []
+    if ref and ref.get("foot_skating") is not None:
+        text.append(f"The mocap of the same clips has foot skating {ref['foot_skating']:.3g} m/s"
+                    + (f" and FMD {ref['fmd']:.3g} (the sampling floor of this encoder and clip subset)"
+                       if ref.get("fmd") is not None else "") + ".")
+    return [" ".join(text), ""] if text else []
 
 
 def _banner(r: dict) -> list[str]:
@@ -72,7 +96,10 @@ def section(r: dict) -> list[str]:
         out += ["Ours:", "", r["table"].rstrip(), ""]
         paper = r.get("paper") or PAPER.get(name, {})
         cols = ["fmd", "foot_skating", "runtime_ms", "n_params", "styles"] if name == "table1" else ["penetration"]
-        out += ["Paper:", "", markdown_table(paper, columns=cols, row_header="Paper").rstrip(), ""]
+        heads = {"fmd": "FMD", "foot_skating": "foot skating", "runtime_ms": "runtime (ms)", "n_params": "#params",
+                 "styles": "#styles"}
+        out += ["Paper:", "", markdown_table(paper, columns=cols, headers=heads, row_header="Paper").rstrip(), ""]
+        out += _ordering(r)
     else:
         rows = {}
         for run in r.get("runs", []):

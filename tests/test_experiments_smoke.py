@@ -70,5 +70,5 @@ def test_fig3_fig4_and_results_page(work):
 
     files = [str(work / f"{n}.json") for n in ("table1", "table2", "fig3", "fig4")]
     text = _script("make_results").main(files + ["--out", str(work / "results.md")])
-    assert text.count("**SMOKE RUN**") == 4 and "| PFNN | 10.25 |" in text and "Bandai-Namco" in text
+    assert text.count("**SMOKE RUN**") == 4 and "| PFNN | 10.25 |" in text and "Measured ordering" in text and "Bandai-Namco" in text
     assert "table1_quality.py --smoke" in text and "Not run yet" not in text
