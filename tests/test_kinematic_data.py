@@ -63,7 +63,10 @@ def ds(tmp_path_factory):
 def test_layout_and_pair_sizes(ds):
     lay = kd.layout_for(ds)
     assert (lay.num_joints, lay.phase_channels, lay.trajectory_samples) == (19, C, 13)
-    assert (lay.n_gait, lay.n_style, lay.num_colliders) == (1, 2, 15)
+    # no impulses yet: N_b is the simulated character's collider count (17 for the synthetic skeleton)
+    from pomp_jax.sim.colliders import character_spec
+    assert (lay.n_gait, lay.n_style, lay.num_colliders) == (1, 2, len(character_spec(ds.skeleton()).colliders))
+    assert lay.num_colliders == 17
     p = kd.build_pairs(ds, "train")
     assert p.x.shape == (len(p), lay.d_x) and p.y.shape == (len(p), lay.d_y)
     assert p.x.dtype == np.float32 and np.isfinite(p.x).all() and np.isfinite(p.y).all()

@@ -121,6 +121,21 @@ def test_episodes_become_dataset_clips_with_state_labels_and_resume(dataset, tmp
             if (st == s_idx).any():
                 assert (c["content"][st == s_idx] == ds.vocab["content"].index(s_name)).all()
         assert ds.manifest["clips"][n]["split"] == ds.manifest["clips"][ds.manifest["clips"][n]["base"]]["split"]
+    # the kinematic module's pairs read them beside the plain clips, at a configurable share
+    from pomp_jax.kinematic.data import PairsConfig, build_pairs, mix_perturbed
+
+    split = ds.manifest["clips"][added[0]]["split"]
+    names = ds.clip_names(split)
+    _, none = mix_perturbed(ds, names, 0.0)
+    _, every = mix_perturbed(ds, names, None)
+    assert none["perturbed_frames"] == 0 and every["perturbed_clips"] == sum(
+        ds.manifest["clips"][n].get("origin") == "perturb" for n in names)
+    simulate_dataset(dataset, FAST, progress=False)          # plain clips need their sim slots for pairs
+    pairs = build_pairs(ds, split, PairsConfig(use_phase=False))
+    assert pairs.meta["mix"] == every
+    bumping = ds.vocab["content"].index("bumping")
+    gait = pairs.x[:, pairs.layout.x_slices["gait"]]
+    assert gait[:, bumping].sum() > 0                     # bumped frames carry their own gait label
     # resume: nothing redone; the plain replay leaves the perturbed clips alone
     again = perturb_dataset(dataset, load_perturb_config(cfg_path), FAST, progress=False)
     assert again.skipped == 2 and again.written == 0

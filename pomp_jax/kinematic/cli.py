@@ -34,6 +34,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="PFNN scalar phase: dominant PAE channel (default with phase slots) or foot contacts")
     p.add_argument("--trajectory-target", choices=("current", "next"), default="current",
                    help="y's future trajectory samples k = 1..L/2 from frame i's window (default) or frame i+1's")
+    p.add_argument("--perturbed-share", type=float, default=None,
+                   help="share of training frames from perturbed episodes (pomp simulate --perturb); default: all "
+                        "of them, 0: none")
     p.add_argument("--max-clips", type=_positive, default=None,
                    help="use an evenly spread subset of this many training clips (CPU-sized runs)")
     p.add_argument("--max-val-clips", type=_positive, default=None, help="same for the validation split")
@@ -47,7 +50,8 @@ def options_from_args(args: argparse.Namespace):
     from pomp_jax.kinematic.train import TrainOptions
 
     pairs = PairsConfig(use_phase=not args.no_phase, pose_source=args.pose_source,
-                        trajectory_target=args.trajectory_target, pfnn_phase=args.pfnn_phase)
+                        trajectory_target=args.trajectory_target, pfnn_phase=args.pfnn_phase,
+                        perturbed_share=args.perturbed_share)
     return TrainOptions(model=args.model, preset=args.config, epochs=args.epochs, batch_size=args.batch_size,
                         seed=args.seed, lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout,
                         pairs=pairs, max_clips=args.max_clips, max_val_clips=args.max_val_clips,

@@ -13,7 +13,10 @@ Sources of the parts, recorded in ``Pairs.meta`` (and so in every checkpoint):
 - ``pose_source``: the x-side joint positions/velocities of frame i-1 are the SIMULATED ones
   (``sim_positions`` / ``sim_velocities``, written by ``pomp simulate``) when every clip has them, else the
   mocap ones (``positions`` / ``velocities``). y always holds the mocap (kinematic target) pose.
-- ``impulses``: ``"dataset"`` when the clips hold ``impulses`` (F, N_b, 3), else ``"zeros"`` (N_b = 15).
+- ``impulses``: ``"dataset"`` when the clips hold ``impulses`` (F, N_b, 3), else ``"zeros"`` (N_b = the
+  character's collider count, ``character_colliders``).
+- perturbed episodes (``pomp simulate --perturb``, manifest ``origin: perturb``) join the plain clips of their
+  split; ``PairsConfig.perturbed_share`` sets their share of the frames (``mix_perturbed``).
 - ``phase``: ``"pae"`` from ``phase_input`` / ``phase_output`` (``pomp phase``), or ``"zeros"`` with
   ``use_phase=False`` (ablations and smoke runs only; the gating input is then constant).
 - ``trajectory_target``: ``"current"`` (default: samples k = 1 .. L/2 of frame i's own window, in the root
@@ -51,6 +54,7 @@ class PairsConfig:
     trajectory_target: str = "current"
     std_floor: float = 1e-2
     pfnn_phase: str = "auto"          # "pae" (dominant PAE channel), "contacts", or "auto" (pae if phase)
+    perturbed_share: float | None = None   # share of training frames from perturbed episodes (None: all of them)
 
     def __post_init__(self) -> None:
         if self.pose_source not in ("auto", "sim", "mocap"):
@@ -60,6 +64,9 @@ class PairsConfig:
                                  field="trajectory_target")
         if self.pfnn_phase not in ("auto", "pae", "contacts"):
             raise PompInputError(f"pfnn_phase={self.pfnn_phase!r}; expected auto|pae|contacts", field="pfnn_phase")
+        if self.perturbed_share is not None and not 0.0 <= self.perturbed_share < 1.0:
+            raise PompInputError(f"perturbed_share={self.perturbed_share}; expected 0 <= share < 1",
+                                 field="perturbed_share")
         if not self.std_floor > 0:
             raise PompInputError(f"std_floor={self.std_floor}; expected > 0", field="std_floor")
 
@@ -130,7 +137,7 @@ def layout_for(ds, cfg: PairsConfig = PairsConfig()) -> MotionLayout:
     files = _first_clip_files(ds)
     s = int(ds.manifest["prepare_config"].get("features", {}).get("trajectory_samples", 13))
     c = DEFAULT_PHASE_CHANNELS
-    nb = DEFAULT_COLLIDERS
+    nb = character_colliders(ds)
     first = ds.clip(names[0], [k for k in ("phase_input", "impulses") if k in files])
     if cfg.use_phase and "phase_input" in first:
         d = first["phase_input"].shape[1]
@@ -276,6 +283,40 @@ def _clip_keys(sources: dict) -> list[str]:
     return keys
 
 
+def character_colliders(ds) -> int:
+    """N_b of the dataset's simulated character (its family file's collider list), for datasets without
+    impulses yet; ``DEFAULT_COLLIDERS`` when the skeleton cannot be mapped to a character."""
+    try:
+        from pomp_jax.sim.colliders import character_spec
+
+        return len(character_spec(ds.skeleton()).colliders)
+    except (PompInputError, ValueError, KeyError, StopIteration):
+        return DEFAULT_COLLIDERS
+
+
+def mix_perturbed(ds, names: list[str], share: float | None) -> tuple[list[str], dict]:
+    """The clips of a split with perturbed episodes (manifest ``origin: perturb``) mixed in at ``share`` of
+    the frames (None: as many as the split holds; 0: none). Perturbed clips are taken evenly spread over their
+    sorted names until their frames reach share / (1 - share) x the plain frames. Returns (names, counts)."""
+    clips = ds.manifest["clips"]
+    plain = [n for n in names if clips[n].get("origin") != "perturb"]
+    pert = [n for n in names if clips[n].get("origin") == "perturb"]
+    frames = lambda ns: int(sum(int(clips[n]["frames"]) for n in ns))  # noqa: E731
+    if share is not None and pert:
+        want = share / (1.0 - share) * frames(plain)
+        if want <= 0:
+            pert = []
+        elif want < frames(pert):
+            for m in range(1, len(pert) + 1):
+                picked = select_clips(pert, m)
+                if frames(picked) >= want:
+                    break
+            pert = picked
+    fp, fq = frames(plain), frames(pert)
+    return sorted(plain + pert), {"plain_clips": len(plain), "plain_frames": fp, "perturbed_clips": len(pert),
+                                  "perturbed_frames": fq, "perturbed_share": fq / max(fp + fq, 1)}
+
+
 def select_clips(names: list[str], max_clips: int | None) -> list[str]:
     """At most ``max_clips`` names, evenly spread over the sorted list (so every label group is sampled)."""
     if max_clips is None or max_clips >= len(names):
@@ -291,7 +332,8 @@ def build_pairs(ds, split: str, cfg: PairsConfig = PairsConfig(), *, layout: Mot
     """All (x_i, y_i) of a split (unnormalised). ``max_clips`` takes an evenly spread subset of clips."""
     sources = resolve_sources(ds, cfg)
     layout = layout_for(ds, cfg) if layout is None else layout
-    names = select_clips(ds.clip_names(split), max_clips)
+    names, mix = mix_perturbed(ds, ds.clip_names(split), cfg.perturbed_share)
+    names = select_clips(names, max_clips)
     if not names:
         raise DatasetError(f"no clips in split {split!r}", path=ds.path)
     masks = foot_sides(ds) if sources["pfnn_phase"] == "contacts" else None
@@ -317,7 +359,7 @@ def build_pairs(ds, split: str, cfg: PairsConfig = PairsConfig(), *, layout: Mot
     if n == 0:
         raise DatasetError(f"split {split!r} has no frame with a valid trajectory window", path=ds.path)
     meta = dict(sources, split=split, clips=len(names), pairs=n, std_floor=cfg.std_floor,
-                layout=asdict(layout))
+                layout=asdict(layout), mix=mix)
     return Pairs(x[:n], y[:n], cid[:n], frame[:n], phase[:n], layout, names, meta)
 
 
