@@ -153,3 +153,22 @@ def test_config_errors_name_the_field(tmp_path, body, field):
     with pytest.raises(PompInputError) as e:
         load_perturb_config(path)
     assert field in str(e.value) and "bad.json" in str(e.value)
+
+
+def test_perturb_sweep_smoke(dataset, tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "perturb_sweep", Path(__file__).resolve().parents[1] / "experiments" / "perturb_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "sweep.json"
+    assert mod.main([str(dataset), "--smoke", "--contents", "stand", "walk", "--out", str(out),
+                     "--plot", str(tmp_path / "sweep.png")]) == 0
+    res = json.loads(out.read_text())
+    for shares in res["shares"].values():
+        assert abs(sum(shares.values()) - 1.0) < 1e-9
+    assert res["shares"]["0.0"]["recovered"] == 1.0           # no bump: nobody falls
+    assert res["shares"]["300.0"]["fell"] > 0.0               # 300 N s knocks the synthetic character down
+    assert (tmp_path / "sweep.png").stat().st_size > 1000
