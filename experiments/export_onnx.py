@@ -68,13 +68,14 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/onnx/pomp-kinematic.onnx"))
     p.add_argument("--batch", type=int, default=1)
     p.add_argument("--repeats", type=int, default=50)
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads (0: its default)")
     p.add_argument("--try-key", action="store_true", help="also try exporting kinematic_apply with its PRNG key")
     args = p.parse_args(argv)
     params, cfg, what = load(args)
     t0 = time.perf_counter()
     export_kinematic_onnx(params, cfg, args.out, batch=args.batch)
     res = {"model": what, "export_s": time.perf_counter() - t0, "file": str(args.out)}
-    res.update(check_onnx(args.out, params, cfg, batch=args.batch, repeats=args.repeats))
+    res.update(check_onnx(args.out, params, cfg, batch=args.batch, repeats=args.repeats, threads=args.threads))
     res["matches_1e-4"] = res["max_abs_diff"] <= 1e-4
     if args.try_key:
         res["export_with_prng_key"] = try_key_export(params, cfg)

@@ -60,6 +60,8 @@ class DemoOptions:
     width: int = 640
     height: int = 360
     video_fps: float = 30.0
+    stills: int = 0
+    compile_cache: Path | None = None
     loop_fields: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -152,6 +154,9 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     from pomp_jax.sim.perturb import impulse
 
     t_start = time.perf_counter()
+    if opts.compile_cache is not None:      # JAX's persistent cache: a rerun with the same shapes skips compiling
+        Path(opts.compile_cache).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", str(opts.compile_cache))
     model_dir = Path(opts.model)
     if not model_dir.exists():
         if model_dir.resolve() == DEFAULT_MODEL:
@@ -197,8 +202,16 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     chunk_of = lambda i: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, i * c:(i + 1) * c]), ctrl)  # noqa: E731
     log(f"[demo] model {model_dir} ({lay.num_joints} joints, {fps:g} fps), {b} character(s), {opts.frames} "
         f"frames, terrain {opts.terrain}, {'kinematic only' if opts.kinematic_only else 'physics on'}; compiling")
+    if b == 1:           # one character: the unbatched rollout (vmapped MJX is slower on CPU), batch axis re-added
+        take = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
+        add = lambda t: jax.tree_util.tree_map(lambda a: a[None], t)  # noqa: E731
+        state, chunk_one = take(state), chunk_of
+        chunk_of = lambda i: take(chunk_one(i))  # noqa: E731
+        run = L.rollout_jit
+    else:
+        add, run = (lambda t: t), L.batch_rollout_jit
     t0 = time.perf_counter()
-    compiled = L.batch_rollout_jit.lower(models, state, chunk_of(0)).compile()
+    compiled = run.lower(models, state, chunk_of(0)).compile()
     t_compile = time.perf_counter() - t0
     log(f"[demo] compiled in {t_compile:.1f} s; running {n_chunks} chunk(s) of {c} frames")
     keep = ("root_pos", "rotations", "sim_positions", "target_positions", "failed", "impulses")
@@ -207,6 +220,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     for i in range(n_chunks):
         state, out = compiled(models, state, chunk_of(i))
         jax.block_until_ready(out)
+        out = add(out)
         got = {"root_pos": out.sim_pose.root_pos, "rotations": out.sim_pose.rotations,
                "sim_positions": out.sim_positions, "target_positions": out.target_positions,
                "failed": out.failed, "impulses": out.impulses}
@@ -273,6 +287,11 @@ def _write_demo_video(opts: DemoOptions, bundle, models, terrain, arrays: dict, 
                         root=models.config.root, qpos=qpos, mj_model=mj, terrain=terrain)
     frames, backend = render_frames(scene, VideoConfig(width=opts.width, height=opts.height, fps=opts.video_fps,
                                                        backend=opts.renderer))
+    if opts.stills > 0:                    # evenly spaced frames as PNG (docs figures)
+        from pomp_jax.render import write_png
+
+        for k, i in enumerate(np.linspace(0, len(frames) - 1, opts.stills).round().astype(int)):
+            write_png(out_dir / f"still_{k}.png", frames[i])
     return write_video(out_dir / f"demo.{kind}", frames, opts.video_fps), backend
 
 
@@ -285,6 +304,13 @@ def _waypoints(text: str) -> tuple[tuple[float, float], ...]:
     if len(pts) < 2 or any(len(p) != 2 for p in pts):
         raise argparse.ArgumentTypeError(f"--path: expected at least two 'x,z' waypoints, got {text!r}")
     return pts
+
+
+def default_compile_cache() -> Path:
+    """$JAX_COMPILATION_CACHE_DIR, else $XDG_CACHE_HOME/pomp-jax/jax (default ~/.cache/pomp-jax/jax)."""
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pomp-jax" / "jax"
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
@@ -317,6 +343,11 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, default=d.width)
     p.add_argument("--height", type=int, default=d.height)
     p.add_argument("--video-fps", type=float, default=d.video_fps)
+    p.add_argument("--compile-cache", type=Path, default=None,
+                   help="folder of JAX's persistent compilation cache (default $JAX_COMPILATION_CACHE_DIR or "
+                        "~/.cache/pomp-jax/jax): a rerun with the same model and sizes skips the compile")
+    p.add_argument("--no-compile-cache", action="store_true", help="do not use a persistent compilation cache")
+    p.add_argument("--stills", type=int, default=0, help="also write N evenly spaced video frames as still_<k>.png")
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:
@@ -325,7 +356,8 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
                        run_speed=args.run_speed, run_from=args.run_from, bump_frame=args.bump_frame,
                        bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,
-                       video_fps=args.video_fps)
+                       video_fps=args.video_fps, stills=args.stills,
+                       compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -89,10 +89,12 @@ def export_kinematic_onnx(params: dict, cfg: KinematicConfig, path, *, batch: in
 
 
 def check_onnx(path, params: dict, cfg: KinematicConfig, *, batch: int = 1, steps: int | None = None,
-               seed: int = 0, repeats: int = 50) -> dict:
+               seed: int = 0, repeats: int = 50, threads: int = 1) -> dict:
     """Compare the ONNX graph (onnxruntime, CPU) with ``kinematic_apply`` on random inputs and time both.
 
-    Returns {max_abs_diff, max_abs_y, onnx_ms (median per call), jax_ms (median per jitted call), ...}."""
+    threads: onnxruntime intra-op threads (0: its default, one per core; on a busy 2-core machine one
+    thread was 6x faster for batch 1). Returns {max_abs_diff, max_abs_y, onnx_ms (median per call), jax_ms
+    (median per jitted call), ...}."""
     import onnxruntime as ort
 
     from pomp_jax.kinematic.model import kinematic_apply
@@ -106,6 +108,7 @@ def check_onnx(path, params: dict, cfg: KinematicConfig, *, batch: int = 1, step
     y_jax = np.asarray(apply(params, x, g, kn))
     so = ort.SessionOptions()
     so.log_severity_level = 3                        # no warnings about folded constants
+    so.intra_op_num_threads = int(threads)
     sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
     feed = {n: np.asarray(v, np.float32) for n, v in zip(INPUT_NAMES, (x, g, z_t, noise))}
     y_onnx = sess.run(None, feed)[0]
@@ -124,7 +127,7 @@ def check_onnx(path, params: dict, cfg: KinematicConfig, *, batch: int = 1, step
     return {"max_abs_diff": float(np.abs(y_onnx - y_jax).max()), "max_abs_y": float(np.abs(y_jax).max()),
             "batch": batch, "steps": steps, "onnx_ms": timed(lambda: sess.run(None, feed)),
             "jax_ms": timed(lambda: jax.block_until_ready(apply(params, x, g, kn))),
-            "onnxruntime": ort.__version__, "file_mb": Path(path).stat().st_size / 1e6}
+            "onnx_threads": int(threads), "onnxruntime": ort.__version__, "file_mb": Path(path).stat().st_size / 1e6}
 
 
 __all__ = ["sampler_noise", "sampler_fn", "export_kinematic_onnx", "check_onnx", "INPUT_NAMES"]

@@ -102,8 +102,10 @@ def test_demo_end_to_end_kinematic_only(tiny, tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(["demo", "--model", str(tiny), "--frames", "10", "--chunk", "4", "--characters", "2",
                "--kinematic-only", "--terrain", "stairs", "--video", "gif", "--renderer", "matplotlib",
-               "--width", "64", "--height", "48", "--video-fps", "15", "--seed", "3", "--out", str(out)])
+               "--width", "64", "--height", "48", "--video-fps", "15", "--seed", "3", "--stills", "2",
+               "--compile-cache", str(tmp_path / "cache"), "--out", str(out)])
     assert rc == 0
+    assert any((tmp_path / "cache").iterdir())                     # the persistent compilation cache was written
     printed = capsys.readouterr().out
     files = ["demo_0.bvh", "demo_1.bvh", "demo.gif", "metrics.json"]
     for f in files:
@@ -123,3 +125,21 @@ def test_demo_end_to_end_kinematic_only(tiny, tmp_path, capsys):
 
     with Image.open(out / "demo.gif") as im:
         assert im.n_frames == 5 and im.size == (64, 48)
+    for k in range(2):
+        with Image.open(out / f"still_{k}.png") as im:
+            assert im.size == (64, 48)
+
+
+def test_demo_one_character_unbatched_path(tiny, tmp_path):
+    from pomp_jax.demo import run_demo
+
+    logs = []
+    res = run_demo(DemoOptions(model=tiny, out=tmp_path, frames=5, chunk=3, kinematic_only=True, video="none",
+                               terrain="flat"), log=logs.append)
+    assert [p.name for p in res.bvh] == ["demo.bvh"] and res.video is None
+    assert res.arrays["sim_positions"].shape == (1, 5, 19, 3) and res.arrays["failed"].shape == (1, 5)
+    assert res.metrics["frames"] == 5 and any("2 chunk(s) of 3 frames" in line for line in logs)
+    # the BVH is the simulated (here: fed-back kinematic) motion: FK of the file = the reported joints
+    from pomp_jax.motion.skeleton import fk_clip
+
+    np.testing.assert_allclose(fk_clip(read_bvh(res.bvh[0])), res.arrays["sim_positions"][0], atol=1e-4)
