@@ -82,6 +82,9 @@ def test_batch_standing_push_and_pull(setup):
     assert traj.root_pos[40, 1, 0] - traj.root_pos[40, 0, 0] > 0.1
     assert np.abs(traj.root_pos[9, 1] - traj.root_pos[9, 0]).max() < 1e-4     # identical before the push
     assert traj.root_pos[-1, 2, 2] - traj.root_pos[-1, 0, 2] > 0.05
+    # the push counts as a contact impulse on the pushed body's collider (world axes): 40 N s along +x
+    root_c = setup["ch"].colliders.index("root")
+    np.testing.assert_allclose(imps[10, 1, root_c, 0] - imps[10, 0, root_c, 0], 40.0, rtol=0.02)
 
 
 def test_contact_impulses_carry_the_weight(setup):

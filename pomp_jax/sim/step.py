@@ -4,7 +4,8 @@
 (``jax.vmap(sim_step, in_axes=(None, 0, 0))``). Its outputs (and the target it reads) pass through
 ``jax.lax.stop_gradient``: the simulator is a non-differentiable plug-in; gradients of surrounding code
 (e.g. the network producing the target) are unaffected. Impulses are per collider, (C, 3) N s per frame,
-in canonical WORLD axes; ``impulses_in_root_frame(impulses, root_yaw)`` turns them into the character's root
+in canonical WORLD axes (contacts with the terrain, plus pushes and pulls on the collider of the body they act
+on); ``impulses_in_root_frame(impulses, root_yaw)`` turns them into the character's root
 frame (heading only, the ``features.motion_features`` definition). The conversion is left to the caller on
 purpose: the root frame's heading is defined by the facing of the whole pose (hips and shoulders), which the
 data pipeline (``clip_features``) and the closed loop (``loop.facing_yaw``) compute; one conversion function
@@ -132,10 +133,18 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
         ext = xfrc(m.nbody, state.frame, d.xpos, pushes, pull)
         d = d.replace(qfrc_applied=qfrc, xfrc_applied=ext)
         d = mjx.step(m, d)
-        return d, geom_contact_forces(m, d)[geoms]
+        return d, (geom_contact_forces(m, d)[geoms], ext[:, :3])
 
-    d, forces = jax.lax.scan(sub, state.data, None, length=cfg.substeps)
+    d, (forces, ext) = jax.lax.scan(sub, state.data, None, length=cfg.substeps)
     pose = qpos_to_pose(pm, d.qpos)
-    world = forces.sum(0) * dt @ jnp.asarray(C2M, forces.dtype)         # (C, 3) canonical world, N s
+    # pushes / pulls count as contacts on the collider of the body they act on (as the object that bumps or
+    # pulls would), like the perturbed training episodes (perturb_replay)
+    body_of = np.asarray(meta.mj_model.geom_bodyid)[geoms]                       # (C,)
+    first = np.array([int(np.flatnonzero(body_of == b)[0]) if np.any(body_of == b) else -1
+                      for b in range(meta.mj_model.nbody)])
+    onto = np.zeros((len(geoms), meta.mj_model.nbody), np.float32)
+    onto[first[first >= 0], np.flatnonzero(first >= 0)] = 1.0
+    forces = forces.sum(0) + jnp.asarray(onto) @ ext.sum(0)
+    world = forces * dt @ jnp.asarray(C2M, forces.dtype)                         # (C, 3) canonical world, N s
     out = (SimState(d, state.frame + 1), pose, world)
     return jax.tree_util.tree_map(jax.lax.stop_gradient, out)
