@@ -503,7 +503,7 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
     h = perturb_hash(cfg, sim_cfg, ds.fps)
     ref_clip = choose_reference_clip(ds, sim_cfg.reference_clip)
     ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
-    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, sim_cfg)
+    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, sim_cfg, cache={})     # keeps the last clip's retargeting
     pcfg = _prepare_config(ds)
     terrains, library = clip_terrains(ds)
     getup_names = _getup_clips(ds) if cfg.getup else {}
@@ -533,9 +533,14 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
                                     "frames_by_state": frames, "errors": dict(summary.errors), "episodes": done})
 
     try:
+        # episode k's draws depend on (seed, k) only; running them grouped by base clip retargets each clip once
+        order = []
         for k in range(cfg.episodes):
             rng = np.random.default_rng([cfg.seed, k])
-            base = bases[int(rng.integers(len(bases)))]
+            order.append((bases[int(rng.integers(len(bases)))], k))
+        for base, k in sorted(order):
+            rng = np.random.default_rng([cfg.seed, k])
+            rng.integers(len(bases))                      # the base-clip draw, as above
             name = f"perturb_{cfg.seed}_{k:04d}_{base}"
             if name in done and name in clips and (ds.path / clips[name]["file"]).exists():
                 summary.skipped += 1
