@@ -172,3 +172,10 @@ def test_perturb_sweep_smoke(dataset, tmp_path):
     assert res["shares"]["0.0"]["recovered"] == 1.0           # no bump: nobody falls
     assert res["shares"]["300.0"]["fell"] > 0.0               # 300 N s knocks the synthetic character down
     assert (tmp_path / "sweep.png").stat().st_size > 1000
+
+
+def test_the_shipped_example_config_is_the_default():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "perturb.json"
+    assert load_perturb_config(path) == PerturbConfig()
