@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pomp_jax.errors import MotionFormatError
+from pomp_jax.errors import MotionFormatError, PompInputError
 from pomp_jax.motion.deepmimic import read_deepmimic, read_deepmimic_character
 from pomp_jax.motion.skeleton import fk_clip
 
@@ -169,3 +169,150 @@ def test_malformed_character_errors(dm, tmp_path):
     p = _write(tmp_path, "empty.txt", {"Skeleton": {"Joints": []}})
     with pytest.raises(MotionFormatError, match=r"empty\.txt \[Skeleton\.Joints\]"):
         read_deepmimic_character(p)
+
+
+# ------------------------------------------------------------------- FK against the character's geometry
+def _chain_sum(joints: list[dict], j: int) -> np.ndarray:
+    """Position of joint j in the zero pose: its Attach offsets summed up the chain (root excluded)."""
+    p = np.zeros(3)
+    while joints[j]["Parent"] >= 0:
+        p += [joints[j]["AttachX"], joints[j]["AttachY"], joints[j]["AttachZ"]]
+        j = joints[j]["Parent"]
+    return p
+
+
+def test_fk_matches_the_character_files_geometry(dm):
+    """FK of the loader against what humanoid3d.txt implies, read straight from its JSON.
+
+    1. zero pose: every joint at its Attach offsets summed along the chain;
+    2. on every frame of real clips, each limb capsule of BodyDefs (thigh, shin, upper arm, forearm: attached
+       to joint j, axis along j's local Y) contains the next joint: the child joint lies on the capsule's axis
+       (placed by j's FK rotation) and the capsule's centre is near the middle of the bone; the capsule's length
+       (cylinder Param1 + diameter Param0) matches the bone;
+    3. the foot boxes (attached to the ankles) reach DeepMimic's floor y = 0 in the walk and the jog, and the
+       ankles never go below the sole height (5 cm: box centre 2.25 cm below the ankle, half height 2.75 cm).
+    """
+    from pomp_jax.motion import rotations as R
+    from pomp_jax.motion.skeleton import fk_clip_full, forward_kinematics
+
+    root, ch = dm
+    raw = json.loads((root / "characters" / "humanoid3d.txt").read_text())
+    joints = raw["Skeleton"]["Joints"]
+    sk = ch.skeleton
+    # 1. zero pose
+    j_n = sk.num_joints
+    rot = np.tile([1.0, 0.0, 0.0, 0.0], (1, j_n, 1))
+    trans = np.asarray(sk.offsets, np.float64)[None].copy()
+    trans[0, 0] = [0.3, 0.9, -0.2]
+    gp = np.asarray(forward_kinematics(sk, rot, trans)[1])[0]
+    want = np.stack([_chain_sum(joints, j) for j in range(j_n)]) + [0.3, 0.9, -0.2]
+    np.testing.assert_allclose(gp, want, atol=1e-6)
+    assert abs(gp[sk.index("left_ankle"), 1] - (0.9 - 0.421546 - 0.40987)) < 1e-6
+
+    # 2. limb capsules on real poses
+    bodies = {b["ID"]: b for b in raw["BodyDefs"]}
+    limbs = [(j, k) for k, jd in enumerate(joints) for j in [jd["Parent"]]
+             if j >= 0 and bodies[j]["Shape"] == "capsule" and sk.children(j) == [k]]
+    assert sorted(sk.names[j] for j, _ in limbs) == sorted(["right_hip", "right_knee", "right_shoulder", "right_elbow",
+                                                            "left_hip", "left_knee", "left_shoulder", "left_elbow"])
+    for name in ("walk", "cartwheel", "roll"):
+        clip = read_deepmimic(root / "motions" / f"humanoid3d_{name}.txt", ch)
+        gr, gp = (np.asarray(a, np.float64) for a in fk_clip_full(clip))
+        for j, k in limbs:
+            b = bodies[j]
+            centre = gp[:, j] + R.quat_rotate(gr[:, j], np.array([b["AttachX"], b["AttachY"], b["AttachZ"]]))
+            axis = R.quat_rotate(gr[:, j], np.array([0.0, 1.0, 0.0]))
+            bone = gp[:, k] - gp[:, j]
+            length = np.linalg.norm(bone, axis=-1)
+            off_axis = np.linalg.norm(np.cross(gp[:, k] - centre, axis), axis=-1)
+            assert off_axis.max() < 1e-4, (name, sk.names[j], off_axis.max())
+            mid = np.linalg.norm(centre - (gp[:, j] + gp[:, k]) / 2, axis=-1)
+            assert mid.max() < 0.01, (name, sk.names[j], mid.max())
+            capsule = b["Param1"] + b["Param0"]
+            assert abs(capsule - length.mean()) < 0.05, (sk.names[j], capsule, length.mean())
+            np.testing.assert_allclose(length, np.linalg.norm(sk.offsets[k]), atol=1e-5)
+
+    # 3. foot boxes on the floor
+    for name in ("walk", "jog"):
+        clip = read_deepmimic(root / "motions" / f"humanoid3d_{name}.txt", ch)
+        gr, gp = (np.asarray(a, np.float64) for a in fk_clip_full(clip))
+        lowest = []
+        for ankle in ("left_ankle", "right_ankle"):
+            j = sk.index(ankle)
+            b = bodies[j]
+            half = np.array([b["Param0"], b["Param1"], b["Param2"]]) / 2
+            corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * half
+            corners = corners + [b["AttachX"], b["AttachY"], b["AttachZ"]]
+            pts = gp[:, j, None] + R.quat_rotate(gr[:, j, None], corners[None])
+            lowest.append(pts[..., 1].min(axis=1))
+            sole = b["AttachY"] - half[1]
+            assert abs(sole + 0.05) < 1e-9
+            assert gp[:, j, 1].min() > -sole - 0.01, (name, ankle)
+        assert abs(np.min(lowest)) < 0.01, (name, np.min(lowest))
+
+
+# ---------------------------------------------------------------------------- the prepare pipeline
+def test_deepmimic_labels_from_names():
+    from pomp_jax.motion.dataset import deepmimic_labels_from_name
+
+    assert deepmimic_labels_from_name("humanoid3d_getup_faceup") == {"content": "getup-faceup"}
+    assert deepmimic_labels_from_name("humanoid3d_walk") == {"content": "walk"}
+    assert deepmimic_labels_from_name("humanoid3d_dance_a") == {"content": "dance-a"}
+    assert deepmimic_labels_from_name("atlas_roll", "atlas") == {"content": "roll"}
+    assert deepmimic_labels_from_name("roll") == {"content": "roll"}
+
+
+def test_prepare_deepmimic_folder_labels_and_errors(dm, tmp_path):
+    """DeepMimic motions in a folder: found by content, character found in ../characters, canonical (+Z
+    forward, 60 fps), labelled from the names; malformed files become named failures."""
+    from pomp_jax.motion.dataset import PreparedDataset, iter_sources, prepare
+
+    root, _ = dm
+    motions = tmp_path / "dm" / "motions"
+    motions.mkdir(parents=True)
+    (tmp_path / "dm" / "characters").mkdir()
+    (tmp_path / "dm" / "characters" / "humanoid3d.txt").write_bytes(
+        (root / "characters" / "humanoid3d.txt").read_bytes())
+    for n in ("run", "jog"):
+        (motions / f"humanoid3d_{n}.txt").write_bytes((root / "motions" / f"humanoid3d_{n}.txt").read_bytes())
+    good = json.loads((root / "motions" / "humanoid3d_run.txt").read_text())
+    _write(motions, "humanoid3d_short_row.txt", dict(good, Frames=[good["Frames"][0], good["Frames"][1][:-2]]))
+    _write(motions, "humanoid3d_truncated.txt", '{"Loop": "wrap", "Frames": [[0.03, 1, 2,')
+    _write(motions, "notes.txt", "plain notes, not a motion")                 # passed over
+    _write(motions, "other.txt", {"Skeleton": {"Joints": []}})               # a JSON without Frames: passed over
+    items = list(iter_sources(motions))
+    assert [i.name for i in items] == ["humanoid3d_jog", "humanoid3d_run", "humanoid3d_short_row",
+                                       "humanoid3d_truncated"]
+    assert {i.kind for i in items} == {"deepmimic"}
+    assert items[0].character == str(tmp_path / "dm" / "characters" / "humanoid3d.txt")
+
+    out = tmp_path / "out"
+    summary = prepare(motions, out, progress=False)
+    assert summary.written == 2 and len(summary.failed) == 2
+    errors = {f["source"].split("/")[-1]: f["error"] for f in summary.failed}
+    assert "humanoid3d_short_row.txt [Frames[1]]: row has 42 values; expected 44" in errors["humanoid3d_short_row.txt"]
+    assert "humanoid3d_truncated.txt:1: invalid JSON" in errors["humanoid3d_truncated.txt"]
+    ds = PreparedDataset(out)
+    assert ds.clip_names() == ["humanoid3d_jog", "humanoid3d_run"]
+    assert ds.vocab["content"] == ["jog", "run"]
+    rec = ds.manifest["clips"]["humanoid3d_run"]
+    assert rec["fps"] == 60.0 and rec["frames"] == 2 * 24 + 1     # 25 keyframes at 30 fps -> 0.8 s at 60 fps
+    c = ds.clip("humanoid3d_run", ["root_position", "root_yaw", "positions"])
+    # canonical: the character runs along +Z (DeepMimic's +X), ground at the ankles
+    d = c["root_position"][-1] - c["root_position"][0]
+    assert d[2] > 2.0 * abs(d[0]) and d[2] > 1.0, d
+
+    # no character beside the motions: a named failure listing where it looked; --deepmimic-character fixes it
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    (lone / "humanoid3d_jog.txt").write_bytes((root / "motions" / "humanoid3d_jog.txt").read_bytes())
+    with pytest.raises(Exception, match="no clip could be prepared"):
+        prepare(lone, tmp_path / "out2", progress=False)
+    fail = json.loads((tmp_path / "out2" / "manifest.json").read_text())["failures"]["humanoid3d_jog"]["error"]
+    assert "no DeepMimic character file found" in fail and "characters/humanoid3d.txt" in fail
+    assert "--deepmimic-character" in fail
+    s = prepare(lone, tmp_path / "out2", progress=False,
+                deepmimic_character=root / "characters" / "humanoid3d.txt")
+    assert s.written == 1
+    with pytest.raises(PompInputError, match=r"nope\.txt \[--deepmimic-character\]"):
+        list(iter_sources(lone, deepmimic_character=tmp_path / "nope.txt"))

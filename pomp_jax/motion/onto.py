@@ -409,19 +409,41 @@ def initial_pose(points: np.ndarray, ref: OntoReference, plan: _Plan) -> tuple[n
 
 
 # ----------------------------------------------------------------------------------------------- IK
-def _fk_positions(parents: tuple[int, ...], rotations, translations):
-    """(J, 3) global positions of one pose (rotations (J, 4), translations (J, 3)): the same as
-    ``skeleton.forward_kinematics`` but unrolled per joint on rotation matrices, which compiles about twice
-    as fast inside the IK's Levenberg-Marquardt loop (measured on this project's CPU: 60 s against 150 s
-    under load)."""
-    m = R.quat_to_matrix(rotations)
-    gr, gp = [None] * len(parents), [None] * len(parents)
-    for j, p in enumerate(parents):
-        if p < 0:
-            gr[j], gp[j] = m[j], translations[j]
-        else:
-            gr[j], gp[j] = gr[p] @ m[j], gp[p] + gr[p] @ translations[j]
-    return jnp.stack(gp)
+def _rodrigues(v):
+    """(..., 3) axis-angle -> (..., 3, 3) rotation matrices (Taylor terms near zero, so gradients stay finite)."""
+    th2 = jnp.sum(v * v, -1)[..., None, None]
+    small = th2 < 1e-8
+    safe = jnp.where(small, 1.0, th2)
+    th = jnp.sqrt(safe)
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / safe)
+    z = jnp.zeros_like(v[..., 0])
+    k = jnp.stack([jnp.stack([z, -v[..., 2], v[..., 1]], -1), jnp.stack([v[..., 2], z, -v[..., 0]], -1),
+                   jnp.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+    return jnp.eye(3, dtype=v.dtype) + a * k + b * (k @ k)
+
+
+def _fk_positions(parents: tuple[int, ...], local, translations):
+    """(J, 3) global positions of one pose from local rotation matrices (J, 3, 3) and translations (J, 3).
+
+    The same as ``skeleton.forward_kinematics`` (tested), written as a ``lax.scan`` over the joints in order
+    so that the IK's graph holds one joint's composition, not the whole tree: inside the Levenberg-Marquardt
+    loop it compiles in about a third of the time of an unrolled FK (measured on this project's loaded 2-core
+    CPU: 18 s against 52-60 s for the solver)."""
+    j_n = len(parents)
+    local, translations = jnp.asarray(local), jnp.asarray(translations)
+    par = jnp.asarray(np.maximum(np.asarray(parents), 0))
+    has = jnp.asarray(np.asarray(parents) >= 0)
+    dt = local.dtype
+
+    def body(carry, j):
+        gr, gp = carry
+        pr = jnp.where(has[j], gr[par[j]], jnp.eye(3, dtype=dt))
+        pp = jnp.where(has[j], gp[par[j]], jnp.zeros(3, dt))
+        return (gr.at[j].set(pr @ local[j]), gp.at[j].set(pp + pr @ translations[j])), None
+
+    (_, gp), _ = jax.lax.scan(body, (jnp.zeros((j_n, 3, 3), dt), jnp.zeros((j_n, 3), dt)), jnp.arange(j_n))
+    return gp
 
 
 @lru_cache(maxsize=16)
@@ -436,21 +458,24 @@ def _solver(names: tuple[str, ...], parents: tuple[int, ...], opt: tuple[int, ..
     n = 3 + 3 * len(opt)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
 
+    slot = np.zeros(len(parents), np.int64)
+    slot[opt_a] = np.arange(1, len(opt) + 1)  # 0: no change (identity)
+
     def pose(x, rot0, trans0):
         d = R.axis_angle_to_quat(x[3:].reshape(-1, 3))
         rot = rot0.at[opt_a].set(R.quat_normalize(R.quat_mul(rot0[opt_a], d)))
         return rot, trans0.at[root].add(x[:3])
 
     def fit(x, args):
-        rot0, trans0, target = args
-        rot, trans = pose(x, rot0, trans0)
-        return _fk_positions(parents, rot, trans)[tid] - target
+        m0, trans0, target = args
+        d = _rodrigues(jnp.concatenate([jnp.zeros((1, 3), x.dtype), x[3:].reshape(-1, 3)]))
+        return _fk_positions(parents, m0 @ d[slot], trans0.at[root].add(x[:3]))[tid] - target
 
     def residual(x, args):
         return jnp.concatenate([(w * fit(x, args)).reshape(-1), reg * x])
 
     def one(rot0, trans0, target):
-        args = (rot0, trans0, target)
+        args = (R.quat_to_matrix(rot0), trans0, target)
         sol = optx.least_squares(residual, solver, jnp.zeros(n, jnp.float32), args=args, max_steps=max_steps,
                                  throw=False)
         rot, trans = pose(sol.value, rot0, trans0)
@@ -476,11 +501,12 @@ class OntoResult:
         r = self.residual * 1000.0
         return {"map": self.map_name, "scale": round(float(self.scale), 4),
                 "residual_mm": {"mean": round(float(r.mean()), 2), "p95": round(float(np.percentile(r, 95)), 2),
-                                "max": round(float(r.max()), 2)}}
+                                "max": round(float(r.max()), 2)},
+                "warm_start_mm": round(float(self.initial_residual.mean() * 1000.0), 2)}
 
 
 def retarget_onto(clip: Clip, ref: OntoReference, smap: SkeletonMap | None = None, *,
-                  scale: float | str = "auto", chunk: int = 256, max_steps: int = 48, reg: float = 0.01,
+                  scale: float | str = "auto", chunk: int = 256, max_steps: int = 24, reg: float = 0.01,
                   rtol: float = 1e-5, atol: float = 1e-6, ground: bool = True) -> OntoResult:
     """Retarget a canonical clip (metres, Y up, +Z forward) onto ``ref``'s skeleton (see module doc).
 
