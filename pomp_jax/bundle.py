@@ -181,6 +181,29 @@ def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None,
                         vocab=ds.vocab, source=source)
 
 
+def random_kinematic_params(cfg, seed: int = 0) -> dict:
+    """Random parameters with ``kinematic_init``'s structure, drawn in numpy (``kinematic_init`` itself takes
+    ~20 s to compile on this CPU even for a tiny config): matrices uniform in +-1/sqrt(fan_in) (fan_in = the
+    second-to-last axis), layer-norm scales 1, biases 0, the Gamma table 1 (``diffusion.initial_gamma``)."""
+    import jax
+
+    from pomp_jax.kinematic.model import kinematic_init
+
+    shapes = jax.eval_shape(lambda k: kinematic_init(k, cfg), jax.random.PRNGKey(0))
+    rng = np.random.default_rng(seed)
+
+    def leaf(path, s):
+        name = str(getattr(path[-1], "key", path[-1]))
+        if name == "gamma" or name == "scale":
+            return np.ones(s.shape, np.float32)
+        if len(s.shape) < 2:
+            return np.zeros(s.shape, np.float32)
+        bound = 1.0 / np.sqrt(max(1, s.shape[-2]))
+        return rng.uniform(-bound, bound, s.shape).astype(np.float32)
+
+    return jax.tree_util.tree_map_with_path(leaf, shapes)
+
+
 def write_random_bundle(out, skeleton: Skeleton, *, fps: float, preset: str = "small", seed: int = 0,
                         ref_rotations: np.ndarray | None = None, phase_channels: int = 5,
                         trajectory_samples: int = 13, pae_window_seconds: float = 2.0, n_gait: int = 0,
@@ -199,22 +222,21 @@ def write_random_bundle(out, skeleton: Skeleton, *, fps: float, preset: str = "s
     from pomp_jax import checkpoint
     from pomp_jax.kinematic import data as kdata
     from pomp_jax.kinematic.config import KinematicConfig
-    from pomp_jax.kinematic.model import kinematic_init
     from pomp_jax.motion import rotations as R
     from pomp_jax.motion.layout import MotionLayout
-    from pomp_jax.motion.skeleton import forward_kinematics
+    from pomp_jax.outputs import world_positions
     from pomp_jax.phase.losses import save_model
     from pomp_jax.phase.pae import PAEConfig, pae_init
-    from pomp_jax.sim.character import build_character
+    from pomp_jax.sim.colliders import character_spec
 
     j = skeleton.num_joints
     ref = np.tile([1.0, 0, 0, 0], (j, 1)) if ref_rotations is None else np.asarray(ref_rotations, np.float64)
-    ch = build_character(skeleton, ref_rotations=ref)
-    lay = MotionLayout(num_joints=j, num_colliders=len(ch.colliders), phase_channels=phase_channels,
+    spec = character_spec(skeleton)                      # the colliders build_character makes, in its order
+    root = skeleton.index(spec.root)
+    lay = MotionLayout(num_joints=j, num_colliders=len(spec.colliders), phase_channels=phase_channels,
                        trajectory_samples=trajectory_samples, n_gait=n_gait, n_style=n_style)
     kcfg = KinematicConfig.from_layout(lay, preset, **dict(kinematic_changes or {}))
-    _, gp = forward_kinematics(skeleton, ref, np.asarray(skeleton.offsets, np.float64))
-    gp = np.asarray(gp) - np.asarray(gp)[ch.root] * np.array([1.0, 0.0, 1.0])
+    gp = world_positions(skeleton, root, np.zeros((1, 3)), ref[None])[0]
     y_mean = np.zeros(lay.d_y, np.float32)
     y_mean[lay.y_slices["positions"]] = (gp - np.array([0.0, gp[:, 1].min(), 0.0])).ravel()
     rot = ref.copy()
@@ -222,7 +244,7 @@ def write_random_bundle(out, skeleton: Skeleton, *, fps: float, preset: str = "s
     norm = {"x_mean": np.zeros(lay.d_x, np.float32), "x_std": np.ones(lay.d_x, np.float32),
             "y_mean": y_mean, "y_std": np.full(lay.d_y, y_std, np.float32)}
     k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
-    params = jax.jit(kinematic_init, static_argnums=1)(k1, kcfg)
+    params = random_kinematic_params(kcfg, seed)
     meta = {"model": "pomp", "preset": preset, "model_config": json.loads(json.dumps(asdict(kcfg))),
             "layout": asdict(lay), "normalisation": kdata.norm_to_meta(norm), "untrained": True}
     kern = 2 * int(round(0.125 * fps)) + 1
@@ -237,4 +259,4 @@ def write_random_bundle(out, skeleton: Skeleton, *, fps: float, preset: str = "s
                             source={"fps": fps, "note": f"UNTRAINED random weights ({preset} sizes, seed {seed})"})
 
 
-__all__ = ["write_random_bundle", "Bundle", "load_bundle", "write_bundle", "pack_model", "FORMAT", "DEFAULTS"]
+__all__ = ["write_random_bundle", "random_kinematic_params", "Bundle", "load_bundle", "write_bundle", "pack_model", "FORMAT", "DEFAULTS"]

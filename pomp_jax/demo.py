@@ -150,7 +150,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
 
     from pomp_jax import loop as L
     from pomp_jax.bundle import load_bundle
-    from pomp_jax.outputs import rollout_metrics, write_metrics_json, write_motion_bvh
+    from pomp_jax.outputs import rollout_metrics, world_positions, write_metrics_json, write_motion_bvh
     from pomp_jax.sim.perturb import impulse
 
     t_start = time.perf_counter()
@@ -240,7 +240,8 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         name = "demo.bvh" if b == 1 else f"demo_{i}.bvh"
         bvh.append(write_motion_bvh(out_dir / name, sk, cfg.root, arrays["root_pos"][i], arrays["rotations"][i],
                                     fps))
-    standing = np.asarray(L._world_positions(sk, models.rest_pose, cfg.root))
+    rest = models.rest_pose
+    standing = world_positions(sk, cfg.root, np.asarray(rest.root_pos)[None], np.asarray(rest.rotations)[None])[0]
     metrics = rollout_metrics(arrays["sim_positions"], arrays["failed"], sk, cfg.root, fps, standing=standing,
                               terrain=terrain, seconds=t_run, compile_seconds=t_compile)
     video, backend, t_render = None, None, 0.0
@@ -272,16 +273,18 @@ def _write_demo_video(opts: DemoOptions, bundle, models, terrain, arrays: dict, 
     from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_video
     from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
 
-    if models.sim is not None:
-        mj, pm = models.sim.meta.mj_model, models.sim.meta.pose_map
-    else:                                   # kinematic only: the C model of the same character, for drawing
-        from pomp_jax.sim.scene import build_model
+    mj = qpos = None
+    if opts.renderer != "matplotlib":
+        if models.sim is not None:
+            mj, pm = models.sim.meta.mj_model, models.sim.meta.pose_map
+        else:                               # kinematic only: the C model of the same character, for drawing
+            from pomp_jax.sim.scene import build_model
 
-        ch = bundle.character()
-        mj = build_model(ch, terrain)
-        pm = make_pose_map(ch, mj)
-    qpos = np.stack([poses_to_qpos_np(pm, arrays["root_pos"][i], arrays["rotations"][i])
-                     for i in range(arrays["root_pos"].shape[0])])
+            ch = bundle.character()
+            mj = build_model(ch, terrain)
+            pm = make_pose_map(ch, mj)
+        qpos = np.stack([poses_to_qpos_np(pm, arrays["root_pos"][i], arrays["rotations"][i])
+                         for i in range(arrays["root_pos"].shape[0])])
     kind = opts.video if opts.video != "auto" else ("mp4" if mp4_available() else "gif")
     scene = RenderScene(arrays["sim_positions"], tuple(models.skeleton.parents), models.config.fps,
                         root=models.config.root, qpos=qpos, mj_model=mj, terrain=terrain)

@@ -127,7 +127,13 @@ def check_onnx(path, params: dict, cfg: KinematicConfig, *, batch: int = 1, step
     return {"max_abs_diff": float(np.abs(y_onnx - y_jax).max()), "max_abs_y": float(np.abs(y_jax).max()),
             "batch": batch, "steps": steps, "onnx_ms": timed(lambda: sess.run(None, feed)),
             "jax_ms": timed(lambda: jax.block_until_ready(apply(params, x, g, kn))),
-            "onnx_threads": int(threads), "onnxruntime": ort.__version__, "file_mb": Path(path).stat().st_size / 1e6}
+            "onnx_threads": int(threads), "onnxruntime": ort.__version__, "file_mb": _size_mb(path)}
+
+
+def _size_mb(path) -> float:
+    """Size of the graph and its external-data files (jax2onnx writes large weights to ``NAME.data``)."""
+    p = Path(path)
+    return sum(f.stat().st_size for f in p.parent.glob(p.name + "*") if f.is_file()) / 1e6
 
 
 __all__ = ["sampler_noise", "sampler_fn", "export_kinematic_onnx", "check_onnx", "INPUT_NAMES"]

@@ -39,11 +39,23 @@ TOE_H, ANKLE_H = 0.025, 0.033
 
 
 # ------------------------------------------------------------------------------------------------- BVH
+def world_positions(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """World joint positions (F, J, 3) of poses as the loop defines them (FK with the skeleton's offsets,
+    then shifted so joint ``root`` is at root_pos (F, 3)); one jitted FK per topology (``fk_clip``)."""
+    from pomp_jax.motion.skeleton import fk_clip
+
+    rot = np.asarray(rotations, np.float64)
+    offs = np.asarray(skeleton.offsets, np.float64)
+    trans = np.broadcast_to(offs, rot.shape[:-1] + (3,))
+    gp = fk_clip(Clip(skeleton, rot, trans, 1.0)).astype(np.float64)
+    return gp - gp[:, root:root + 1] + np.asarray(root_pos, np.float64)[:, None]
+
+
 def motion_clip(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: np.ndarray, fps: float,
                 name: str = "pomp_demo") -> Clip:
     """A ``Clip`` of simulated poses: root_pos (F, 3) canonical world position of joint ``root`` (metres),
     rotations (F, J, 4) local quaternions (w, x, y, z). Joint 0's translation places ``root`` at root_pos."""
-    from pomp_jax.motion.skeleton import forward_kinematics
+    from pomp_jax.motion.skeleton import fk_clip
 
     j = skeleton.num_joints
     rot = np.asarray(rotations, np.float64)
@@ -55,8 +67,8 @@ def motion_clip(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: 
     rot = rot / np.linalg.norm(rot, axis=-1, keepdims=True)
     offs = np.asarray(skeleton.offsets, np.float64)
     trans = np.broadcast_to(offs, rot.shape[:-1] + (3,)).copy()
-    _, gp = forward_kinematics(skeleton, rot, trans)
-    trans[:, 0] = offs[0] + rp - np.asarray(gp)[:, root]
+    gp = fk_clip(Clip(skeleton, rot, trans, float(fps))).astype(np.float64)
+    trans[:, 0] = offs[0] + rp - gp[:, root]
     return Clip(skeleton, rot, trans, float(fps), name=name)
 
 
@@ -191,5 +203,5 @@ def write_metrics_json(path, metrics: dict) -> Path:
     return path
 
 
-__all__ = ["motion_clip", "with_end_sites", "write_motion_bvh", "foot_joints", "rollout_metrics", "write_metrics_json",
+__all__ = ["world_positions", "motion_clip", "with_end_sites", "write_motion_bvh", "foot_joints", "rollout_metrics", "write_metrics_json",
            "FALL_FRACTION"]

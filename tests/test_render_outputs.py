@@ -12,10 +12,9 @@ import sys
 import numpy as np
 import pytest
 
-from pomp_jax import loop as L
 from pomp_jax.errors import PompInputError
 from pomp_jax.motion.bvh import read_bvh
-from pomp_jax.motion.skeleton import fk_clip, forward_kinematics
+from pomp_jax.motion.skeleton import fk_clip
 from pomp_jax.motion.synthetic import synthetic_skeleton
 from pomp_jax.outputs import foot_joints, rollout_metrics, write_metrics_json, write_motion_bvh
 from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_video
@@ -52,11 +51,22 @@ def fake_poses(sk, root: int, frames: int, seed: int = 0):
 
 
 def world_positions(sk, root_pos, rot, root):
-    """The loop's ``_world_positions`` (FK with the skeleton's offsets, root joint moved to root_pos), numpy."""
-    _, gp = forward_kinematics(sk, np.asarray(rot, np.float64),
-                               np.broadcast_to(np.asarray(sk.offsets, np.float64), np.shape(rot)[:-1] + (3,)))
-    gp = np.asarray(gp)
-    return gp - gp[..., root:root + 1, :] + np.asarray(root_pos)[..., None, :]
+    """What the loop's ``_world_positions`` computes (FK with the skeleton's offsets, then the root joint
+    moved to root_pos), written independently with scipy rotations: (F, J, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    rot = np.asarray(rot, np.float64)
+    f, j = rot.shape[:2]
+    offs = np.asarray(sk.offsets, np.float64)
+    glob, pos = [None] * j, np.zeros((f, j, 3))
+    for k in range(j):
+        local = Rotation.from_quat(rot[:, k][:, [1, 2, 3, 0]])
+        p = sk.parents[k]
+        if p < 0:
+            glob[k], pos[:, k] = local, offs[k]
+        else:
+            glob[k], pos[:, k] = glob[p] * local, pos[:, p] + glob[p].apply(offs[k])
+    return pos - pos[:, root:root + 1] + np.asarray(root_pos, np.float64).reshape(-1, 1, 3)
 
 
 @pytest.mark.parametrize("above_root", [False, True])
@@ -85,8 +95,9 @@ def test_bvh_rejects_nan(tmp_path):
 
 
 def _standing(sk):
-    rest = L._rest_pose(sk)
-    return world_positions(sk, np.asarray(rest.root_pos), np.asarray(rest.rotations), 0)
+    """The skeleton's rest pose (identity rotations) standing on y = 0, as ``loop._rest_pose`` places it."""
+    gp = world_positions(sk, np.zeros((1, 3)), np.tile([1.0, 0, 0, 0], (1, sk.num_joints, 1)), 0)[0]
+    return gp - np.array([0.0, gp[:, 1].min(), 0.0])
 
 
 def test_metrics_on_constructed_motions(tmp_path):
