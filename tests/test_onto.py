@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -66,7 +67,10 @@ def test_ik_fk_equals_the_project_fk():
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     t = rng.normal(size=(9, 3))
     sk = Skeleton(tuple(f"j{i}" for i in range(9)), parents, t)
-    want = np.asarray(forward_kinematics(sk, q, t)[1])
+    want_r, want = (np.asarray(a) for a in jax.jit(lambda q, t: forward_kinematics(sk, q, t))(q, t))
+    got_r, got = onto._fk_numpy(parents, q, t)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    np.testing.assert_allclose(np.abs(np.sum(got_r * want_r, -1)), 1.0, atol=1e-5)
     from pomp_jax.motion.rotations import axis_angle_to_quat, quat_to_matrix
 
     np.testing.assert_allclose(np.asarray(onto._fk_positions(parents, quat_to_matrix(q), t)), want, atol=1e-5)

@@ -251,11 +251,24 @@ def source_points(global_rotations: np.ndarray, global_positions: np.ndarray, so
     return (1 - t) * gp[:, a] + t * gp[:, b] + R.quat_rotate(gr[:, a], off)
 
 
-def _reference_fk(ref: OntoReference) -> tuple[np.ndarray, np.ndarray]:
-    from .skeleton import forward_kinematics
+def _fk_numpy(parents, rotations: np.ndarray, translations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Host-side float64 FK (..., J, 4), (..., J, 3) -> global rotations and positions (no JAX dispatch, for
+    the few small poses the warm start and the statistics need)."""
+    rotations = np.asarray(rotations, np.float64)
+    translations = np.asarray(translations, np.float64)
+    gr = np.empty_like(rotations)
+    gp = np.empty_like(translations)
+    for j, p in enumerate(parents):
+        if p < 0:
+            gr[..., j, :], gp[..., j, :] = rotations[..., j, :], translations[..., j, :]
+        else:
+            gr[..., j, :] = R.quat_mul(gr[..., p, :], rotations[..., j, :])
+            gp[..., j, :] = gp[..., p, :] + R.quat_rotate(gr[..., p, :], translations[..., j, :])
+    return gr, gp
 
-    gr, gp = forward_kinematics(ref.skeleton, ref.rotations[None], ref.translations[None])
-    return np.asarray(gr, np.float64)[0], np.asarray(gp, np.float64)[0]
+
+def _reference_fk(ref: OntoReference) -> tuple[np.ndarray, np.ndarray]:
+    return _fk_numpy(ref.skeleton.parents, ref.rotations, ref.translations)
 
 
 def _mapped_parent(parents, mapped: np.ndarray) -> list[int]:
@@ -411,6 +424,7 @@ def initial_pose(points: np.ndarray, ref: OntoReference, plan: _Plan) -> tuple[n
 # ----------------------------------------------------------------------------------------------- IK
 def _rodrigues(v):
     """(..., 3) axis-angle -> (..., 3, 3) rotation matrices (Taylor terms near zero, so gradients stay finite)."""
+    v = jnp.asarray(v)
     th2 = jnp.sum(v * v, -1)[..., None, None]
     small = th2 < 1e-8
     safe = jnp.where(small, 1.0, th2)
@@ -547,9 +561,7 @@ def retarget_onto(clip: Clip, ref: OntoReference, smap: SkeletonMap | None = Non
         r, t, e = fn(*part)
         rot[a:b], trans[a:b, ref.root], err[a:b] = (np.asarray(v, np.float64)[: b - a] for v in (r, t, e))
     rot /= np.linalg.norm(rot, axis=-1, keepdims=True)
-    from .skeleton import forward_kinematics
-
-    gp0 = np.asarray(forward_kinematics(sk, loc0, trans0)[1], np.float64)
+    gp0 = _fk_numpy(sk.parents, loc0, trans0)[1]
     err0 = np.sqrt(np.mean(np.sum((gp0[:, plan.tidx] - pts) ** 2, -1), -1))
     out = Clip(skeleton=sk, rotations=rot, translations=trans, fps=clip.fps, name=clip.name,
                labels=dict(clip.labels), source=clip.source)
