@@ -81,7 +81,7 @@ def test_a_strong_push_knocks_a_standing_character_down(dataset):
     rep, t = _targets(dataset, "stand_normal_000")
     cfg = PerturbConfig(bump=BumpDistribution(bodies=(("chest", 1.0),), impulse_ns=(250.0, 250.0),
                                               vertical=(0.0, 0.0), time=(0.2, 0.2)),
-                        pull=PullDistribution(probability=0.0), getup=False, max_seconds=4.0)
+                        pull=PullDistribution(probability=0.0), getup=False, max_seconds=4.0, free_root_bound=0.0)
     ep = run_episode(rep, t, cfg, np.random.default_rng(0), {})
     stand = np.median(t.target_qpos[:, 2])
     assert ep.outcome == "fell", ep.record

@@ -88,7 +88,7 @@ class PerturbConfig:
     split: str | None = "train"
     bump: BumpDistribution = field(default_factory=BumpDistribution)
     pull: PullDistribution = field(default_factory=PullDistribution)
-    free_root_bound: float = 0.0       # residual root bound (body weights) from the bump on
+    free_root_bound: float = 0.3       # residual root bound (body weights) from the bump on
     recover_s: float = 1.0             # standing this long after the bump: recovered
     fall_height: float = 0.55          # pelvis below this fraction of its standing height: lying
     lie_s: float = 0.7                 # lying this long before the get-up starts
