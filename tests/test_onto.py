@@ -140,3 +140,18 @@ def test_deepmimic_onto_bandai_through_prepare(data_root, tmp_path):
     np.testing.assert_allclose(lengths, np.broadcast_to(np.linalg.norm(ref.translations[2:], axis=-1),
                                                         lengths.shape), atol=1e-5)
     np.testing.assert_allclose(np.linalg.norm(out_clip.rotations, axis=-1), 1.0, atol=1e-5)
+
+
+def test_a_dataset_reference_is_its_first_walk(tmp_path):
+    """`--onto DATASET` takes a standing frame: the first clip labelled walk*, not the first name."""
+    from pomp_jax.motion.bvh import write_bvh
+    from pomp_jax.motion.dataset import PreparedDataset, prepare
+    from pomp_jax.motion.synthetic import synthetic_walk
+
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("raise-up_normal_001", "walk_normal_002"):
+        write_bvh(src / f"{name}.bvh", synthetic_walk(seconds=0.5, name=name))
+    prepare(src, tmp_path / "ds", progress=False)
+    assert onto.reference_clip_name(PreparedDataset(tmp_path / "ds")) == "walk_normal_002"
+    assert onto.load_reference(tmp_path / "ds").source.endswith(":walk_normal_002")

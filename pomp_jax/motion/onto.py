@@ -206,9 +206,24 @@ def reference_from_clip(clip: Clip, source: str | None = None) -> OntoReference:
     return OntoReference(sk, rot, trans, int(root), source or clip.source or clip.name)
 
 
+def reference_clip_name(ds) -> str:
+    """The clip of a prepared dataset whose frame 0 serves as the reference pose: the first (sorted) plain
+    clip labelled like a walk (a standing frame; ``sim.replay`` picks its character reference the same way),
+    else the first clip."""
+    names = ds.clip_names()
+    clips = ds.manifest["clips"]
+    for n in names:
+        rec = clips[n]
+        if (rec.get("labels", {}).get("content", "").lower().startswith("walk") and not rec.get("mirrored")
+                and rec.get("origin") != "perturb"):
+            return n
+    return names[0]
+
+
 def load_reference(path: str | Path, *, scale: float | None = None) -> OntoReference:
     """The training skeleton from a BVH file (canonicalised; ``scale`` as in ``canonicalize``), a prepared
-    dataset folder (its first clip in name order) or one prepared clip file ``DATASET/clips/NAME.npz``."""
+    dataset folder (``reference_clip_name``: its first clip labelled walk*, else its first clip) or one
+    prepared clip file ``DATASET/clips/NAME.npz``."""
     from .types import Clip as _Clip
 
     path = Path(path)
@@ -223,7 +238,7 @@ def load_reference(path: str | Path, *, scale: float | None = None) -> OntoRefer
         names = ds.clip_names()
         if not names:
             raise DatasetError("the reference dataset has no clips", path=ds_path, field="--onto")
-        name = names[0] if path.is_dir() else path.stem
+        name = reference_clip_name(ds) if path.is_dir() else path.stem
         arrays = ds.clip(name, ["local_rotations", "local_translations"])
         clip = _Clip(ds.skeleton(), np.asarray(arrays["local_rotations"], np.float64),
                      np.asarray(arrays["local_translations"], np.float64), ds.fps, name=name)
