@@ -83,8 +83,13 @@ def test_cli_hooks(dataset, capsys):
     args = p.parse_args([str(dataset), "--limit", "1", "--root-bound", "0.5", "--retarget-steps", "0",
                           "--no-progress"])
     assert args.workers == 1 and args.root_bound == 0.5
+    # the first call simulates the first clip, or skips it when the resume test ran in this worker before
+    # (pytest-xdist may send the two tests to different processes, each with its own dataset fixture)
     assert cmd_simulate(args) == 0
-    assert "skipped 1" in capsys.readouterr().out    # the 0.5 run above already did the first clip
+    capsys.readouterr()
+    assert cmd_simulate(args) == 0
+    out = capsys.readouterr().out
+    assert "simulated 0 clips" in out and "skipped 1" in out, out
 
 
 def test_numpy_pd_equals_the_jax_pd():
