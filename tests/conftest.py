@@ -6,6 +6,7 @@ which case they fail.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -53,3 +54,27 @@ def first_tar_members(archive: Path, n: int, suffix: str = ".bvh") -> list[tuple
                 if len(out) == n:
                     break
     return out
+
+
+_XLA_CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+                   "jax_persistent_cache_min_entry_size_bytes")
+
+
+@contextlib.contextmanager
+def persistent_xla_cache(directory):
+    """Use a persistent XLA compilation cache in ``directory`` (every program cached), restoring the previous
+    settings afterwards. Test modules that compile the same programs repeatedly wrap themselves in it."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    old = {k: jax.config.values[k] for k in _XLA_CACHE_KEYS}
+    cc.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", str(directory))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            jax.config.update(k, v)
+        cc.reset_cache()

@@ -12,28 +12,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import persistent_xla_cache  # noqa: E402
+
 from pomp_jax.eval import evaluate as EV
 from pomp_jax.eval.smoke import smoke_dataset, smoke_encoder, smoke_models
 
-_CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
-               "jax_persistent_cache_min_entry_size_bytes")
 
 
 @pytest.fixture(scope="module", autouse=True)
 def compile_cache(tmp_path_factory):
     """A persistent XLA cache shared with tests/test_experiments_smoke.py (same programs: model init, the
-    rollouts, the metrics), restored afterwards."""
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    old = {k: jax.config.values[k] for k in _CACHE_KEYS}
-    cc.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    yield
-    for k, v in old.items():
-        jax.config.update(k, v)
-    cc.reset_cache()
+    rollouts, the metrics)."""
+    with persistent_xla_cache(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"):
+        yield
 
 
 @pytest.fixture(scope="module")

@@ -9,28 +9,18 @@ import json
 import sys
 from pathlib import Path
 
-import jax
 import pytest
 
+from conftest import persistent_xla_cache  # noqa: E402
+
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-_CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
-               "jax_persistent_cache_min_entry_size_bytes")
 
 
 @pytest.fixture(scope="module", autouse=True)
 def compile_cache(tmp_path_factory):
-    """The persistent XLA cache shared with tests/test_eval_cli.py; restored afterwards."""
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    old = {k: jax.config.values[k] for k in _CACHE_KEYS}
-    cc.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    yield
-    for k, v in old.items():
-        jax.config.update(k, v)
-    cc.reset_cache()
+    """The persistent XLA cache shared with tests/test_eval_cli.py."""
+    with persistent_xla_cache(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"):
+        yield
 
 
 def _script(name: str):

@@ -6,39 +6,27 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
 from pomp_jax import checkpoint
 from pomp_jax.kinematic import data as kd
 from pomp_jax.kinematic.train import TrainOptions, load_model, train_model
-from conftest import first_tar_members
+from conftest import first_tar_members, persistent_xla_cache
 from test_kinematic_data import make_dataset, pick_names  # noqa: E402  (rootdir-relative, as sim_helpers)
 
 TINY = (("gate_hidden", (8,)), ("expert_hidden", 16), ("d_w", 16), ("den_hidden", 16), ("time_dim", 8),
         ("n_diffusion", 10), ("train_steps", 1), ("sample_steps", 1), ("n_experts", 4))
 
 
-_CACHE_KEYS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
-               "jax_persistent_cache_min_entry_size_bytes")
 
 
 @pytest.fixture(scope="module", autouse=True)
 def compile_cache(tmp_path_factory):
     """A fresh persistent XLA cache for this file: the repeated trainings (resume test) compile the same
-    programs, and XLA compiles dominate these tiny runs. Restored afterwards."""
-    from jax.experimental.compilation_cache import compilation_cache as cc
-
-    old = {k: jax.config.values[k] for k in _CACHE_KEYS}
-    cc.reset_cache()
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("xla-cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    yield
-    for k, v in old.items():
-        jax.config.update(k, v)
-    cc.reset_cache()
+    programs, and XLA compiles dominate these tiny runs."""
+    with persistent_xla_cache(tmp_path_factory.mktemp("xla-cache")):
+        yield
 
 
 @pytest.fixture(scope="module")
