@@ -1,9 +1,11 @@
-"""``pomp pipeline SRC OUT``: every stage from raw BVH files to a trained model, in order.
+"""``pomp pipeline SRC... OUT``: every stage from raw motion files to a trained model, in order.
 
-prepare -> simulate -> train-pae -> train-pae --align -> phase -> train. Each stage is the ordinary sub-command
-(so a user can rerun any one of them by hand with the same flags), and each skips what it has already done:
-``prepare`` and ``simulate`` skip finished clips, the trainers resume from their checkpoints (a finished one
-returns at once), ``phase`` skips clips written with the same model.
+prepare -> [prepare --onto OUT] -> simulate -> [simulate --perturb] -> train-pae -> train-pae --align -> phase ->
+train. Each stage is the ordinary sub-command (so a user can rerun any one of them by hand with the same flags),
+and each skips what it has already done: ``prepare`` and ``simulate`` skip finished clips (``--perturb`` skips a
+finished run of the same config), the trainers resume from their checkpoints (a finished one returns at once),
+``phase`` skips clips written with the same model. The bracketed stages run only when asked for
+(``--onto-sources``, ``--perturb``).
 """
 
 from __future__ import annotations
@@ -11,29 +13,42 @@ from __future__ import annotations
 import argparse
 import time
 
+STAGES = ("prepare", "prepare-onto", "simulate", "perturb", "train-pae", "align", "phase", "train")
+
 
 def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("src", help="folder of .bvh files, a .bvh file, or a .tar/.tar.xz archive of them")
+    p.add_argument("src", nargs="+", help="sources (folders of .bvh files, .bvh or DeepMimic motion files, or "
+                                          ".tar/.tar.xz archives of .bvh files); the last positional is OUT")
     p.add_argument("out", help="dataset folder; models go to OUT/models/")
+    p.add_argument("--onto-sources", nargs="+", default=[], metavar="SRC",
+                   help="sources on other skeletons (e.g. DeepMimic get-up clips), retargeted onto OUT's "
+                        "skeleton after the main prepare (pomp prepare SRC... OUT --onto OUT)")
+    p.add_argument("--perturb", metavar="CONFIG", default=None,
+                   help="also record perturbed episodes (pomp simulate OUT --perturb CONFIG, e.g. "
+                        "examples/perturb.json)")
     p.add_argument("--config", choices=("small", "paper"), default="small", help="model sizes (default small)")
     p.add_argument("--pae-epochs", type=int, default=30, help="epochs of each PAE stage")
+    p.add_argument("--pae-lr", type=float, default=1e-4, help="AdamW learning rate of the PAE stages (1e-4)")
     p.add_argument("--epochs", type=int, default=10, help="epochs of the kinematic module")
+    p.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate of the kinematic module (1e-4)")
     p.add_argument("--batch-size", type=int, default=1024)
+    p.add_argument("--perturbed-share", type=float, default=None,
+                   help="share of training frames from perturbed episodes (default: all of them)")
     p.add_argument("--pae-stride", type=int, default=4, help="PAE windows centred on every N-th frame")
+    p.add_argument("--workers", type=int, default=1, help="processes replaying clips in the simulate stages")
     p.add_argument("--limit", type=int, default=None, help="only the first N source clips")
     p.add_argument("--fps-override", type=float, default=None, help="source frame rate, if the files are wrong")
     p.add_argument("--scale", default=None, help="metres per source unit, or 'auto'")
+    p.add_argument("--seed", type=int, default=0, help="seed of the trainers")
     p.add_argument("--skip", nargs="*", default=[], choices=STAGES, help="stages not to run")
     p.add_argument("--no-progress", action="store_true")
 
 
-STAGES = ("prepare", "simulate", "train-pae", "align", "phase", "train")
-
-
 def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
-    """(stage, argv of the `pomp` sub-command) for every stage, in order."""
+    """(stage, argv of the `pomp` sub-command) for every stage that applies, in order."""
     quiet = ["--no-progress"] if args.no_progress else []
-    prep = ["prepare", args.src, args.out, *quiet]
+    src = list(args.src) if isinstance(args.src, (list, tuple)) else [args.src]
+    prep = ["prepare", *src, args.out, *quiet]
     if args.limit is not None:
         prep += ["--limit", str(args.limit)]
     if args.fps_override is not None:
@@ -41,16 +56,25 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     if args.scale is not None:
         prep += ["--scale", str(args.scale)]
     pae = ["--config", args.config, "--epochs", str(args.pae_epochs), "--batch-size", str(args.batch_size),
-           "--stride", str(args.pae_stride), *quiet]
-    return [
-        ("prepare", prep),
-        ("simulate", ["simulate", args.out]),
+           "--stride", str(args.pae_stride), "--lr", str(args.pae_lr), "--seed", str(args.seed), *quiet]
+    sim = ["simulate", args.out, "--workers", str(args.workers), *quiet]
+    train = ["train", args.out, "--config", args.config, "--epochs", str(args.epochs),
+             "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--seed", str(args.seed), *quiet]
+    if args.perturbed_share is not None:
+        train += ["--perturbed-share", str(args.perturbed_share)]
+    cmds = [("prepare", prep)]
+    if args.onto_sources:
+        cmds.append(("prepare-onto", ["prepare", *args.onto_sources, args.out, "--onto", args.out, *quiet]))
+    cmds.append(("simulate", sim))
+    if args.perturb:
+        cmds.append(("perturb", [*sim, "--perturb", args.perturb]))
+    cmds += [
         ("train-pae", ["train-pae", args.out, *pae]),
         ("align", ["train-pae", args.out, "--align", *pae]),
         ("phase", ["phase", args.out, *quiet]),
-        ("train", ["train", args.out, "--config", args.config, "--epochs", str(args.epochs),
-                   "--batch-size", str(args.batch_size), *quiet]),
+        ("train", train),
     ]
+    return cmds
 
 
 def cmd_pipeline(args: argparse.Namespace) -> int:
