@@ -9,6 +9,8 @@ shipped sample's 19-joint humanoid at 60 fps, 4 physics substeps, 13 trajectory 
 - latency: ``jax.jit(loop.pomp_step)`` for ONE character, compiled ahead of time (compile seconds
   reported), then ``--steps`` consecutive frames each timed to ``block_until_ready``: mean / p50 / p95 ms
   and whether p95 stays under 1000 / 60 ms (keeps up with 60 fps);
+- host loop (``--host-characters``, default 1 and 8): ``realtime.HostLoop``, the loop's two jitted network
+  stages around C MuJoCo (what ``pomp demo`` runs), per frame for that many characters;
 - throughput: ``jax.jit(loop.batch_rollout)`` over ``--frames`` frames for each batch size (compile
   seconds, then the best of ``--repeats`` timed runs): character frames per second and ms per batch frame.
 
@@ -90,6 +92,34 @@ def latency(models, steps: int) -> dict:
             "failed_frames": int(np.asarray(out.failed).sum())}
 
 
+def host_latency(models, steps: int, b: int = 1) -> dict:
+    """``realtime.HostLoop``: the jitted network stages around C MuJoCo, per frame for ``b`` characters."""
+    from pomp_jax.realtime import HostLoop
+
+    host = HostLoop(models, b)
+    keys = jax.random.split(jax.random.PRNGKey(0), b)
+    xz = jnp.stack([jnp.arange(b, dtype=jnp.float32), jnp.zeros(b)], -1)
+    state = host.init(keys, xz, jnp.zeros(b))
+    c = controls(models, b, steps + 5)
+    ct = lambda t: jax.tree_util.tree_map(lambda a: a[:, t], c)  # noqa: E731
+    compile_s = host.warmup(state, ct(0))
+    for t in range(5):                                             # warm-up
+        state, out = host.step(state, ct(t))
+    jax.block_until_ready(out)
+    times = []
+    for t in range(steps):
+        x = ct(t + 5)
+        t0 = time.perf_counter()
+        state, out = host.step(state, x)
+        jax.block_until_ready(out)
+        times.append((time.perf_counter() - t0) * 1e3)
+    ms = np.asarray(times)
+    p95 = float(np.percentile(ms, 95))
+    return {"characters": b, "compile_s": compile_s, "steps": steps, "mean_ms": float(ms.mean()),
+            "p50_ms": float(np.median(ms)), "p95_ms": p95, "max_ms": float(ms.max()),
+            "keeps_up_60fps": bool(p95 < 1000.0 / 60.0), "failed_frames": int(np.asarray(out.failed).sum())}
+
+
 def throughput(models, b: int, frames: int, repeats: int) -> dict:
     keys = jax.random.split(jax.random.PRNGKey(1), b)
     xz = jnp.stack([jnp.arange(b, dtype=jnp.float32) * 0.0, jnp.zeros(b)], -1)
@@ -118,6 +148,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--terrain", default="flat", help="flat or a sim.terrain kind (bumps, stairs, ...)")
     p.add_argument("--kinematic-only", action="store_true", help="ablation: no simulator")
+    p.add_argument("--host-characters", type=int, nargs="*", default=[1, 8],
+                   help="character counts timed with the C MuJoCo host loop (pomp_jax.realtime)")
+    p.add_argument("--no-mjx", action="store_true", help="skip the all-MJX measurements (minutes of compile)")
     p.add_argument("--out", type=Path, default=None, help="JSON of the results")
     args = p.parse_args(argv)
     configs = ["small", "paper"] if args.config == "both" else [args.config]
@@ -129,11 +162,21 @@ def main(argv=None) -> int:
             models = build(cfg, args.terrain, args.kinematic_only, Path(tmp))
             from pomp_jax.eval.metrics import parameter_count
             r = {"build_s": time.perf_counter() - t0, "kinematic_params": parameter_count(models.kinematic)}
+            r["host"] = []
+            for hb in ([] if args.kinematic_only else args.host_characters):
+                h = host_latency(models, args.steps, hb)
+                r["host"].append(h)
+                print(f"[{cfg}] C MuJoCo host loop, {hb} character(s): compile {h['compile_s']:.1f} s; per frame "
+                      f"mean {h['mean_ms']:.2f} ms, p50 {h['p50_ms']:.2f} ms, p95 {h['p95_ms']:.2f} ms -> keeps up "
+                      f"with 60 fps: {h['keeps_up_60fps']}", flush=True)
+            r["throughput"] = []
+            if args.no_mjx:
+                res["configs"][cfg] = r
+                continue
             r["latency"] = lat = latency(models, args.steps)
             print(f"[{cfg}] one character: compile {lat['compile_s']:.1f} s; per frame mean {lat['mean_ms']:.2f} "
                   f"ms, p50 {lat['p50_ms']:.2f} ms, p95 {lat['p95_ms']:.2f} ms -> keeps up with 60 fps: "
                   f"{lat['keeps_up_60fps']}", flush=True)
-            r["throughput"] = []
             for b in args.batches:
                 t = throughput(models, b, args.frames, args.repeats)
                 r["throughput"].append(t)

@@ -32,6 +32,7 @@ from pomp_jax.errors import PompInputError  # noqa: E402
 DEFAULT_MODEL = Path(__file__).resolve().parent / "assets" / "default_model"
 DEFAULT_PATH = ((0.0, 0.0), (0.0, 5.0), (3.0, 8.0), (6.0, 5.0), (6.0, -1.0))
 VIDEO_KINDS = ("auto", "gif", "mp4", "none")
+PHYSICS = ("mujoco", "mjx")
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class DemoOptions:
     bump_impulse: float = 60.0
     bump_seconds: float = 0.1
     kinematic_only: bool = False
+    physics: str = "mujoco"
     chunk: int = 60
     video: str = "auto"
     renderer: str = "auto"
@@ -69,6 +71,8 @@ class DemoOptions:
             raise PompInputError("frames, characters and chunk must be >= 1", field="frames")
         if len(self.path) < 2:
             raise PompInputError("the path needs at least 2 waypoints", field="path")
+        if self.physics not in PHYSICS:
+            raise PompInputError(f"physics={self.physics!r}; expected one of {PHYSICS}", field="physics")
         if self.video not in VIDEO_KINDS:
             raise PompInputError(f"video={self.video!r}; expected one of {VIDEO_KINDS}", field="video")
         if not (self.walk_speed >= 0 and self.run_speed >= 0 and 0.0 <= self.run_from <= 1.0):
@@ -191,42 +195,67 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         n = max(1, int(round(opts.bump_seconds * fps)))
         pushes = jax.tree_util.tree_map(lambda *a: jnp.stack(a),
                                         *[impulse(body, bump_frame, side[i], 1.0 / fps, frames=n) for i in range(b)])
-    state = L.batch_init(models, keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
-                         pushes=pushes)
-
-    # chunks of equal length (the last padded with its final controls), one ahead-of-time compile
-    c = min(opts.chunk, opts.frames)
-    n_chunks = -(-opts.frames // c)
-    pad = n_chunks * c - opts.frames
-    ctrl = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[:, -1:], pad, 1)], 1), controls)
-    chunk_of = lambda i: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, i * c:(i + 1) * c]), ctrl)  # noqa: E731
+    host_physics = opts.physics == "mujoco" and not opts.kinematic_only
+    mode = "kinematic only" if opts.kinematic_only else f"physics on ({'C MuJoCo' if host_physics else 'MJX'})"
     log(f"[demo] model {model_dir} ({lay.num_joints} joints, {fps:g} fps), {b} character(s), {opts.frames} "
-        f"frames, terrain {opts.terrain}, {'kinematic only' if opts.kinematic_only else 'physics on'}; compiling")
-    if b == 1:           # one character: the unbatched rollout (vmapped MJX is slower on CPU), batch axis re-added
-        take = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
-        add = lambda t: jax.tree_util.tree_map(lambda a: a[None], t)  # noqa: E731
-        state, chunk_one = take(state), chunk_of
-        chunk_of = lambda i: take(chunk_one(i))  # noqa: E731
-        run = L.rollout_jit
-    else:
-        add, run = (lambda t: t), L.batch_rollout_jit
-    t0 = time.perf_counter()
-    compiled = run.lower(models, state, chunk_of(0)).compile()
-    t_compile = time.perf_counter() - t0
-    log(f"[demo] compiled in {t_compile:.1f} s; running {n_chunks} chunk(s) of {c} frames")
+        f"frames, terrain {opts.terrain}, {mode}; compiling")
     keep = ("root_pos", "rotations", "sim_positions", "target_positions", "failed", "impulses")
     parts = {k: [] for k in keep}
-    t0 = time.perf_counter()
-    for i in range(n_chunks):
-        state, out = compiled(models, state, chunk_of(i))
-        jax.block_until_ready(out)
-        out = add(out)
+
+    def collect(out) -> None:
         got = {"root_pos": out.sim_pose.root_pos, "rotations": out.sim_pose.rotations,
                "sim_positions": out.sim_positions, "target_positions": out.target_positions,
                "failed": out.failed, "impulses": out.impulses}
         for k in keep:
             parts[k].append(np.asarray(got[k]))
-    t_run = time.perf_counter() - t0
+
+    frame_ms = None
+    if host_physics:     # C MuJoCo between the loop's two jitted stages (pomp_jax.realtime)
+        from pomp_jax.realtime import HostLoop
+
+        host = HostLoop(models, b)
+        state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
+                          pushes=pushes)
+        ctrl_t = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, t]), controls)  # noqa: E731
+        t_compile = host.warmup(state, ctrl_t(0))
+        log(f"[demo] compiled in {t_compile:.1f} s; running {opts.frames} frames (C MuJoCo physics)")
+        times = np.zeros(opts.frames)
+        t0 = time.perf_counter()
+        for t in range(opts.frames):
+            t1 = time.perf_counter()
+            state, out = host.step(state, ctrl_t(t))
+            out = jax.device_get(out)
+            times[t] = time.perf_counter() - t1
+            collect(jax.tree_util.tree_map(lambda a: np.asarray(a)[:, None], out))
+        t_run = time.perf_counter() - t0
+        frame_ms = {"median": float(np.median(times) * 1e3), "p95": float(np.percentile(times, 95) * 1e3),
+                    "max": float(times.max() * 1e3)}
+    else:
+        state = L.batch_init(models, keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
+                             pushes=pushes)
+        c = min(opts.chunk, opts.frames)
+        n_chunks = -(-opts.frames // c)
+        pad = n_chunks * c - opts.frames
+        ctrl = jax.tree_util.tree_map(lambda a: np.concatenate([a, np.repeat(a[:, -1:], pad, 1)], 1), controls)
+        chunk_of = lambda i: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, i * c:(i + 1) * c]), ctrl)  # noqa: E731
+        if b == 1:       # one character: the unbatched rollout (vmapped MJX is slower on CPU), batch axis re-added
+            take = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
+            add = lambda t: jax.tree_util.tree_map(lambda a: a[None], t)  # noqa: E731
+            state, chunk_one = take(state), chunk_of
+            chunk_of = lambda i: take(chunk_one(i))  # noqa: E731
+            run = L.rollout_jit
+        else:
+            add, run = (lambda t: t), L.batch_rollout_jit
+        t0 = time.perf_counter()
+        compiled = run.lower(models, state, chunk_of(0)).compile()
+        t_compile = time.perf_counter() - t0
+        log(f"[demo] compiled in {t_compile:.1f} s; running {n_chunks} chunk(s) of {c} frames")
+        t0 = time.perf_counter()
+        for i in range(n_chunks):
+            state, out = compiled(models, state, chunk_of(i))
+            jax.block_until_ready(out)
+            collect(add(out))
+        t_run = time.perf_counter() - t0
     arrays = {k: np.concatenate(v, 1)[:, :opts.frames] for k, v in parts.items()}
     log(f"[demo] simulated {b} x {opts.frames} frames in {t_run:.1f} s "
         f"({b * opts.frames / max(t_run, 1e-9):.0f} character frames/s)")
@@ -252,6 +281,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         log(f"[demo] rendered {video.name} with {backend} in {t_render:.1f} s")
     metrics.update({
         "model": str(model_dir), "model_source": bundle.source, "physics": not opts.kinematic_only,
+        "physics_backend": None if opts.kinematic_only else opts.physics, "frame_ms": frame_ms,
         "terrain": opts.terrain, "seed": opts.seed, "path": [list(p) for p in opts.path],
         "bump": {"frame": bump_frame, "impulse_ns": opts.bump_impulse, "seconds": opts.bump_seconds,
                  "applied": pushes is not None},
@@ -338,7 +368,11 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bump-impulse", type=float, default=d.bump_impulse,
                    help=f"lateral push on the root body, N s over 0.1 s (default {d.bump_impulse:g})")
     p.add_argument("--kinematic-only", action="store_true", help="ablation: no simulator (no push, no MJX compile)")
-    p.add_argument("--chunk", type=int, default=d.chunk, help="frames per compiled rollout call")
+    p.add_argument("--physics", choices=PHYSICS, default=d.physics,
+                   help="mujoco: C MuJoCo between the loop's jitted network stages (real time, compiles in "
+                        "seconds; default); mjx: the whole loop as one jitted lax.scan with MJX (minutes to compile "
+                        "on a CPU)")
+    p.add_argument("--chunk", type=int, default=d.chunk, help="frames per compiled rollout call (--physics mjx)")
     p.add_argument("--video", choices=VIDEO_KINDS, default=d.video,
                    help="video file: mp4 (needs the video extra), gif, auto (mp4 if possible) or none")
     p.add_argument("--renderer", choices=BACKENDS, default=d.renderer,
@@ -358,6 +392,7 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
                        terrain=args.terrain, characters=args.characters, walk_speed=args.walk_speed,
                        run_speed=args.run_speed, run_from=args.run_from, bump_frame=args.bump_frame,
                        bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
+                       physics=args.physics,
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,
                        video_fps=args.video_fps, stills=args.stills,
                        compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()))

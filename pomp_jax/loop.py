@@ -424,10 +424,10 @@ def init_state(models: LoopModels, key: jax.Array, root_xz=(0.0, 0.0), yaw=0.0, 
                            pushes, pull)
 
 
-def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) -> LoopState:
+def initial_pose(models: LoopModels, root_xz, yaw) -> Pose:
+    """The rest pose standing at canonical (x, z) = ``root_xz`` facing ``yaw`` (canonical world Pose): the
+    pose ``init_state`` starts the character (and its simulator) in."""
     cfg = models.config
-    lay = cfg.layout
-    j = lay.num_joints
     yaw = jnp.asarray(yaw, jnp.float32)
     xz = jnp.asarray(root_xz, jnp.float32)
     rest = models.rest_pose
@@ -441,7 +441,16 @@ def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) 
     rot = rot.at[cfg.root].set(R.quat_mul(R.yaw_to_quat(yaw), root_world))
     p0 = jnp.asarray(rest.root_pos, jnp.float32)
     offset = _rot3(p0 * jnp.array([1.0, 0.0, 1.0]), yaw)
-    pose = Pose(jnp.stack([xz[0] + offset[0], p0[1], xz[1] + offset[2]]), rot)
+    return Pose(jnp.stack([xz[0] + offset[0], p0[1], xz[1] + offset[2]]), rot)
+
+
+def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) -> LoopState:
+    cfg = models.config
+    lay = cfg.layout
+    j = lay.num_joints
+    yaw = jnp.asarray(yaw, jnp.float32)
+    xz = jnp.asarray(root_xz, jnp.float32)
+    pose = initial_pose(models, xz, yaw)
     gp = _world_positions(models.skeleton, pose, cfg.root)
     if cfg.anchor == "simulated":
         rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], facing_yaw(gp, cfg.pairs)
@@ -547,14 +556,25 @@ def _future_targets(models: LoopModels, phase_out: jax.Array, target_now: jax.Ar
     return rows.reshape(h, j, 3)
 
 
-def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tuple[LoopState, StepOutputs]:
-    """One frame of the closed loop for ONE character (module doc). Pure; vmap / scan / jit it."""
+class KinematicStage(NamedTuple):
+    """What the first half of a frame hands to the simulator and to the second half (one character):
+    key (the state's next key), x (d_x,), y (d_y,), parts of y by name, kin_pos (2,) / kin_yaw () the
+    kinematic root frame of i, target (Pose, canonical world)."""
+
+    key: jax.Array
+    x: jax.Array
+    y: jax.Array
+    y_parts: dict
+    kin_pos: jax.Array
+    kin_yaw: jax.Array
+    target: Pose
+
+
+def kinematic_stage(models: LoopModels, state: LoopState, controls_t: Controls) -> KinematicStage:
+    """Steps 1-4 of a frame (module doc): x_i -> kinematic module -> y_i -> target pose. Pure; no physics."""
     cfg = models.config
     lay = cfg.layout
-    j = lay.num_joints
     key, k_kin = jax.random.split(state.key)
-
-    # x_i -> kinematic module -> y_i
     x = assemble_x(models, state, controls_t)
     norm = models.norm
     xn = (x - norm["x_mean"]) / norm["x_std"]
@@ -563,30 +583,34 @@ def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tup
                          steps=cfg.kinematic_steps)[0]
     y = yn * norm["y_std"] + norm["y_mean"]
     yp = split(y, lay.y_slices)
-
     # target pose in the root frame of i (previous frame advanced by the predicted d_i)
-    d = yp["root_vel"]
-    kin_pos, kin_yaw = advance_root(state.root_pos, state.root_yaw, d, cfg.fps)
+    kin_pos, kin_yaw = advance_root(state.root_pos, state.root_yaw, yp["root_vel"], cfg.fps)
     anc = models.sim.meta.pose_map.ancestors if models.sim is not None else ()
     target = target_pose(cfg, yp, kin_pos, kin_yaw, anc)
+    return KinematicStage(key, x, y, yp, kin_pos, kin_yaw, target)
 
-    # dynamics
-    if cfg.use_dynamics:
-        sim_state, fed, impulses, failed = guarded_step(models.sim, state.sim, target, state.pushes, state.pull,
-                                                        cfg.faults)
-    else:
-        sim_state, fed, impulses, failed = None, target, jnp.zeros((lay.num_colliders, 3)), jnp.zeros((), bool)
-    if cfg.use_dynamics:                                      # one FK for both poses
-        both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), target, fed)
+
+def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed: Pose, impulses: jax.Array,
+                   failed: jax.Array, sim_state, *, simulated: bool) -> tuple[LoopState, StepOutputs]:
+    """Steps 6-7 of a frame: the fed-back pose ``fed`` (the simulated pose, or the target without dynamics),
+    its contact ``impulses`` (N_b, 3) N s in world axes and the simulator's ``failed`` flag -> phase p_i and
+    the next state (``sim_state`` is stored as is). ``simulated`` (static): whether ``fed`` came from a
+    simulator (False: it is ``ks.target``, one forward-kinematics pass serves both)."""
+    cfg = models.config
+    lay = cfg.layout
+    j = lay.num_joints
+    yp = ks.y_parts
+    if simulated:                                             # one FK for both poses
+        both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), ks.target, fed)
         target_gp, gp = _world_positions(models.skeleton, both, cfg.root)
     else:
-        target_gp = gp = _world_positions(models.skeleton, target, cfg.root)
+        target_gp = gp = _world_positions(models.skeleton, ks.target, cfg.root)
 
     # root frame of the fed-back pose; its joint positions / velocities there
     if cfg.anchor == "simulated":
         rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], facing_yaw(gp, cfg.pairs)
     else:
-        rpos, ryaw = kin_pos, kin_yaw
+        rpos, ryaw = ks.kin_pos, ks.kin_yaw
     origin = jnp.stack([rpos[0], 0.0, rpos[1]])
     impulses = impulses_in_root_frame(impulses, ryaw)         # world axes -> this root frame (as the dataset)
     positions = _rot3(gp - origin, -ryaw)
@@ -605,18 +629,34 @@ def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tup
         phase = _phase_from_prediction(cfg, yp["phase_out"])
 
     # next state
+    d = yp["root_vel"]
     k = lay.trajectory_samples // 2
     fut_pos = rpos + _rot2(yp["traj_pos"].reshape(k, 2), ryaw)
     fut_dir = _rot2(yp["traj_dir"].reshape(k, 2), ryaw)
     hist_pos, hidx = _ring_write(state.hist_pos, state.hist_idx, rpos)
     hist_yaw, _ = _ring_write(state.hist_yaw, state.hist_idx, ryaw)
-    new = state._replace(key=key, frame=state.frame + 1, sim=sim_state, root_pos=rpos, root_yaw=ryaw,
+    new = state._replace(key=ks.key, frame=state.frame + 1, sim=sim_state, root_pos=rpos, root_yaw=ryaw,
                          root_vel=d, positions=positions, velocities=velocities, world_positions=gp,
                          phase=phase, impulses=impulses, future_pos=fut_pos, future_dir=fut_dir,
                          hist_pos=hist_pos, hist_yaw=hist_yaw, hist_idx=hidx, sim_vel=sim_vel, sim_idx=sim_idx)
-    out = StepOutputs(x=x, y=y, target=target, sim_pose=fed, target_positions=target_gp, sim_positions=gp,
+    out = StepOutputs(x=ks.x, y=ks.y, target=ks.target, sim_pose=fed, target_positions=target_gp, sim_positions=gp,
                       root_pos=rpos, root_yaw=ryaw, root_vel=d, phase=phase, impulses=impulses, failed=failed)
     return new, out
+
+
+def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tuple[LoopState, StepOutputs]:
+    """One frame of the closed loop for ONE character (module doc). Pure; vmap / scan / jit it.
+    ``kinematic_stage`` -> PD + MJX step (``guarded_step``, behind stop_gradient) -> ``feedback_stage``;
+    ``pomp_jax.realtime`` runs the same two stages around C MuJoCo instead."""
+    cfg = models.config
+    ks = kinematic_stage(models, state, controls_t)
+    if cfg.use_dynamics:
+        sim_state, fed, impulses, failed = guarded_step(models.sim, state.sim, ks.target, state.pushes, state.pull,
+                                                        cfg.faults)
+    else:
+        sim_state, fed = None, ks.target
+        impulses, failed = jnp.zeros((cfg.layout.num_colliders, 3)), jnp.zeros((), bool)
+    return feedback_stage(models, state, ks, fed, impulses, failed, sim_state, simulated=cfg.use_dynamics)
 
 
 def rollout(models: LoopModels, init: LoopState, controls: Controls) -> tuple[LoopState, StepOutputs]:
@@ -644,5 +684,6 @@ def batch_init(models: LoopModels, keys: jax.Array, root_xz: jax.Array, yaw: jax
 
 
 __all__ = ["LoopConfig", "LoopModels", "LoopState", "StepOutputs", "make_models", "load_models", "init_state",
-           "batch_init", "pomp_step", "rollout", "batch_rollout", "rollout_jit", "batch_rollout_jit",
+           "batch_init", "pomp_step", "KinematicStage", "kinematic_stage", "feedback_stage", "initial_pose",
+           "rollout", "batch_rollout", "rollout_jit", "batch_rollout_jit",
            "assemble_x", "target_pose", "trajectory_window", "advance_root", "facing_yaw", "default_pairs"]

@@ -143,3 +143,22 @@ def test_demo_one_character_unbatched_path(tiny, tmp_path):
     from pomp_jax.motion.skeleton import fk_clip
 
     np.testing.assert_allclose(fk_clip(read_bvh(res.bvh[0])), res.arrays["sim_positions"][0], atol=1e-4)
+
+
+def test_demo_with_c_mujoco_physics(tiny, tmp_path):
+    """The default physics path: C MuJoCo between the jitted network stages (no MJX compile), on bumps,
+    with the push applied; per-frame latency reported."""
+    from pomp_jax.demo import run_demo
+
+    logs = []
+    res = run_demo(DemoOptions(model=tiny, out=tmp_path, frames=8, bump_frame=2, bump_impulse=30.0,
+                               video="none", terrain="bumps"), log=logs.append)
+    m = res.metrics
+    assert m["physics"] is True and m["physics_backend"] == "mujoco" and m["bump"]["applied"] is True
+    assert m["frame_ms"]["median"] > 0 and m["frame_ms"]["max"] >= m["frame_ms"]["median"]
+    assert any("C MuJoCo" in line for line in logs)
+    assert res.arrays["sim_positions"].shape == (1, 8, 19, 3)
+    assert np.all(np.isfinite(res.arrays["sim_positions"]))
+    # simulated, not the kinematic target: the two differ
+    assert np.abs(res.arrays["sim_positions"] - res.arrays["target_positions"]).max() > 1e-3
+    assert read_bvh(res.bvh[0]).num_frames == 8

@@ -13,9 +13,11 @@ import numpy as np
 
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.contacts import c_geom_contact_forces
+from pomp_jax.sim.faults import FaultConfig
 from pomp_jax.sim.pd import NumpyPD
+from pomp_jax.sim.perturb import xfrc_np
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
-from pomp_jax.sim.step import Sim
+from pomp_jax.sim.step import Sim, push_onto_colliders
 
 
 class CSim:
@@ -31,6 +33,7 @@ class CSim:
         self.frame = 0
         self._geoms = np.asarray(sim.meta.collider_geoms)
         self._pd = NumpyPD(self.pm, np.asarray(sim.kp), np.asarray(sim.kd), self.cfg.pd)
+        self._onto = push_onto_colliders(sim.meta).astype(np.float64)          # (C, nbody)
 
     def _to_qpos(self, pose: Pose) -> np.ndarray:
         return poses_to_qpos_np(self.pm, np.asarray(pose.root_pos, np.float64)[None],
@@ -44,19 +47,58 @@ class CSim:
         mujoco.mj_forward(self.model, self.data)
         self.frame = 0
 
-    def step(self, target: Pose):
-        """One animation frame; returns (pose, impulses (C, 3) N s in canonical world axes, as ``sim_step``)."""
+    def step(self, target: Pose, pushes=None, pull=None):
+        """One animation frame; returns (pose, impulses (C, 3) N s in canonical world axes, as ``sim_step``).
+        ``pushes`` / ``pull`` (``sim.perturb``, this character's, unbatched) act through ``xfrc_applied`` on
+        the frames they name and count as impulses on the collider they act on, as in ``sim_step``."""
         tq = self._to_qpos(target)
         dt = self.model.opt.timestep
         acc = np.zeros((len(self._geoms), 3))
+        ext_sum = np.zeros((self.model.nbody, 3))
+        perturbed = pushes is not None or pull is not None
         for _ in range(self.cfg.substeps):
             self.data.qfrc_applied[:] = self._pd(self.data.qpos, self.data.qvel, tq)
+            if perturbed:
+                ext = xfrc_np(self.model.nbody, self.frame, self.data.xpos, pushes, pull)
+                self.data.xfrc_applied[:] = ext
+                ext_sum += ext[:, :3]
             mujoco.mj_step(self.model, self.data)
             if self.data.ncon:
                 acc += c_geom_contact_forces(self.model, self.data)[self._geoms] * dt
+        if perturbed:
+            self.data.xfrc_applied[:] = 0.0
+            acc += self._onto @ ext_sum * dt
         self.frame += 1
         root_pos, rot = qpos_to_poses_np(self.pm, self.data.qpos[None])
         return Pose(root_pos[0], rot[0]), acc @ C2M
+
+    def _instability_warnings(self) -> int:
+        w = self.data.warning
+        return int(sum(w[k].number for k in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                                              mujoco.mjtWarning.mjWARN_BADQACC)))
+
+    def guarded_step(self, target: Pose, pushes=None, pull=None, config: FaultConfig = FaultConfig()):
+        """``step`` that never leaves a bad state (as ``sim.faults.guarded_step``): when the new state is
+        non-finite or exploded, the pre-step state is restored with zero velocity and the previous pose and
+        zero impulses are returned. Returns (pose, impulses, failed)."""
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        saved = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, saved, spec)
+        old = qpos_to_poses_np(self.pm, self.data.qpos[None].copy())
+        warned = self._instability_warnings()
+        pose, imp = self.step(target, pushes, pull)
+        q, v = self.data.qpos, self.data.qvel
+        bad = (self._instability_warnings() > warned               # MuJoCo reset the data itself
+               or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))
+               or np.max(np.abs(np.nan_to_num(v))) > config.max_qvel
+               or np.max(np.abs(np.nan_to_num(q[:3]))) > config.max_height)
+        if not bad:
+            return pose, imp, False
+        mujoco.mj_setState(self.model, self.data, saved, spec)
+        self.data.qvel[:] = 0.0
+        self.data.qacc_warmstart[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        return Pose(old[0][0], old[1][0]), np.zeros_like(imp), True
 
 
 def rollout_passive(model: mujoco.MjModel, qpos0: np.ndarray, nsteps: int, nthread: int = 2) -> np.ndarray:

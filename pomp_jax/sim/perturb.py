@@ -61,3 +61,23 @@ def xfrc(nbody: int, frame: jax.Array, xpos: jax.Array, pushes: Pushes | None, p
         f = f * pull.active[:, None]
         out = out.at[pull.body, 0:3].add(f)
     return out
+
+
+def xfrc_np(nbody: int, frame: int, xpos: np.ndarray, pushes: Pushes | None, pull: Pull | None) -> np.ndarray:
+    """``xfrc`` in numpy for ONE character (C MuJoCo, ``pomp_jax.realtime``): (nbody, 6) float64."""
+    out = np.zeros((nbody, 6))
+    if pushes is not None and np.shape(pushes.body)[0] > 0:
+        body = np.asarray(pushes.body)
+        on = ((frame >= np.asarray(pushes.start)) & (frame < np.asarray(pushes.stop))).astype(np.float64)[:, None]
+        w = np.concatenate([np.asarray(pushes.force, np.float64) @ C2M.T,
+                            np.asarray(pushes.torque, np.float64) @ C2M.T], -1) * on
+        np.add.at(out, body, w)
+    if pull is not None and np.shape(pull.body)[0] > 0:
+        body = np.asarray(pull.body)
+        f = np.asarray(pull.stiffness, np.float64)[:, None] * (np.asarray(pull.target, np.float64) @ C2M.T
+                                                                - xpos[body])
+        n = np.linalg.norm(f, axis=-1, keepdims=True)
+        f = f * np.minimum(1.0, np.asarray(pull.max_force, np.float64)[:, None] / np.maximum(n, 1e-9))
+        f = f * np.asarray(pull.active, np.float64)[:, None]
+        np.add.at(out[:, 0:3], body, f)
+    return out

@@ -117,6 +117,18 @@ def _sim_init(sim: Sim, pose: Pose, qvel: jax.Array) -> SimState:
     return SimState(d, jnp.zeros((), jnp.int32))
 
 
+def push_onto_colliders(meta: SimMeta) -> np.ndarray:
+    """(C, nbody) 0/1 matrix: an external force on a body counts on the first collider of that body (the
+    object that pushes or pulls touches it there); bodies without a collider are dropped."""
+    geoms = np.asarray(meta.collider_geoms)
+    body_of = np.asarray(meta.mj_model.geom_bodyid)[geoms]                       # (C,)
+    first = np.array([int(np.flatnonzero(body_of == b)[0]) if np.any(body_of == b) else -1
+                      for b in range(meta.mj_model.nbody)])
+    onto = np.zeros((len(geoms), meta.mj_model.nbody), np.float32)
+    onto[first[first >= 0], np.flatnonzero(first >= 0)] = 1.0
+    return onto
+
+
 def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = None,
              pull: Pull | None = None) -> tuple[SimState, Pose, jax.Array]:
     """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s in canonical
@@ -139,12 +151,7 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
     pose = qpos_to_pose(pm, d.qpos)
     # pushes / pulls count as contacts on the collider of the body they act on (as the object that bumps or
     # pulls would), like the perturbed training episodes (perturb_replay)
-    body_of = np.asarray(meta.mj_model.geom_bodyid)[geoms]                       # (C,)
-    first = np.array([int(np.flatnonzero(body_of == b)[0]) if np.any(body_of == b) else -1
-                      for b in range(meta.mj_model.nbody)])
-    onto = np.zeros((len(geoms), meta.mj_model.nbody), np.float32)
-    onto[first[first >= 0], np.flatnonzero(first >= 0)] = 1.0
-    forces = forces.sum(0) + jnp.asarray(onto) @ ext.sum(0)
+    forces = forces.sum(0) + jnp.asarray(push_onto_colliders(meta)) @ ext.sum(0)
     world = forces * dt @ jnp.asarray(C2M, forces.dtype)                         # (C, 3) canonical world, N s
     out = (SimState(d, state.frame + 1), pose, world)
     return jax.tree_util.tree_map(jax.lax.stop_gradient, out)

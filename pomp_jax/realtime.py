@@ -1,0 +1,123 @@
+"""The closed loop in real time: the loop's jitted kinematic and feedback stages around C MuJoCo.
+
+``loop.rollout`` puts the whole frame, MJX included, into one jitted ``lax.scan``: the form for training-time
+research, gradients and large vmapped batches on an accelerator. On a CPU, and for one or a few interactive
+characters, it has two costs: XLA needs minutes to compile MJX's step, and MJX's per-step overhead keeps one
+character near 50 frames/s. The paper's own runtime has the same split as this module: the networks run
+apart from the physics engine (Unity's PhysX there).
+
+``HostLoop`` runs, per frame,
+
+1. ``loop.kinematic_stage`` for all B characters (one jitted, vmapped call): x_i -> y_i -> target pose;
+2. one ``CSim.guarded_step`` per character: the same MJCF, PD law (float64 twin), substeps, contact-impulse
+   definition, pushes / pulls and fault reset as ``sim_step`` / ``guarded_step`` (``tests/test_realtime.py``
+   checks the two agree);
+3. ``loop.feedback_stage`` (one jitted, vmapped call): phase of the simulated pose and the next state.
+
+Nothing here is differentiable through the simulator, exactly as in the jitted loop (where the simulator sits
+behind ``stop_gradient``). The state is a batched ``loop.LoopState`` whose ``sim`` field is None (the C
+simulators live in this object); ``StepOutputs`` are the same as ``loop.batch_rollout``'s, with a leading
+(B, F).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pomp_jax import loop as L
+from pomp_jax.controls import Controls
+from pomp_jax.errors import PompInputError, check_shape
+from pomp_jax.sim.cmujoco import CSim
+from pomp_jax.sim.pose import Pose
+
+
+def _take(tree, i: int):
+    return None if tree is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[i], tree)
+
+
+class HostLoop:
+    """B characters of one ``LoopModels`` (physics on, ``models.sim`` set) stepped with C MuJoCo.
+
+    >>> host = HostLoop(models, 2)
+    >>> state = host.init(keys, root_xz, yaw, pushes=pushes)      # (B, ...) like loop.batch_init
+    >>> state, out = host.rollout(state, controls)                 # controls (B, F, ...)
+    """
+
+    def __init__(self, models: L.LoopModels, characters: int = 1):
+        if models.sim is None or not models.config.use_dynamics:
+            raise PompInputError("HostLoop needs models built with physics on (models.sim is None or "
+                                 "use_dynamics is False); use loop.rollout for the kinematic-only ablation",
+                                 field="models.sim")
+        if characters < 1:
+            raise PompInputError(f"characters={characters}; expected >= 1", field="characters")
+        self.models = models
+        self.characters = characters
+        self.sims = [CSim(models.sim) for _ in range(characters)]
+        # init_state without an MJX state (the C simulators hold it)
+        self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
+        self._kin = jax.jit(jax.vmap(L.kinematic_stage, in_axes=(None, 0, 0)))
+        self._fb = jax.jit(jax.vmap(partial(L.feedback_stage, simulated=True),
+                                    in_axes=(None, 0, 0, 0, 0, 0, None)))
+        self._pose0 = jax.jit(jax.vmap(L.initial_pose, in_axes=(None, 0, 0)))
+
+    def init(self, keys: jax.Array, root_xz, yaw, pushes=None, pull=None) -> L.LoopState:
+        """Batched initial state (keys (B, 2), root_xz (B, 2), yaw (B,), optional batched pushes / pull);
+        resets every simulator to its character's initial pose."""
+        b = self.characters
+        root_xz = jnp.asarray(root_xz, jnp.float32)
+        yaw = jnp.asarray(yaw, jnp.float32)
+        check_shape("root_xz", root_xz, (b, 2))
+        check_shape("yaw", yaw, (b,))
+        state = L.batch_init(self._init_models, keys, root_xz, yaw, pushes=pushes, pull=pull)
+        poses = self._pose0(self.models, root_xz, yaw)
+        for i, s in enumerate(self.sims):
+            s.reset(Pose(np.asarray(poses.root_pos[i]), np.asarray(poses.rotations[i])))
+        return state
+
+    def step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
+        """One frame for all characters; controls_t with a leading B."""
+        ks = self._kin(self.models, state, controls_t)
+        tgt_root, tgt_rot = np.asarray(ks.target.root_pos), np.asarray(ks.target.rotations)
+        roots, rots, imps, failed = [], [], [], []
+        for i, s in enumerate(self.sims):
+            pose, imp, bad = s.guarded_step(Pose(tgt_root[i], tgt_rot[i]), _take(state.pushes, i),
+                                            _take(state.pull, i), self.models.config.faults)
+            roots.append(pose.root_pos)
+            rots.append(pose.rotations)
+            imps.append(imp)
+            failed.append(bad)
+        fed = Pose(jnp.asarray(np.stack(roots), jnp.float32), jnp.asarray(np.stack(rots), jnp.float32))
+        return self._fb(self.models, state, ks, fed, jnp.asarray(np.stack(imps), jnp.float32),
+                        jnp.asarray(failed), None)
+
+    def rollout(self, state: L.LoopState, controls: Controls) -> tuple[L.LoopState, L.StepOutputs]:
+        """``step`` over the frames of ``controls`` (leading (B, F)); outputs stacked to (B, F, ...)."""
+        check_shape("controls.velocity", controls.velocity, (self.characters, None, 2))
+        frames = controls.velocity.shape[1]
+        outs = []
+        for t in range(frames):
+            state, out = self.step(state, jax.tree_util.tree_map(lambda a: a[:, t], controls))
+            outs.append(jax.device_get(out))
+        stacked = jax.tree_util.tree_map(lambda *a: np.stack(a, 1), *outs) if outs else None
+        return state, stacked
+
+    def warmup(self, state: L.LoopState, controls_t: Controls) -> float:
+        """Compile both stages (returns seconds) without advancing ``state`` or the simulators."""
+        import time
+
+        t0 = time.perf_counter()
+        ks = self._kin(self.models, state, controls_t)
+        jax.block_until_ready(ks)
+        fed = ks.target
+        imps = jnp.zeros((self.characters, self.models.config.layout.num_colliders, 3))
+        jax.block_until_ready(self._fb(self.models, state, ks, fed, imps, jnp.zeros((self.characters,), bool),
+                                       None))
+        return time.perf_counter() - t0
+
+
+__all__ = ["HostLoop"]
