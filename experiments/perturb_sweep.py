@@ -24,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
-from pomp_jax.sim.perturb_replay import (PerturbConfig, PullDistribution, _base_clips, _getup_clips,  # noqa: E402
+from pomp_jax.sim.perturb_replay import (PerturbConfig, PullDistribution, base_clips, getup_clips,  # noqa: E402
                                          getup_targets, run_episode)
 from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, choose_reference_clip  # noqa: E402
 
@@ -36,14 +36,14 @@ def sweep(path: str, impulses: list[float], clips: int, seed: int, getup: bool, 
     """One run per (free root bound, impulse); shares keyed "bound/impulse" and, for the first bound, "impulse"."""
     ds = PreparedDataset(path)
     cfg = PerturbConfig(seed=seed, contents=contents, getup=getup, pull=PullDistribution(probability=0.0))
-    bases = _base_clips(ds, cfg)
+    bases = base_clips(ds, cfg)
     if not bases:
         raise SystemExit(f"no base clips with contents {contents} in {path}")
     idx = np.unique(np.round(np.linspace(0, len(bases) - 1, min(clips, len(bases)))).astype(int))
     bases = [bases[i] for i in idx]
     ref = ds.clip(choose_reference_clip(ds, sim_cfg.reference_clip), ["local_rotations"])["local_rotations"][0]
     rep = ClipReplayer(ds.skeleton(), ds.fps, ref, sim_cfg)
-    names = _getup_clips(ds) if getup else {}
+    names = getup_clips(ds) if getup else {}
     getups = {face: getup_targets(ds, n, ref, sim_cfg) for face, n in names.items()}
     rows = []
     t0 = time.perf_counter()

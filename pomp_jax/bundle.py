@@ -160,9 +160,11 @@ def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, 
     return out
 
 
-def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None, note: str = "") -> Path:
+def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None, note: str = "",
+               extra_source: dict | None = None) -> Path:
     """Model folder from a ``pomp pipeline`` dataset (module doc). kinematic / pae: other files than
-    DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz."""
+    DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz. ``extra_source``: more keys for
+    model.json's ``source`` record (e.g. the command that trained it, the data's attribution)."""
     from pomp_jax.motion.dataset import PreparedDataset
     from pomp_jax.sim.replay import choose_reference_clip
 
@@ -175,7 +177,7 @@ def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None,
     ref_clip = choose_reference_clip(ds, sim_cfg.get("reference_clip"))
     ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
     source = {"dataset": str(Path(dataset).resolve()), "clips": len(ds.clip_names()), "fps": ds.fps,
-              "reference_clip": ref_clip, "note": note}
+              "reference_clip": ref_clip, "note": note, **(extra_source or {})}
     return write_bundle(out, kin, ds.skeleton(), ref, pae=pae_p if pae_p.exists() else None,
                         substeps=int(sim_cfg.get("substeps", 4)), root_bound=float(sim_cfg.get("root_bound", 1.0)),
                         vocab=ds.vocab, source=source)

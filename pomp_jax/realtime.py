@@ -36,6 +36,12 @@ from pomp_jax.sim.cmujoco import CSim
 from pomp_jax.sim.pose import Pose
 
 
+# module-level jits: every HostLoop of models with the same static config and shapes shares one compilation
+_kinematic_batch = jax.jit(jax.vmap(L.kinematic_stage, in_axes=(None, 0, 0)))
+_feedback_batch = jax.jit(jax.vmap(partial(L.feedback_stage, simulated=True), in_axes=(None, 0, 0, 0, 0, 0, None)))
+_initial_poses = jax.jit(jax.vmap(L.initial_pose, in_axes=(None, 0, 0)))
+
+
 def _take(tree, i: int):
     return None if tree is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[i], tree)
 
@@ -60,10 +66,7 @@ class HostLoop:
         self.sims = [CSim(models.sim) for _ in range(characters)]
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
-        self._kin = jax.jit(jax.vmap(L.kinematic_stage, in_axes=(None, 0, 0)))
-        self._fb = jax.jit(jax.vmap(partial(L.feedback_stage, simulated=True),
-                                    in_axes=(None, 0, 0, 0, 0, 0, None)))
-        self._pose0 = jax.jit(jax.vmap(L.initial_pose, in_axes=(None, 0, 0)))
+        self._kin, self._fb, self._pose0 = _kinematic_batch, _feedback_batch, _initial_poses
 
     def init(self, keys: jax.Array, root_xz, yaw, pushes=None, pull=None) -> L.LoopState:
         """Batched initial state (keys (B, 2), root_xz (B, 2), yaw (B,), optional batched pushes / pull);

@@ -69,12 +69,15 @@ class EvalConfig:
     penetration_tolerance: float = 0.01
     floating_tolerance: float = 0.05
     style: int | None = None            # force every character's style label (style reproduction)
+    physics: str = "mujoco"             # with use_dynamics: "mujoco" (realtime.HostLoop) or "mjx" (jitted scan)
 
     def __post_init__(self) -> None:
         if self.frames is not None and self.frames < 2:
             raise PompInputError(f"frames={self.frames}; expected >= 2", field="frames")
         if self.characters is not None and self.characters < 1:
             raise PompInputError(f"characters={self.characters}; expected >= 1", field="characters")
+        if self.physics not in ("mujoco", "mjx"):
+            raise PompInputError(f"physics={self.physics!r}; expected 'mujoco' or 'mjx'", field="physics")
         if self.horizon_s < 0 or self.warmup_s < 0 or self.repeats < 1:
             raise PompInputError("horizon_s and warmup_s must be >= 0, repeats >= 1", field="horizon_s")
 
@@ -330,9 +333,21 @@ loop_rollout_jit = jax.jit(_loop_rollout)
 pfnn_rollout_jit = jax.jit(_pfnn_rollout, static_argnums=0)
 
 
-def make_rollout_fn(gen: Generator):
-    """``f(models, keys (B, 2), start_xz (B, 2), yaw (B,), controls (B, F, ...)) -> Rollout`` (jitted)."""
+def _host_rollout(models, keys, start, yaw, controls) -> Rollout:
+    """``_loop_rollout`` with C MuJoCo between the jitted network stages (``pomp_jax.realtime``)."""
+    from pomp_jax.realtime import HostLoop
+
+    host = HostLoop(models, int(keys.shape[0]))
+    _, out = host.rollout(host.init(keys, start, yaw), controls)
+    return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed)
+
+
+def make_rollout_fn(gen: Generator, physics: str = "mujoco"):
+    """``f(models, keys (B, 2), start_xz (B, 2), yaw (B,), controls (B, F, ...)) -> Rollout`` (jitted; with the
+    dynamic module and ``physics="mujoco"`` the host loop of ``pomp_jax.realtime``)."""
     if gen.kind in MODELS_WITH_LOOP:
+        if gen.models.config.use_dynamics and physics == "mujoco":
+            return _host_rollout
         return loop_rollout_jit
     return lambda *a: pfnn_rollout_jit(gen.pfnn, *a)
 
@@ -552,7 +567,7 @@ def run_generation(gen: Generator, batch: ClipBatch, cfg: EvalConfig) -> tuple[R
     start = jnp.zeros((b, 2), jnp.float32)
     yaw = jnp.asarray(batch.yaw0 - rest_yaw, jnp.float32)
     controls = jax.tree_util.tree_map(jnp.asarray, batch.controls)
-    fn = make_rollout_fn(gen)
+    fn = make_rollout_fn(gen, cfg.physics)
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(models, keys, start, yaw, controls))
     first = time.perf_counter() - t0
@@ -666,7 +681,10 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="test")
     p.add_argument("--frames", type=int, default=None, help="frames per character (default: longest clip, <= 600)")
     p.add_argument("--characters", type=int, default=None, help="clips evaluated (default: the whole split)")
-    p.add_argument("--dynamics", action="store_true", help="run the dynamic module (POMP; MJX compile: minutes)")
+    p.add_argument("--dynamics", action="store_true", help="run the dynamic module (POMP)")
+    p.add_argument("--physics", choices=("mujoco", "mjx"), default="mujoco",
+                   help="with --dynamics: C MuJoCo between the jitted network stages (default; compiles in "
+                        "seconds) or the all-MJX jitted loop (minutes of compile on a CPU)")
     p.add_argument("--no-phase-module", action="store_true", help="feed the predicted phase back (ablation)")
     p.add_argument("--pae", default=None, help="aligned-PAE model (default DATASET/models/pae_aligned.npz)")
     p.add_argument("--fmd-encoder", default=None,
@@ -681,7 +699,7 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, use_dynamics=args.dynamics,
-                     use_phase_module=not args.no_phase_module, seed=args.seed, warmup_s=args.warmup,
+                     use_phase_module=not args.no_phase_module, seed=args.seed, warmup_s=args.warmup, physics=args.physics,
                      terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats)
     enc = args.fmd_encoder
     if enc is None:

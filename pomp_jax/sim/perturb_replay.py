@@ -455,7 +455,9 @@ class PerturbSummary:
     errors: list = field(default_factory=list)
 
 
-def _base_clips(ds, cfg: PerturbConfig) -> list[str]:
+def base_clips(ds, cfg: PerturbConfig) -> list[str]:
+    """Names of the clips episodes start from: ``cfg.split``'s plain clips whose content starts with one of
+    ``cfg.contents`` (all contents when empty)."""
     clips = ds.manifest["clips"]
     out = []
     for n in ds.clip_names(cfg.split):
@@ -468,7 +470,7 @@ def _base_clips(ds, cfg: PerturbConfig) -> list[str]:
     return out
 
 
-def _getup_clips(ds) -> dict[str, str]:
+def getup_clips(ds) -> dict[str, str]:
     """face -> name of the dataset's get-up clip (content with 'getup' and 'faceup' / 'facedown')."""
     out: dict[str, str] = {}
     for n in ds.clip_names():
@@ -497,7 +499,7 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
     from pomp_jax.sim.replay import _prepare_config, choose_reference_clip, clip_terrain, clip_terrains
 
     ds = PreparedDataset(path)
-    bases = _base_clips(ds, cfg)
+    bases = base_clips(ds, cfg)
     if not bases:
         raise DatasetError(f"no base clips with contents {list(cfg.contents)} in split {cfg.split!r}", path=ds.path)
     h = perturb_hash(cfg, sim_cfg, ds.fps)
@@ -506,7 +508,7 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
     rep = ClipReplayer(ds.skeleton(), ds.fps, ref, sim_cfg, cache={})     # keeps the last clip's retargeting
     pcfg = _prepare_config(ds)
     terrains, library = clip_terrains(ds)
-    getup_names = _getup_clips(ds) if cfg.getup else {}
+    getup_names = getup_clips(ds) if cfg.getup else {}
     getup_cache: dict = {}
     vocab = ds.manifest.setdefault("vocab", {})
     content_vocab = sorted(set(vocab.get("content", [])) | set(STATES))
@@ -604,4 +606,4 @@ def cmd_perturb(args, sim_cfg: SimulateConfig) -> int:
 
 
 __all__ = ["PerturbConfig", "BumpDistribution", "PullDistribution", "load_perturb_config", "run_episode",
-           "perturb_dataset", "getup_targets", "STATES"]
+           "perturb_dataset", "getup_targets", "base_clips", "getup_clips", "STATES"]
