@@ -121,3 +121,19 @@ def test_contact_phase_jumps_at_touch_downs():
     assert phis[2] == pytest.approx(0.1)                   # then the old rate (first event sets none)
     assert phis[5] == pytest.approx(np.pi)                 # right touch-down: pi
     assert float(ph.rate) == pytest.approx(np.pi / 4)      # pi over the 4 frames between the events
+
+
+def test_cli_pomp_with_dynamics_on_the_host_loop(smoke, tmp_path, capsys):
+    """``--dynamics`` runs the dynamic module through C MuJoCo (the default ``--physics mujoco``): seconds of
+    compile instead of MJX's minutes; the tracking of the target by the simulated body is reported."""
+    from pomp_jax.cli import main
+
+    ds, paths, enc = smoke
+    out = tmp_path / "eval_dyn.json"
+    rc = main(["eval", str(paths["pomp"]), str(ds.path), "--dynamics", "--characters", "2", "--frames", "20",
+               "--warmup", "0.1", "--out", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["use_dynamics"] is True and res["clips"] == 2
+    assert np.isfinite(res["foot_skating"]) and np.isfinite(res["runtime_ms"])
+    assert any("mpjpe" in k or "tracking" in k for k in res), sorted(res)
