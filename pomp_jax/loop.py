@@ -248,17 +248,46 @@ def _root_of(skeleton: Skeleton, character) -> int:
     return 0
 
 
+def mask_static_inputs(norm: dict, layout: MotionLayout, skeleton: Skeleton, root: int, std_floor: float) -> dict:
+    """Inputs that carry nothing the loop can reproduce are normalised to exactly 0 (x_std = +inf):
+
+    - columns whose training std sits at the floor (constant in the training data: terrain heights of a
+      dataset on flat ground, colliders that never touched, the trajectory's centre sample, one-hot labels of
+      a single class); the network cannot have learned to use them, but a loop value off the training
+      constant would be divided by the floor (1e-2) and arrive 100x amplified;
+    - positions and velocities of joints ABOVE the root joint (static parents such as Bandai's
+      ``joint_Root``): the data pipeline leaves them where the capture put them (a point on the floor the
+      character walks away from), the loop carries them along with the root (identity rotations), so their
+      root-frame values mean different things in training and in the loop.
+    """
+    x_std = np.array(norm["x_std"], np.float32)
+    x_std[x_std <= std_floor * (1.0 + 1e-4)] = np.inf
+    parents = np.asarray(skeleton.parents)
+    anc, j = [], int(parents[root])
+    while j >= 0:
+        anc.append(j)
+        j = int(parents[j])
+    for key in ("positions", "velocities"):
+        sl = layout.x_slices[key]
+        for a in anc:
+            x_std[sl.start + 3 * a: sl.start + 3 * a + 3] = np.inf
+    return dict(norm, x_std=x_std)
+
+
 def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: dict, layout: MotionLayout, *,
                 fps: float, skeleton: Skeleton | None = None, sim: Sim | None = None,
                 pae_params: dict | None = None, pae_cfg: PAEConfig | None = None, pae_stats: dict | None = None,
                 terrain: Terrain | None = None, use_dynamics: bool = True, use_phase_module: bool = True,
-                window: InferenceWindowConfig | None = None, **config_fields) -> LoopModels:
+                window: InferenceWindowConfig | None = None, input_std_floor: float | None = 1e-2,
+                **config_fields) -> LoopModels:
     """Check that the parts agree and build ``LoopModels``.
 
     skeleton: metres; default the sim character's. sim: from ``sim.step.make_sim`` (required with
     ``use_dynamics``). norm: the kinematic checkpoint's normalisation. window: default
     ``InferenceWindowConfig(fps, pae_cfg.window_seconds)``. ``config_fields``: other ``LoopConfig`` fields
     (anchor, future_targets, blend, trajectory_spacing_s, root, pairs, kinematic_steps, faults).
+    ``input_std_floor``: the checkpoint's std floor (``PairsConfig.std_floor``); see ``mask_static_inputs``
+    (None: no masking).
     """
     character = sim.meta.character if sim is not None else None
     if skeleton is None:
@@ -307,6 +336,8 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
     pairs = config_fields.pop("pairs", None)
     if pairs is None:
         pairs = default_pairs(skeleton, rest)
+    if input_std_floor is not None:
+        norm = mask_static_inputs(norm, layout, skeleton, int(root), input_std_floor)
     cfg = LoopConfig(layout=layout, kinematic=kinematic_cfg, fps=float(fps), root=int(root), pairs=tuple(pairs),
                      pae=pae_cfg, window=window, use_dynamics=use_dynamics, use_phase_module=use_phase_module,
                      **config_fields)
@@ -356,6 +387,7 @@ def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrai
         for k in masked:
             x_std[layout.x_slices[k]] = np.inf
         norm["x_std"] = x_std
+    kw.setdefault("input_std_floor", float(meta.get("pairs", {}).get("std_floor", 1e-2)))
     return make_models(params, kcfg, norm, layout, sim=sim, terrain=terrain, **pae, **kw)
 
 
@@ -425,8 +457,10 @@ def init_state(models: LoopModels, key: jax.Array, root_xz=(0.0, 0.0), yaw=0.0, 
 
 
 def initial_pose(models: LoopModels, root_xz, yaw) -> Pose:
-    """The rest pose standing at canonical (x, z) = ``root_xz`` facing ``yaw`` (canonical world Pose): the
-    pose ``init_state`` starts the character (and its simulator) in."""
+    """The rest pose standing at canonical (x, z) = ``root_xz`` with its facing (``facing_yaw``, the root
+    frame's heading) at ``yaw`` (canonical world Pose): the pose ``init_state`` starts the character (and its
+    simulator) in. The rest pose's own heading (a reference pose taken from a clip need not face +Z) is
+    turned out first, so ``yaw`` = 0 faces +Z whatever the reference pose."""
     cfg = models.config
     yaw = jnp.asarray(yaw, jnp.float32)
     xz = jnp.asarray(root_xz, jnp.float32)
@@ -438,10 +472,14 @@ def initial_pose(models: LoopModels, root_xz, yaw) -> Pose:
         from pomp_jax.sim.pose import root_world_rotation
         root_world = root_world_rotation(pm, rot)
         rot = rot.at[np.asarray(pm.ancestors)].set(jnp.array([1.0, 0.0, 0.0, 0.0]))
+    own = facing_yaw(_world_positions(models.skeleton, Pose(rest.root_pos, rot.at[cfg.root].set(root_world)),
+                                      cfg.root), cfg.pairs)
+    yaw = yaw - own
     rot = rot.at[cfg.root].set(R.quat_mul(R.yaw_to_quat(yaw), root_world))
+    # the root joint right above root_xz at its rest height (a reference pose taken from a clip keeps the
+    # clip's horizontal position, which is not an offset to carry over)
     p0 = jnp.asarray(rest.root_pos, jnp.float32)
-    offset = _rot3(p0 * jnp.array([1.0, 0.0, 1.0]), yaw)
-    return Pose(jnp.stack([xz[0] + offset[0], p0[1], xz[1] + offset[2]]), rot)
+    return Pose(jnp.stack([xz[0], p0[1], xz[1]]), rot)
 
 
 def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) -> LoopState:
@@ -684,6 +722,6 @@ def batch_init(models: LoopModels, keys: jax.Array, root_xz: jax.Array, yaw: jax
 
 
 __all__ = ["LoopConfig", "LoopModels", "LoopState", "StepOutputs", "make_models", "load_models", "init_state",
-           "batch_init", "pomp_step", "KinematicStage", "kinematic_stage", "feedback_stage", "initial_pose",
+           "batch_init", "pomp_step", "mask_static_inputs", "KinematicStage", "kinematic_stage", "feedback_stage", "initial_pose",
            "rollout", "batch_rollout", "rollout_jit", "batch_rollout_jit",
            "assemble_x", "target_pose", "trajectory_window", "advance_root", "facing_yaw", "default_pairs"]

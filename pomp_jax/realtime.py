@@ -11,7 +11,17 @@ apart from the physics engine (Unity's PhysX there).
 1. ``loop.kinematic_stage`` for all B characters (one jitted, vmapped call): x_i -> y_i -> target pose;
 2. one ``CSim.guarded_step`` per character: the same MJCF, PD law (float64 twin), substeps, contact-impulse
    definition, pushes / pulls and fault reset as ``sim_step`` / ``guarded_step`` (``tests/test_realtime.py``
-   checks the two agree);
+   checks the two agree). Three additions, all on by default (``lift_targets``): the root residual damps
+   toward the target's horizontal and yaw velocity (finite difference of consecutive targets, as
+   ``pomp simulate`` tracks the mocap; damping toward rest, with its kd of ~2,400 N s/m, held a walking
+   character in place; the joints and the root height keep damping toward rest, because the finite
+   differences of a generator's frame-to-frame jitter turned into kicks that threw the character 4 m up);
+   the characters start with
+   their lowest collider on the terrain, and a target pose whose colliders would sink below the terrain is
+   lifted just enough (as ``pomp simulate`` does with the mocap): a stiff PD target in the ground makes the
+   contact solver launch the body. And for the first ``ramp_seconds`` (0.5 s) the target is blended in from
+   the simulated pose: the network's first outputs from the artificial rest state differ from the rest pose
+   by up to 40 degrees at the knees, which the stiff PD turns into a kick that sent the character 1 m up;
 3. ``loop.feedback_stage`` (one jitted, vmapped call): phase of the simulated pose and the next state.
 
 Nothing here is differentiable through the simulator, exactly as in the jitted loop (where the simulator sits
@@ -36,6 +46,8 @@ from pomp_jax.sim.cmujoco import CSim
 from pomp_jax.sim.pose import Pose
 
 
+GROUND_CLEARANCE = 0.002      # m, between the lowest collider and the terrain at the start
+
 # module-level jits: every HostLoop of models with the same static config and shapes shares one compilation
 _kinematic_batch = jax.jit(jax.vmap(L.kinematic_stage, in_axes=(None, 0, 0)))
 _feedback_batch = jax.jit(jax.vmap(partial(L.feedback_stage, simulated=True), in_axes=(None, 0, 0, 0, 0, 0, None)))
@@ -54,7 +66,8 @@ class HostLoop:
     >>> state, out = host.rollout(state, controls)                 # controls (B, F, ...)
     """
 
-    def __init__(self, models: L.LoopModels, characters: int = 1):
+    def __init__(self, models: L.LoopModels, characters: int = 1, *, lift_targets: bool = True,
+                 ramp_seconds: float = 0.5):
         if models.sim is None or not models.config.use_dynamics:
             raise PompInputError("HostLoop needs models built with physics on (models.sim is None or "
                                  "use_dynamics is False); use loop.rollout for the kinematic-only ablation",
@@ -63,7 +76,10 @@ class HostLoop:
             raise PompInputError(f"characters={characters}; expected >= 1", field="characters")
         self.models = models
         self.characters = characters
-        self.sims = [CSim(models.sim) for _ in range(characters)]
+        self.lift_targets = lift_targets
+        self.ramp_frames = int(round(ramp_seconds * models.config.fps))
+        self.sims = [CSim(models.sim, terrain=models.terrain, lift_targets=lift_targets, track_velocity="root" if lift_targets else False)
+                     for _ in range(characters)]
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
         self._kin, self._fb, self._pose0 = _kinematic_batch, _feedback_batch, _initial_poses
@@ -79,17 +95,49 @@ class HostLoop:
         state = L.batch_init(self._init_models, keys, root_xz, yaw, pushes=pushes, pull=pull)
         poses = self._pose0(self.models, root_xz, yaw)
         for i, s in enumerate(self.sims):
-            s.reset(Pose(np.asarray(poses.root_pos[i]), np.asarray(poses.rotations[i])))
+            pose = Pose(np.asarray(poses.root_pos[i]), np.asarray(poses.rotations[i]))
+            s.reset(self._on_ground(pose) if self.lift_targets else pose)
         return state
+
+    @staticmethod
+    def _ramp(sim: CSim, target: Pose, w: float) -> Pose:
+        """The target blended from the simulator's current pose (weight 1 - w; slerp per joint)."""
+        from pomp_jax.motion import rotations as R
+        from pomp_jax.sim.pose import qpos_to_poses_np
+
+        root, rot = qpos_to_poses_np(sim.pm, sim.data.qpos[None].copy())
+        tr = np.asarray(target.rotations, np.float64)
+        cur = rot[0] * np.where(np.sum(rot[0] * tr, -1, keepdims=True) < 0, -1.0, 1.0)     # same hemisphere
+        return Pose((1 - w) * root[0] + w * np.asarray(target.root_pos, np.float64),
+                    np.asarray(R.quat_slerp(cur, tr, w), np.float64))
+
+    def _on_ground(self, pose: Pose) -> Pose:
+        """The pose moved vertically so the colliders' lowest point is ``GROUND_CLEARANCE`` above the terrain
+        (a reference pose from a clip stands a few cm into or above this character's ground; started
+        there, the contact solver would launch or drop it)."""
+        from pomp_jax.sim.pose import poses_to_qpos_np
+        from pomp_jax.sim.replay import clearance
+
+        meta = self.models.sim.meta
+        q = poses_to_qpos_np(meta.pose_map, np.asarray(pose.root_pos, np.float64)[None],
+                             np.asarray(pose.rotations, np.float64)[None])
+        c = float(clearance(meta.mj_model, q, meta.collider_geoms, self.models.terrain)[0])
+        root = np.asarray(pose.root_pos, np.float64).copy()
+        root[1] += GROUND_CLEARANCE - c
+        return Pose(root, np.asarray(pose.rotations, np.float64))
 
     def step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
         """One frame for all characters; controls_t with a leading B."""
         ks = self._kin(self.models, state, controls_t)
         tgt_root, tgt_rot = np.asarray(ks.target.root_pos), np.asarray(ks.target.rotations)
         roots, rots, imps, failed = [], [], [], []
+        frames = np.asarray(state.frame)
         for i, s in enumerate(self.sims):
-            pose, imp, bad = s.guarded_step(Pose(tgt_root[i], tgt_rot[i]), _take(state.pushes, i),
-                                            _take(state.pull, i), self.models.config.faults)
+            target = Pose(tgt_root[i], tgt_rot[i])
+            if frames[i] < self.ramp_frames:
+                target = self._ramp(s, target, (frames[i] + 1) / (self.ramp_frames + 1))
+            pose, imp, bad = s.guarded_step(target, _take(state.pushes, i), _take(state.pull, i),
+                                            self.models.config.faults)
             roots.append(pose.root_pos)
             rots.append(pose.rotations)
             imps.append(imp)

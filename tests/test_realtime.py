@@ -31,7 +31,7 @@ def setup():
     xz, yaw = jnp.array([[0.0, 0.0], [2.0, -1.0]]), jnp.array([0.0, 0.7])
     controls = jax.tree_util.tree_map(jnp.asarray, stack_controls(list(_controls())))
     _, mjx_out = L.batch_rollout_jit(models, L.batch_init(models, keys, xz, yaw, pushes=pushes), controls)
-    host = HostLoop(models, 2)
+    host = HostLoop(models, 2, lift_targets=False, ramp_seconds=0.0)     # as the MJX loop
     _, host_out = host.rollout(host.init(keys, xz, yaw, pushes=pushes), controls)
     return models, mjx_out, host_out
 

@@ -23,8 +23,20 @@ from pomp_jax.sim.step import Sim, push_onto_colliders
 class CSim:
     """C MuJoCo twin of an MJX ``Sim`` (float64)."""
 
-    def __init__(self, sim: Sim):
+    def __init__(self, sim: Sim, *, terrain=None, lift_targets: bool = False, track_velocity: bool | str = False):
+        """``lift_targets``: raise a target pose whose colliders would sink below ``terrain`` (None: flat
+        y = 0) just enough, as the mocap replay does (``SimulateConfig.lift_penetration``): a PD target in
+        the ground makes the contact solver launch the body. ``track_velocity``: the PD damps toward the
+        target's velocity (the finite difference of consecutive targets, as ``pomp simulate`` does with the
+        mocap: ``SimulateConfig.track_velocity``) instead of toward rest; without it the damping (and the root
+        residual's) brakes every motion of a moving set point. ``"root"``: only the root's horizontal and
+        rotational velocity (for set points that jitter from frame to frame, such as a generator's output,
+        whose finite differences would turn the joint damping and the vertical root term into kicks)."""
         self.sim = sim
+        self.track_velocity = track_velocity
+        self._prev_target = None
+        self.terrain = terrain
+        self.lift_targets = lift_targets
         self.model = sim.meta.mj_model
         self.data = mujoco.MjData(self.model)
         self.pm = sim.meta.pose_map
@@ -46,18 +58,32 @@ class CSim:
             self.data.qvel[:] = qvel
         mujoco.mj_forward(self.model, self.data)
         self.frame = 0
+        self._prev_target = None
 
     def step(self, target: Pose, pushes=None, pull=None):
         """One animation frame; returns (pose, impulses (C, 3) N s in canonical world axes, as ``sim_step``).
         ``pushes`` / ``pull`` (``sim.perturb``, this character's, unbatched) act through ``xfrc_applied`` on
         the frames they name and count as impulses on the collider they act on, as in ``sim_step``."""
         tq = self._to_qpos(target)
+        if self.lift_targets:
+            from pomp_jax.sim.replay import clearance
+
+            tq[2] += max(0.0, -float(clearance(self.model, tq[None], self._geoms, self.terrain)[0]))
+        tv = None
+        if self.track_velocity:
+            tv = np.zeros(self.model.nv)
+            if self._prev_target is not None:
+                mujoco.mj_differentiatePos(self.model, tv, self.sim.meta.frame_dt, self._prev_target, tq)
+            self._prev_target = tq.copy()
+            if self.track_velocity == "root":
+                tv[2] = 0.0          # horizontal root motion and root rotation only (see __init__)
+                tv[6:] = 0.0
         dt = self.model.opt.timestep
         acc = np.zeros((len(self._geoms), 3))
         ext_sum = np.zeros((self.model.nbody, 3))
         perturbed = pushes is not None or pull is not None
         for _ in range(self.cfg.substeps):
-            self.data.qfrc_applied[:] = self._pd(self.data.qpos, self.data.qvel, tq)
+            self.data.qfrc_applied[:] = self._pd(self.data.qpos, self.data.qvel, tq, tv)
             if perturbed:
                 ext = xfrc_np(self.model.nbody, self.frame, self.data.xpos, pushes, pull)
                 self.data.xfrc_applied[:] = ext
