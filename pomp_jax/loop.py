@@ -80,7 +80,7 @@ from pomp_jax.sim.pose import Pose  # noqa: E402
 from pomp_jax.sim.step import Sim, SimState, sim_init  # noqa: E402
 from pomp_jax.sim.terrain import Terrain, height_at, terrain_features  # noqa: E402
 
-_ANCHORS = ("simulated", "kinematic")
+_ANCHORS = ("simulated", "kinematic", "hybrid")
 _FUTURE = ("decode", "hold")
 
 
@@ -647,6 +647,8 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
     # root frame of the fed-back pose; its joint positions / velocities there
     if cfg.anchor == "simulated":
         rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], facing_yaw(gp, cfg.pairs)
+    elif cfg.anchor == "hybrid":
+        rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], ks.kin_yaw
     else:
         rpos, ryaw = ks.kin_pos, ks.kin_yaw
     origin = jnp.stack([rpos[0], 0.0, rpos[1]])

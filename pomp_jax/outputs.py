@@ -139,8 +139,12 @@ def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleto
     stand = np.asarray(standing, np.float64)
     toes, ankles = foot_joints(skeleton)
     feet = toes + ankles
-    ground_y = stand[:, 1].min()
-    offset = (stand[feet, 1] - ground_y).astype(np.float32)
+    ground_y = stand[feet, 1].min()          # the lowest foot joint (not, e.g., a static root joint on the floor)
+    # each foot joint's height above the ground when that foot stands: the lower of the left / right
+    # joints of the same kind in the standing pose (a reference pose taken from a clip may have one foot off
+    # the ground; its height would otherwise read as penetration whenever that foot is planted)
+    offset = np.concatenate([np.full(len(toes), stand[toes, 1].min() - ground_y),
+                             np.full(len(ankles), stand[ankles, 1].min() - ground_y)]).astype(np.float32)
     thresh = np.array([TOE_H] * len(toes) + [ANKLE_H] * len(ankles), np.float32)
     if terrain is None:
         ground = np.zeros(pos.shape[:3], np.float32)

@@ -54,6 +54,15 @@ _feedback_batch = jax.jit(jax.vmap(partial(L.feedback_stage, simulated=True), in
 _initial_poses = jax.jit(jax.vmap(L.initial_pose, in_axes=(None, 0, 0)))
 
 
+def _blend(a: Pose, b: Pose, w: float) -> Pose:
+    """(1 - w) a + w b: root positions linearly, rotations by slerp (numpy, one pose)."""
+    from pomp_jax.motion import rotations as R
+
+    return Pose((1 - w) * np.asarray(a.root_pos, np.float64) + w * np.asarray(b.root_pos, np.float64),
+                np.asarray(R.quat_slerp(np.asarray(a.rotations, np.float64), np.asarray(b.rotations, np.float64), w),
+                           np.float64))
+
+
 def _take(tree, i: int):
     return None if tree is None else jax.tree_util.tree_map(lambda a: np.asarray(a)[i], tree)
 
@@ -67,7 +76,7 @@ class HostLoop:
     """
 
     def __init__(self, models: L.LoopModels, characters: int = 1, *, lift_targets: bool = True,
-                 ramp_seconds: float = 0.5):
+                 ramp_seconds: float = 0.5, target_smoothing: float = 0.0):
         if models.sim is None or not models.config.use_dynamics:
             raise PompInputError("HostLoop needs models built with physics on (models.sim is None or "
                                  "use_dynamics is False); use loop.rollout for the kinematic-only ablation",
@@ -78,6 +87,10 @@ class HostLoop:
         self.characters = characters
         self.lift_targets = lift_targets
         self.ramp_frames = int(round(ramp_seconds * models.config.fps))
+        if not 0.0 <= target_smoothing < 1.0:
+            raise PompInputError(f"target_smoothing={target_smoothing}; expected 0 <= s < 1", field="target_smoothing")
+        self.target_smoothing = target_smoothing
+        self._prev_targets: list[Pose | None] = [None] * characters
         self.sims = [CSim(models.sim, terrain=models.terrain, lift_targets=lift_targets, track_velocity="root" if lift_targets else False)
                      for _ in range(characters)]
         # init_state without an MJX state (the C simulators hold it)
@@ -94,6 +107,7 @@ class HostLoop:
         check_shape("yaw", yaw, (b,))
         state = L.batch_init(self._init_models, keys, root_xz, yaw, pushes=pushes, pull=pull)
         poses = self._pose0(self.models, root_xz, yaw)
+        self._prev_targets = [None] * self.characters
         for i, s in enumerate(self.sims):
             pose = Pose(np.asarray(poses.root_pos[i]), np.asarray(poses.rotations[i]))
             s.reset(self._on_ground(pose) if self.lift_targets else pose)
@@ -106,10 +120,7 @@ class HostLoop:
         from pomp_jax.sim.pose import qpos_to_poses_np
 
         root, rot = qpos_to_poses_np(sim.pm, sim.data.qpos[None].copy())
-        tr = np.asarray(target.rotations, np.float64)
-        cur = rot[0] * np.where(np.sum(rot[0] * tr, -1, keepdims=True) < 0, -1.0, 1.0)     # same hemisphere
-        return Pose((1 - w) * root[0] + w * np.asarray(target.root_pos, np.float64),
-                    np.asarray(R.quat_slerp(cur, tr, w), np.float64))
+        return _blend(Pose(root[0], rot[0]), target, w)
 
     def _on_ground(self, pose: Pose) -> Pose:
         """The pose moved vertically so the colliders' lowest point is ``GROUND_CLEARANCE`` above the terrain
@@ -134,6 +145,9 @@ class HostLoop:
         frames = np.asarray(state.frame)
         for i, s in enumerate(self.sims):
             target = Pose(tgt_root[i], tgt_rot[i])
+            if self.target_smoothing > 0 and self._prev_targets[i] is not None:
+                target = _blend(self._prev_targets[i], target, 1.0 - self.target_smoothing)
+            self._prev_targets[i] = target
             if frames[i] < self.ramp_frames:
                 target = self._ramp(s, target, (frames[i] + 1) / (self.ramp_frames + 1))
             pose, imp, bad = s.guarded_step(target, _take(state.pushes, i), _take(state.pull, i),

@@ -66,12 +66,18 @@ def test_model_folder_errors(tmp_path, tiny):
         load_bundle(bad)
 
 
-def test_default_model_missing_is_a_clear_error(capsys, tmp_path):
-    if DEFAULT_MODEL.exists():
-        pytest.skip("a default model is installed")
-    assert main(["demo", "--out", str(tmp_path)]) == 2
-    err = capsys.readouterr().err
-    assert "default model is not installed" in err and "--model PATH" in err and "default_model" in err
+def test_shipped_default_model_runs_the_demo(tmp_path):
+    """The main job on the model shipped in the package: it loads, says where it came from, and a short
+    ``pomp demo`` with C MuJoCo physics walks the character forward without a simulator reset."""
+    b = load_bundle(DEFAULT_MODEL)
+    assert b.pae is not None and b.source.get("command", "").startswith("pomp pipeline")
+    assert "Bandai" in b.source.get("data", "") and b.label_index("content", "walk") is not None
+    out = tmp_path / "demo"
+    assert main(["demo", "--frames", "90", "--video", "none", "--out", str(out), "--no-compile-cache"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["physics_backend"] == "mujoco" and m["frames"] == 90
+    assert m["per_character"][0]["failed_frames"] == 0
+    assert m["mean"]["distance_travelled_m"] > 0.5            # 1.5 s of walking at 1.3 m/s asked for
 
 
 def test_path_controls_walk_then_run(tiny):
