@@ -71,7 +71,7 @@ def straight_controls(bundle, models, b: int, frames: int, speed: float, spacing
 
 
 def run(models, controls, starts, pushes=None, pull=None, pull_update=None, seed: int = 0):
-    """Host-loop rollout; ``pull_update(t, pull) -> pull`` changes the pull (target, on/off) each frame."""
+    """Host-loop rollout; ``pull_update(t, pull, state) -> pull`` changes the pull (target, on/off) each frame."""
     b = starts.shape[0]
     host = HostLoop(models, b)
     keys = jax.random.split(jax.random.PRNGKey(seed), b)
@@ -81,7 +81,7 @@ def run(models, controls, starts, pushes=None, pull=None, pull_update=None, seed
     t0 = time.perf_counter()
     for t in range(frames):
         if pull_update is not None:
-            state = state._replace(pull=pull_update(t, state.pull))
+            state = state._replace(pull=pull_update(t, state.pull, state))
         state, out = host.step(state, jax.tree_util.tree_map(lambda a: a[:, t], controls))
         outs.append(jax.device_get(out))
     seconds = time.perf_counter() - t0
@@ -115,6 +115,10 @@ def write_video(args, name: str, models, terrain, out, host) -> str | None:
 
 # ------------------------------------------------------------------------------------------------ bump
 def scenario_bump(args, bundle) -> dict:
+    from dataclasses import replace as dc_replace
+
+    if args.root_bound is not None:          # a weaker residual lets large pushes knock the character down
+        bundle = dc_replace(bundle, root_bound=args.root_bound)
     models = bundle.models(None)
     cfg = models.config
     fps = cfg.fps
@@ -142,7 +146,7 @@ def scenario_bump(args, bundle) -> dict:
                      "lateral_displacement_m": float(out.sim_positions[i, -1, cfg.root, 0] - starts[i, 0])})
         print(f"[bump] {v:6.0f} N s: {rows[-1]['outcome']:9s} min root height {rows[-1]['min_root_height_m']:.2f} m",
               flush=True)
-    res = {"impulses": rows, "bump_frame": frame, "bump_seconds": n / fps, "body": models.skeleton.names[cfg.root],
+    res = {"impulses": rows, "root_bound": bundle.root_bound, "bump_frame": frame, "bump_seconds": n / fps, "body": models.skeleton.names[cfg.root],
            "walk_speed_mps": args.speed, "frames": args.frames, "fps": fps, "metrics": m}
     if args.plot:
         import matplotlib
@@ -183,22 +187,23 @@ def scenario_target(args, bundle) -> dict:
                 jnp.full((2, 1), args.stiffness), jnp.full((2, 1), args.max_force),
                 jnp.array([[True], [False]]))                                 # character 0 pulled, 1 the twin
     active_from = int(round(args.bump_time * fps))
-    vel = np.asarray(controls.velocity)
-
-    def target(t):
-        # circling 0.25 m (0.5 Hz) around a point 0.45 m ahead of, 0.2 m right of and 1.3 m above the desired path
-        z = starts[:, 1] + vel[:, :t, 1].sum(1) / fps
-        ang = 2 * np.pi * 0.5 * t / fps
-        tgt = np.stack([starts[:, 0] - 0.2 + 0.25 * np.cos(ang), np.full(2, 1.3) + 0.25 * np.sin(ang), z + 0.45], -1)
-        return tgt[:, None, :]
-
     on = np.array([[True], [False]])                                  # character 0 pulled, 1 its unpulled twin
+    targets = np.zeros((args.frames, 2, 3))
 
-    def update(t, pl):
-        return pl._replace(target=jnp.asarray(target(t), jnp.float32), active=jnp.asarray(on & (t >= active_from)))
+    def update(t, pl, state):
+        # circling 0.25 m (0.5 Hz) around a point 0.45 m ahead of, 0.2 m to the right of and 1.3 m above the
+        # character's current root frame
+        pos, yaw = np.asarray(state.root_pos), np.asarray(state.root_yaw)
+        ang = 2 * np.pi * 0.5 * t / fps
+        local = np.stack([np.full(2, -0.2 + 0.25 * np.cos(ang)), np.full(2, 0.45)], -1)      # (x, z) root frame
+        c, s_ = np.cos(yaw), np.sin(yaw)
+        world = np.stack([c * local[:, 0] + s_ * local[:, 1], -s_ * local[:, 0] + c * local[:, 1]], -1) + pos
+        tgt = np.stack([world[:, 0], np.full(2, 1.3) + 0.25 * np.sin(ang), world[:, 1]], -1)
+        targets[t] = tgt
+        return pl._replace(target=jnp.asarray(tgt[:, None], jnp.float32), active=jnp.asarray(on & (t >= active_from)))
 
     out, seconds, host = run(models, controls, starts, pull=pull, pull_update=update, seed=args.seed)
-    tg = np.stack([target(t)[:, 0] for t in range(args.frames)], 1)             # (2, F, 3)
+    tg = targets.transpose(1, 0, 2)                                               # (2, F, 3)
     d = np.linalg.norm(out.sim_positions[:, :, hand] - tg, axis=-1)              # (2, F)
     sl = slice(min(active_from + int(round(0.5 * fps)), args.frames - 1), None)     # after 0.5 s of pulling
     root_dev = np.linalg.norm(out.sim_positions[0, :, cfg.root, [0, 2]].T - out.sim_positions[1, :, cfg.root, [0, 2]].T
@@ -296,6 +301,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--impulses", type=float, nargs="*", default=[0, 50, 100, 200, 400, 800])
     p.add_argument("--bump-time", type=float, default=2.0, help="seconds before the push / the pull starts")
+    p.add_argument("--root-bound", type=float, default=0.5,
+                   help="bump: residual root force/torque bound in body weights (the model's own: 1.0; default 0.5, "
+                        "so that large pushes can knock it down; at 0.3 the trained model falls unpushed)")
     p.add_argument("--stiffness", type=float, default=400.0)
     p.add_argument("--max-force", type=float, default=150.0)
     p.add_argument("--kinds", nargs="*", default=["flat", "bumps", "stairs", "boxes"])
