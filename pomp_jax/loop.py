@@ -29,7 +29,9 @@ quantities of frame i-1:
    the fed-back pose exactly as ``features.motion_features`` defines it (root joint projected on y = 0,
    facing = horizontal normal of the summed left-right hip/shoulder vectors; unsmoothed: a causal loop
    cannot use the data pipeline's centred Gaussian), so the kinematic root frame never drifts away from the
-   simulated body; with ``anchor="kinematic"`` it is the root frame of step 4. Joint positions and
+   simulated body; with ``anchor="kinematic"`` it is the root frame of step 4; with ``anchor="hybrid"`` the
+   simulated root's position with step 4's yaw (measured on the default model: the unsmoothed facing of
+   "simulated" swings with every step; "kinematic" walked straighter but fell more). Joint positions and
    velocities (backward difference of world positions times fps, as the data pipeline) in that frame.
 7. **Phase** (``use_phase_module``): the aligned-PAE inference window of the simulated character
    (``phase.window.inference_window``): the last H + 1 simulated velocities (a ring buffer in the state),
@@ -93,7 +95,8 @@ class LoopConfig:
     root joint (the simulated root). pairs: (left, right) joint pairs whose summed difference defines the
     facing (``features.across_pairs``). trajectory_spacing_s: seconds between trajectory samples (1/6).
     use_dynamics / use_phase_module: ablation switches (module doc). future_targets: "decode" | "hold".
-    anchor: "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the
+    anchor: "simulated" | "kinematic" | "hybrid" (module doc, step 6; hybrid: the simulated root position with
+    the kinematic yaw). kinematic_steps: DDIM steps (None: the
     model config's sample_steps).
     """
 
