@@ -3,7 +3,7 @@
 Every character follows a clip's root path and labels (``pomp_jax.eval.evaluate``) over a terrain of
 ``sim.terrain.make_terrain`` (``--terrains``, one seed each); penetration is the share of frames with a foot
 joint more than 1 cm below its standing height over the terrain under it, also the mean depth. The POMP row
-(``--dynamics``) runs the MJX closed loop on the same terrain (compile: minutes); without it, or with
+(``--dynamics``) runs the closed loop with C MuJoCo (``pomp_jax.realtime``) on the same terrain; without it, or with
 ``--smoke``, that row is left out. The kinematic models see the terrain only through x's terrain heights.
 
     .venv/bin/python experiments/table2_penetration.py DATASET [--checkpoints pomp=P pfnn=P] [--dynamics]
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> dict:
     add_common_arguments(ap, NAME)
     ap.add_argument("--terrains", nargs="+", default=["bumps", "boxes"])
     ap.add_argument("--terrain-seed", type=int, default=0)
-    ap.add_argument("--dynamics", action="store_true", help="add the POMP row (dynamic module; MJX compile)")
+    ap.add_argument("--dynamics", action="store_true", help="add the POMP row (dynamic module, C MuJoCo host loop)")
     ap.add_argument("--models", default="pfnn,pomp", help="models of the kinematic rows (default pfnn,pomp)")
     args = ap.parse_args(argv)
     if args.smoke:
