@@ -135,6 +135,19 @@ def load_bundle(path) -> Bundle:
                   source=dict(spec.get("source", {})))
 
 
+def _copy_inference_only(src, dst) -> None:
+    """Copy a ``pomp train`` checkpoint without the optimiser state (only parameters ``0/...``, the
+    re-estimated Gamma and the meta are read for inference): a third of the size."""
+    from pomp_jax import checkpoint
+
+    with np.load(src, allow_pickle=False) as z:
+        keep = {k: z[k] for k in z.files if k.startswith("0/") or k.startswith("inference/") or k == "__meta__"}
+    if not any(k.startswith("0/") for k in keep):
+        shutil.copyfile(src, dst)             # another layout: copy as is
+        return
+    checkpoint.atomic_write_npz(dst, keep)
+
+
 def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, *, pae=None, substeps: int = 4,
                  root_bound: float = 1.0, vocab: dict | None = None, source: dict | None = None) -> Path:
     """Write a model folder: copy the checkpoint files, write skeleton.bvh (one frame) and model.json."""
@@ -143,7 +156,7 @@ def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(kinematic, out / DEFAULTS["kinematic"])
+    _copy_inference_only(kinematic, out / DEFAULTS["kinematic"])
     if pae is not None:
         shutil.copyfile(pae, out / DEFAULTS["pae"])
     j = skeleton.num_joints
