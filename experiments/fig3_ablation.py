@@ -90,7 +90,25 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
     keys = jax.random.split(jax.random.PRNGKey(args.seed), 1)
     state = L.batch_init(m0, keys, jnp.zeros((1, 2)), jnp.full((1,), -rest_yaw))
     outs = []
-    for k in range(frames // SEGMENT):
+    if dyn and args.physics == "mujoco":
+        # C MuJoCo host loop (pomp_jax.realtime): the box appears by writing its heightfield into the C model
+        from pomp_jax.realtime import HostLoop
+
+        host = HostLoop(m1, 1)
+        mj = m1.sim.meta.mj_model
+        box = mj.hfield_data.copy()
+        mj.hfield_data[:] = 0.0
+        host.models = m0
+        state = host.init(keys, jnp.zeros((1, 2)), jnp.full((1,), -rest_yaw))
+        for k in range(frames // SEGMENT):
+            if k == 1:
+                mj.hfield_data[:] = box
+                host.models = m1
+            seg = jax.tree_util.tree_map(lambda a: jnp.asarray(a[None, k * SEGMENT:(k + 1) * SEGMENT]), c)
+            state, out = host.rollout(state, seg)
+            outs.append((out.sim_positions, out.target_positions, out.failed))
+        mj.hfield_data[:] = box
+    for k in range(0 if outs else frames // SEGMENT):
         seg = jax.tree_util.tree_map(lambda a: jnp.asarray(a[None, k * SEGMENT:(k + 1) * SEGMENT]), c)
         state, out = L.batch_rollout_jit(m0 if k == 0 else m1, state, seg)
         outs.append(jax.tree_util.tree_map(np.asarray, (out.sim_positions, out.target_positions, out.failed)))
@@ -114,6 +132,8 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
 
 
 def add_scenario_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--physics", choices=("mujoco", "mjx"), default="mujoco",
+                    help="the dynamic module's runner: C MuJoCo host loop (default) or the all-MJX jitted loop")
     ap.add_argument("--pae", default=None, help="aligned-PAE model (default DATASET/models/pae_aligned.npz)")
     ap.add_argument("--speed", type=float, default=1.2, help="walking speed, m/s")
     ap.add_argument("--ahead", type=float, default=0.8, help="box distance ahead of the frame-40 position, m")
