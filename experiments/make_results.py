@@ -27,14 +27,25 @@ ATTRIBUTION = (
 NOTES = {
     "table1": ("FMD values are only comparable within one encoder (ours is trained by `pomp fmd-encoder` on the "
                "same dataset; the paper's encoder is not published), and foot skating here is in m/s with the "
-               "MANN weighting of docs/metrics.md (the paper gives no unit). Runtimes are CPU milliseconds per "
-               "frame for the whole batch of characters in one vmapped rollout, not the paper's RTX 3090 "
-               "per-character numbers."),
+               "MANN weighting of docs/metrics.md (the paper gives no unit). With `--dynamics` the POMP and "
+               "POMP-MoE rows run the closed loop with C MuJoCo between the jitted network stages "
+               "(`pomp_jax.realtime`), the characters stepped one after another; PFNN is a kinematic rollout "
+               "of the whole batch in one jitted call. Runtimes are CPU milliseconds per frame for the batch, "
+               "not the paper's RTX 3090 per-character numbers. The models are the CPU-trained small ones of "
+               "docs/model.md (10 epochs, 28 minutes each), whose closed-loop walking is poor (docs/usage.md, "
+               "Scenarios): a high FMD here mostly measures that."),
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain. The kinematic models were trained on flat-ground data, so the terrain heights in x "
-               "are outside their training distribution."),
-    "fig3": "Root forward position per variant; the box appears at frame 40.",
-    "fig4": "Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal.",
+               "are outside their training distribution. With the dynamic module the simulator keeps the feet "
+               "on the surface; its few percent are foot joints measured against terrain the collider is not on "
+               "(beside a box edge, for example), which also explains a large mean depth over few frames."),
+    "fig3": ("Root forward position per variant; the box appears at frame 40. With the CPU-trained default "
+             "model no variant reaches the box (it walks slower than asked; docs/usage.md, Scenarios), so "
+             "this run does not reproduce the paper's crossing; the foot penetration after frame 40 still "
+             "orders as the paper's argument (w/o DM > w/o PEM > POMP)."),
+    "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. In "
+             "this run the gap is larger WITH the phase encoding module than without it: the paper's effect "
+             "is not reproduced by this small model."),
 }
 TITLES = {"table1": "Table 1: motion quality and cost", "table2": "Table 2: foot penetration on complex terrain",
           "fig3": "Fig. 3: obstacle at frame 40 (DM / PEM ablation)",
