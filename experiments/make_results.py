@@ -33,7 +33,9 @@ NOTES = {
                "of the whole batch in one jitted call. Runtimes are CPU milliseconds per frame for the batch, "
                "not the paper's RTX 3090 per-character numbers. The models are the CPU-trained small ones of "
                "docs/model.md (10 epochs, 28 minutes each), whose closed-loop walking is poor (docs/usage.md, "
-               "Scenarios): a high FMD here mostly measures that."),
+               "Scenarios): a high FMD here mostly measures that, and the POMP rows' foot skating below the "
+               "mocap's reflects feet the simulator keeps planted under characters that move slower than the "
+               "clips, not better footwork."),
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain. The kinematic models were trained on flat-ground data, so the terrain heights in x "
                "are outside their training distribution. With the dynamic module the simulator keeps the feet "

@@ -64,8 +64,23 @@ def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(sm
     lay = models.config.layout
     x_std = np.asarray(models.norm["x_std"])
     assert np.isinf(x_std[lay.x_slices["phase_in"]]).all() and np.isinf(x_std[lay.x_slices["impulses"]]).all()
-    assert np.isfinite(x_std[lay.x_slices["positions"]]).all()
     assert models.config.root == ds.skeleton().index("Hips")      # the data pipeline's root, not joint 0
+    # loop.mask_static_inputs: pose columns masked exactly where the training std sat at the floor or the
+    # joint is above the root (a static parent of the hips); the others stay as trained
+    from pomp_jax.kinematic.train import load_model
+
+    stored = np.asarray(load_model(paths["pomp"])[2]["normalisation"]["x_std"])
+    pos = lay.x_slices["positions"]
+    expect = stored[pos] <= 1e-2 * (1 + 1e-4)
+    parents, above, j = list(ds.skeleton().parents), [], models.config.root
+    while parents[j] >= 0:
+        j = parents[j]
+        above.append(j)
+    for a in above:
+        expect[3 * a: 3 * a + 3] = True
+    np.testing.assert_array_equal(np.isinf(x_std[pos]), expect)
+    assert np.isfinite(x_std[pos]).sum() > 0
+    np.testing.assert_array_equal(x_std[pos][~expect], stored[pos][~expect])
 
     cfg = EV.EvalConfig()
     names = EV.select_eval_clips(ds, "test", None)
