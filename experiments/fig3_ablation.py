@@ -140,7 +140,7 @@ def add_scenario_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--box-height", type=float, default=0.15)
     ap.add_argument("--box-depth", type=float, default=0.4)
     ap.add_argument("--box-width", type=float, default=2.0)
-    ap.add_argument("--substeps", type=int, default=8)
+    ap.add_argument("--substeps", type=int, default=None, help="physics substeps (default: the dataset's simulate stage's)")
 
 
 def figure(runs: list[dict], path: Path) -> None:

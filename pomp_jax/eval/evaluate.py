@@ -64,7 +64,7 @@ class EvalConfig:
     terrain: str = "flat"
     terrain_seed: int = 0
     repeats: int = 1
-    substeps: int = 8
+    substeps: int | None = None         # None: the dataset's simulate stage's (dataset_sim)
     stride_seconds: float = 0.25
     penetration_tolerance: float = 0.01
     floating_tolerance: float = 0.05
@@ -124,17 +124,25 @@ def _masked_norm(meta: dict) -> dict:
     return norm
 
 
-def dataset_sim(ds, terrain=None, substeps: int = 8):
+def dataset_sim(ds, terrain=None, substeps: int | None = None, root_bound: float | None = None):
     """A ``sim.step.Sim`` for the dataset's character (bone lengths and standing pose of its reference clip,
-    the walk ``pomp simulate`` uses), on ``terrain`` (None: flat plane), at the dataset's fps."""
+    the walk ``pomp simulate`` uses), on ``terrain`` (None: flat plane), at the dataset's fps, with the
+    simulate stage's substeps and residual root bound (``model.json`` of a packed model holds the same):
+    the simulator the model's training data came from. substeps / root_bound override them."""
     from pomp_jax.sim.character import build_character
-    from pomp_jax.sim.replay import choose_reference_clip
+    from pomp_jax.sim.pd import PDConfig
+    from pomp_jax.sim.replay import character_mass, choose_reference_clip, root_bounded_pd, SimulateConfig
+    from pomp_jax.sim.scene import build_model
     from pomp_jax.sim.step import SimConfig, make_sim
 
-    ref = ds.clip(choose_reference_clip(ds), ["local_rotations", "local_translations"])
+    stage = ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
+    substeps = int(stage.get("substeps", SimulateConfig.substeps)) if substeps is None else int(substeps)
+    root_bound = float(stage.get("root_bound", SimulateConfig.root_bound)) if root_bound is None else root_bound
+    ref = ds.clip(choose_reference_clip(ds, stage.get("reference_clip")), ["local_rotations", "local_translations"])
     sk = ds.skeleton().replace(offsets=np.asarray(ref["local_translations"][0], np.float64))
     ch = build_character(sk, ref_rotations=np.asarray(ref["local_rotations"][0], np.float64))
-    return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps))
+    pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, root_bound)
+    return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps, pd=pd))
 
 
 def make_terrain_for(cfg: EvalConfig):
