@@ -39,12 +39,12 @@ NOTES = {
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain. The kinematic models were trained on flat-ground data, so the terrain heights in x "
                "are outside their training distribution. With the dynamic module the simulator keeps the feet "
-               "on the surface; its few percent are foot joints measured against terrain the collider is not on "
-               "(beside a box edge, for example), which also explains a large mean depth over few frames."),
-    "fig3": ("Root forward position per variant; the box appears at frame 40. With the CPU-trained default "
-             "model no variant reaches the box (it walks slower than asked; docs/usage.md, Scenarios), so "
-             "this run does not reproduce the paper's crossing; the foot penetration after frame 40 still "
-             "orders as the paper's argument (w/o DM > w/o PEM > POMP)."),
+               "on the surface, so its penetrating frames are foot joints measured against terrain the collider is "
+               "not on (beside a box edge, or a character that stumbled onto its knees), hence the large mean "
+               "depth over those frames."),
+    "fig3": ("Root forward position per variant; the box appears at frame 40. In this run (CPU-trained default "
+             "model) only POMP crosses the box; without the phase encoding module and without the dynamic "
+             "module the character stops before it. One seed, one box."),
     "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. In "
              "this run the gap is larger WITH the phase encoding module than without it: the paper's effect "
              "is not reproduced by this small model."),
