@@ -176,18 +176,18 @@ def scenario_target(args, bundle) -> dict:
     cfg = models.config
     fps = cfg.fps
     sk = models.skeleton
-    hand = next((j for j, nm in enumerate(sk.names) if "hand" in nm.lower() and ("r" in nm.lower()[:6]
-                                                                                    or "right" in nm.lower())),
-                None)
-    if hand is None:
-        hand = next(j for j, nm in enumerate(sk.names) if "hand" in nm.lower())
+    from pomp_jax.motion.features import left_right_pairs, rotate_y
+
+    hands = [r for l, r in left_right_pairs(sk.names) if "hand" in sk.names[r].lower()]
+    if not hands:
+        raise SystemExit(f"target: no left/right hand joints in the skeleton ({', '.join(sk.names)})")
+    hand = hands[0]                                                   # the right hand
     controls, starts = straight_controls(bundle, models, 2, args.frames, args.speed, args.spacing)
     body = models.sim.body_id(sk.names[hand])
-    pull = Pull(jnp.array([[body], [body]], jnp.int32), jnp.zeros((2, 1, 3)),
-                jnp.full((2, 1), args.stiffness), jnp.full((2, 1), args.max_force),
-                jnp.array([[True], [False]]))                                 # character 0 pulled, 1 the twin
-    active_from = int(round(args.bump_time * fps))
     on = np.array([[True], [False]])                                  # character 0 pulled, 1 its unpulled twin
+    pull = Pull(jnp.array([[body], [body]], jnp.int32), jnp.zeros((2, 1, 3)),
+                jnp.full((2, 1), args.stiffness), jnp.full((2, 1), args.max_force), jnp.zeros((2, 1), bool))
+    active_from = int(round(args.bump_time * fps))
     targets = np.zeros((args.frames, 2, 3))
 
     def update(t, pl, state):
@@ -195,10 +195,9 @@ def scenario_target(args, bundle) -> dict:
         # character's current root frame
         pos, yaw = np.asarray(state.root_pos), np.asarray(state.root_yaw)
         ang = 2 * np.pi * 0.5 * t / fps
-        local = np.stack([np.full(2, -0.2 + 0.25 * np.cos(ang)), np.full(2, 0.45)], -1)      # (x, z) root frame
-        c, s_ = np.cos(yaw), np.sin(yaw)
-        world = np.stack([c * local[:, 0] + s_ * local[:, 1], -s_ * local[:, 0] + c * local[:, 1]], -1) + pos
-        tgt = np.stack([world[:, 0], np.full(2, 1.3) + 0.25 * np.sin(ang), world[:, 1]], -1)
+        local = np.stack([np.full(2, -0.2 + 0.25 * np.cos(ang)), np.full(2, 1.3) + 0.25 * np.sin(ang),
+                          np.full(2, 0.45)], -1)                                       # root frame, (2, 3)
+        tgt = rotate_y(local, yaw) + np.stack([pos[:, 0], np.zeros(2), pos[:, 1]], -1)
         targets[t] = tgt
         return pl._replace(target=jnp.asarray(tgt[:, None], jnp.float32), active=jnp.asarray(on & (t >= active_from)))
 

@@ -29,9 +29,9 @@ quantities of frame i-1:
    the fed-back pose exactly as ``features.motion_features`` defines it (root joint projected on y = 0,
    facing = horizontal normal of the summed left-right hip/shoulder vectors; unsmoothed: a causal loop
    cannot use the data pipeline's centred Gaussian), so the kinematic root frame never drifts away from the
-   simulated body; with ``anchor="kinematic"`` it is the root frame of step 4; with ``anchor="hybrid"`` the
-   simulated root's position with step 4's yaw (measured on the default model: the unsmoothed facing of
-   "simulated" swings with every step; "kinematic" walked straighter but fell more). Joint positions and
+   simulated body; with ``anchor="kinematic"`` it is the root frame of step 4 (measured on the default model:
+   the unsmoothed facing of "simulated" swings with every step; "kinematic" walked straighter but fell
+   more). Joint positions and
    velocities (backward difference of world positions times fps, as the data pipeline) in that frame.
 7. **Phase** (``use_phase_module``): the aligned-PAE inference window of the simulated character
    (``phase.window.inference_window``): the last H + 1 simulated velocities (a ring buffer in the state),
@@ -82,7 +82,7 @@ from pomp_jax.sim.pose import Pose  # noqa: E402
 from pomp_jax.sim.step import Sim, SimState, sim_init  # noqa: E402
 from pomp_jax.sim.terrain import Terrain, height_at, terrain_features  # noqa: E402
 
-_ANCHORS = ("simulated", "kinematic", "hybrid")
+_ANCHORS = ("simulated", "kinematic")
 _FUTURE = ("decode", "hold")
 
 
@@ -95,9 +95,8 @@ class LoopConfig:
     root joint (the simulated root). pairs: (left, right) joint pairs whose summed difference defines the
     facing (``features.across_pairs``). trajectory_spacing_s: seconds between trajectory samples (1/6).
     use_dynamics / use_phase_module: ablation switches (module doc). future_targets: "decode" | "hold".
-    anchor: "simulated" | "kinematic" | "hybrid" (module doc, step 6; hybrid: the simulated root position with
-    the kinematic yaw). kinematic_steps: DDIM steps (None: the
-    model config's sample_steps).
+    anchor: "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the model
+    config's sample_steps).
     """
 
     layout: MotionLayout
@@ -650,8 +649,6 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
     # root frame of the fed-back pose; its joint positions / velocities there
     if cfg.anchor == "simulated":
         rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], facing_yaw(gp, cfg.pairs)
-    elif cfg.anchor == "hybrid":
-        rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], ks.kin_yaw
     else:
         rpos, ryaw = ks.kin_pos, ks.kin_yaw
     origin = jnp.stack([rpos[0], 0.0, rpos[1]])

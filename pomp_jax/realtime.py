@@ -76,7 +76,7 @@ class HostLoop:
     """
 
     def __init__(self, models: L.LoopModels, characters: int = 1, *, lift_targets: bool = True,
-                 ramp_seconds: float = 0.5, target_smoothing: float = 0.0):
+                 ramp_seconds: float = 0.5):
         if models.sim is None or not models.config.use_dynamics:
             raise PompInputError("HostLoop needs models built with physics on (models.sim is None or "
                                  "use_dynamics is False); use loop.rollout for the kinematic-only ablation",
@@ -87,15 +87,11 @@ class HostLoop:
         self.characters = characters
         self.lift_targets = lift_targets
         self.ramp_frames = int(round(ramp_seconds * models.config.fps))
-        if not 0.0 <= target_smoothing < 1.0:
-            raise PompInputError(f"target_smoothing={target_smoothing}; expected 0 <= s < 1", field="target_smoothing")
-        self.target_smoothing = target_smoothing
-        self._prev_targets: list[Pose | None] = [None] * characters
-        self.sims = [CSim(models.sim, terrain=models.terrain, lift_targets=lift_targets, track_velocity="root" if lift_targets else False)
+        self.sims = [CSim(models.sim, terrain=models.terrain, lift_targets=lift_targets,
+                          track_velocity="root" if lift_targets else "none")
                      for _ in range(characters)]
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
-        self._kin, self._fb, self._pose0 = _kinematic_batch, _feedback_batch, _initial_poses
 
     def init(self, keys: jax.Array, root_xz, yaw, pushes=None, pull=None) -> L.LoopState:
         """Batched initial state (keys (B, 2), root_xz (B, 2), yaw (B,), optional batched pushes / pull);
@@ -106,8 +102,7 @@ class HostLoop:
         check_shape("root_xz", root_xz, (b, 2))
         check_shape("yaw", yaw, (b,))
         state = L.batch_init(self._init_models, keys, root_xz, yaw, pushes=pushes, pull=pull)
-        poses = self._pose0(self.models, root_xz, yaw)
-        self._prev_targets = [None] * self.characters
+        poses = _initial_poses(self.models, root_xz, yaw)
         for i, s in enumerate(self.sims):
             pose = Pose(np.asarray(poses.root_pos[i]), np.asarray(poses.rotations[i]))
             s.reset(self._on_ground(pose) if self.lift_targets else pose)
@@ -139,15 +134,12 @@ class HostLoop:
 
     def step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
         """One frame for all characters; controls_t with a leading B."""
-        ks = self._kin(self.models, state, controls_t)
+        ks = _kinematic_batch(self.models, state, controls_t)
         tgt_root, tgt_rot = np.asarray(ks.target.root_pos), np.asarray(ks.target.rotations)
         roots, rots, imps, failed = [], [], [], []
         frames = np.asarray(state.frame)
         for i, s in enumerate(self.sims):
             target = Pose(tgt_root[i], tgt_rot[i])
-            if self.target_smoothing > 0 and self._prev_targets[i] is not None:
-                target = _blend(self._prev_targets[i], target, 1.0 - self.target_smoothing)
-            self._prev_targets[i] = target
             if frames[i] < self.ramp_frames:
                 target = self._ramp(s, target, (frames[i] + 1) / (self.ramp_frames + 1))
             pose, imp, bad = s.guarded_step(target, _take(state.pushes, i), _take(state.pull, i),
@@ -157,7 +149,7 @@ class HostLoop:
             imps.append(imp)
             failed.append(bad)
         fed = Pose(jnp.asarray(np.stack(roots), jnp.float32), jnp.asarray(np.stack(rots), jnp.float32))
-        return self._fb(self.models, state, ks, fed, jnp.asarray(np.stack(imps), jnp.float32),
+        return _feedback_batch(self.models, state, ks, fed, jnp.asarray(np.stack(imps), jnp.float32),
                         jnp.asarray(failed), None)
 
     def rollout(self, state: L.LoopState, controls: Controls) -> tuple[L.LoopState, L.StepOutputs]:
@@ -176,11 +168,11 @@ class HostLoop:
         import time
 
         t0 = time.perf_counter()
-        ks = self._kin(self.models, state, controls_t)
+        ks = _kinematic_batch(self.models, state, controls_t)
         jax.block_until_ready(ks)
         fed = ks.target
         imps = jnp.zeros((self.characters, self.models.config.layout.num_colliders, 3))
-        jax.block_until_ready(self._fb(self.models, state, ks, fed, imps, jnp.zeros((self.characters,), bool),
+        jax.block_until_ready(_feedback_batch(self.models, state, ks, fed, imps, jnp.zeros((self.characters,), bool),
                                        None))
         return time.perf_counter() - t0
 

@@ -219,3 +219,20 @@ def test_make_models_checks():
         L.make_models({}, kcfg, norm, lay, fps=FPS, skeleton=sk, use_dynamics=False, use_phase_module=True)
     m = L.make_models({}, kcfg, norm, lay, fps=FPS, skeleton=sk, use_dynamics=False, use_phase_module=False)
     assert m.config.pairs and m.config.history_frames == 15       # 3 past samples 5 frames apart at 30 fps
+
+
+def test_initial_pose_faces_yaw_above_the_start_whatever_the_reference_pose():
+    """A reference pose taken from a clip keeps that clip's heading and position; the start pose turns the
+    heading out and stands right above root_xz."""
+    models = tiny_models(None, use_dynamics=False)
+    r = models.config.root
+    rest = models.rest_pose
+    turned = L.Pose(jnp.asarray(rest.root_pos) + jnp.array([3.0, 0.0, -4.0]),
+                    jnp.asarray(rest.rotations).at[r].set(R.quat_mul(R.yaw_to_quat(jnp.asarray(-1.5)),
+                                                                       jnp.asarray(rest.rotations)[r])))
+    models = dataclasses.replace(models, rest_pose=turned)
+    pose = L.initial_pose(models, jnp.array([1.0, 2.0]), 0.3)
+    gp = L._world_positions(models.skeleton, pose, r)
+    assert abs(float(L.facing_yaw(gp, models.config.pairs)) - 0.3) < 1e-4
+    np.testing.assert_allclose(np.asarray(pose.root_pos)[[0, 2]], [1.0, 2.0], atol=1e-6)
+    np.testing.assert_allclose(float(pose.root_pos[1]), float(turned.root_pos[1]), atol=1e-6)

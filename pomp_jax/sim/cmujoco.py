@@ -11,6 +11,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from pomp_jax.errors import PompInputError
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.contacts import c_geom_contact_forces
 from pomp_jax.sim.faults import FaultConfig
@@ -23,7 +24,7 @@ from pomp_jax.sim.step import Sim, push_onto_colliders
 class CSim:
     """C MuJoCo twin of an MJX ``Sim`` (float64)."""
 
-    def __init__(self, sim: Sim, *, terrain=None, lift_targets: bool = False, track_velocity: bool | str = False):
+    def __init__(self, sim: Sim, *, terrain=None, lift_targets: bool = False, track_velocity: str = "none"):
         """``lift_targets``: raise a target pose whose colliders would sink below ``terrain`` (None: flat
         y = 0) just enough, as the mocap replay does (``SimulateConfig.lift_penetration``): a PD target in
         the ground makes the contact solver launch the body. ``track_velocity``: the PD damps toward the
@@ -32,6 +33,9 @@ class CSim:
         residual's) brakes every motion of a moving set point. ``"root"``: only the root's horizontal and
         rotational velocity (for set points that jitter from frame to frame, such as a generator's output,
         whose finite differences would turn the joint damping and the vertical root term into kicks)."""
+        if track_velocity not in ("none", "root", "all"):
+            raise PompInputError(f"track_velocity={track_velocity!r}; expected 'none', 'root' or 'all'",
+                                 field="track_velocity")
         self.sim = sim
         self.track_velocity = track_velocity
         self._prev_target = None
@@ -46,6 +50,7 @@ class CSim:
         self._geoms = np.asarray(sim.meta.collider_geoms)
         self._pd = NumpyPD(self.pm, np.asarray(sim.kp), np.asarray(sim.kd), self.cfg.pd)
         self._onto = push_onto_colliders(sim.meta).astype(np.float64)          # (C, nbody)
+        self._scratch = mujoco.MjData(self.model)      # kinematics of lifted targets, off the simulated data
 
     def _to_qpos(self, pose: Pose) -> np.ndarray:
         return poses_to_qpos_np(self.pm, np.asarray(pose.root_pos, np.float64)[None],
@@ -68,9 +73,10 @@ class CSim:
         if self.lift_targets:
             from pomp_jax.sim.replay import clearance
 
-            tq[2] += max(0.0, -float(clearance(self.model, tq[None], self._geoms, self.terrain)[0]))
+            tq[2] += max(0.0, -float(clearance(self.model, tq[None], self._geoms, self.terrain,
+                                               data=self._scratch)[0]))
         tv = None
-        if self.track_velocity:
+        if self.track_velocity != "none":
             tv = np.zeros(self.model.nv)
             if self._prev_target is not None:
                 mujoco.mj_differentiatePos(self.model, tv, self.sim.meta.frame_dt, self._prev_target, tq)

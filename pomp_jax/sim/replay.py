@@ -339,10 +339,12 @@ def _ancestors(sk: Skeleton, j: int) -> list[int]:
     return out
 
 
-def lowest_points(model: mujoco.MjModel, qpos: np.ndarray, geoms) -> tuple[np.ndarray, np.ndarray]:
+def lowest_points(model: mujoco.MjModel, qpos: np.ndarray, geoms, data: mujoco.MjData | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Lowest point of the geoms ``geoms`` at each qpos (F, nq) (boxes, capsules, spheres): canonical
-    height (F,) and the canonical (x, z) (F, 2) of the geom centre it belongs to."""
-    d = mujoco.MjData(model)
+    height (F,) and the canonical (x, z) (F, 2) of the geom centre it belongs to. ``data``: a scratch
+    ``MjData`` to compute the kinematics in (per-frame callers; default a new one)."""
+    d = mujoco.MjData(model) if data is None else data
     g = np.asarray(geoms)
     size = model.geom_size[g]
     typ = model.geom_type[g]
@@ -365,9 +367,10 @@ def lowest_points(model: mujoco.MjModel, qpos: np.ndarray, geoms) -> tuple[np.nd
     return out, xz
 
 
-def clearance(model: mujoco.MjModel, qpos: np.ndarray, geoms, terrain: Terrain | None = None) -> np.ndarray:
+def clearance(model: mujoco.MjModel, qpos: np.ndarray, geoms, terrain: Terrain | None = None,
+              data: mujoco.MjData | None = None) -> np.ndarray:
     """(F,) height of the geoms' lowest point above the terrain (None or flat: above y = 0), metres."""
-    low, xz = lowest_points(model, qpos, geoms)
+    low, xz = lowest_points(model, qpos, geoms, data)
     if terrain is None or terrain.flat:
         return low
     import jax.numpy as jnp
