@@ -154,7 +154,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
 
     from pomp_jax import loop as L
     from pomp_jax.bundle import load_bundle
-    from pomp_jax.outputs import rollout_metrics, world_positions, write_metrics_json, write_motion_bvh
+    from pomp_jax.outputs import path_following, rollout_metrics, world_positions, write_metrics_json, write_motion_bvh
     from pomp_jax.sim.perturb import impulse
 
     t_start = time.perf_counter()
@@ -273,6 +273,17 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     standing = world_positions(sk, cfg.root, np.asarray(rest.root_pos)[None], np.asarray(rest.rotations)[None])[0]
     metrics = rollout_metrics(arrays["sim_positions"], arrays["failed"], sk, cfg.root, fps, standing=standing,
                               terrain=terrain, seconds=t_run, compile_seconds=t_compile)
+    follow = []
+    for i in range(b):       # desired position: the start plus the integrated control velocity
+        vel = np.asarray(controls.velocity[i], np.float64)
+        desired = starts[i][None] + np.concatenate([np.zeros((1, 2)), np.cumsum(vel[:-1], 0) / fps])
+        follow.append(path_following(arrays["sim_positions"][i, :, cfg.root][:, [0, 2]],
+                                     np.asarray(opts.path, np.float64) + offsets[i], desired))
+    metrics["path_following"] = {"mean": {k: float(np.mean([f[k] for f in follow])) for k in follow[0]},
+                                 "per_character": follow}
+    log(f"[demo] path: progress {metrics['path_following']['mean']['progress_m']:.1f} m of "
+        f"{follow[0]['path_length_m']:.1f} m, cross-track error {metrics['path_following']['mean']['cross_track_mean_m']:.2f} m "
+        f"(mean), {metrics['mean']['distance_travelled_m']:.1f} m from the start")
     video, backend, t_render = None, None, 0.0
     if opts.video != "none":
         t0 = time.perf_counter()

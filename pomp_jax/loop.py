@@ -82,7 +82,7 @@ from pomp_jax.sim.pose import Pose  # noqa: E402
 from pomp_jax.sim.step import Sim, SimState, sim_init  # noqa: E402
 from pomp_jax.sim.terrain import Terrain, height_at, terrain_features  # noqa: E402
 
-_ANCHORS = ("simulated", "kinematic")
+_ANCHORS = ("tracked", "simulated", "kinematic")
 _FUTURE = ("decode", "hold")
 
 
@@ -95,7 +95,7 @@ class LoopConfig:
     root joint (the simulated root). pairs: (left, right) joint pairs whose summed difference defines the
     facing (``features.across_pairs``). trajectory_spacing_s: seconds between trajectory samples (1/6).
     use_dynamics / use_phase_module: ablation switches (module doc). future_targets: "decode" | "hold".
-    anchor: "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the model
+    anchor: "tracked" | "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the model
     config's sample_steps).
     """
 
@@ -111,9 +111,11 @@ class LoopConfig:
     use_phase_module: bool = True
     future_targets: str = "decode"
     anchor: str = "simulated"
+    anchor_gain: float = 0.05
     blend: BlendConfig = BlendConfig()
     faults: FaultConfig = FaultConfig()
     kinematic_steps: int | None = None
+    input_clip: float | None = None
 
     def __post_init__(self) -> None:
         if self.anchor not in _ANCHORS:
@@ -121,6 +123,11 @@ class LoopConfig:
         if self.future_targets not in _FUTURE:
             raise PompInputError(f"future_targets={self.future_targets!r}; expected one of {_FUTURE}",
                                  field="future_targets")
+        if self.input_clip is not None and not self.input_clip > 0:
+            raise PompInputError(f"input_clip={self.input_clip}; expected > 0 (standard deviations) or None",
+                                 field="input_clip")
+        if not 0.0 <= self.anchor_gain <= 1.0:
+            raise PompInputError(f"anchor_gain={self.anchor_gain}; expected in [0, 1]", field="anchor_gain")
         if not self.fps > 0:
             raise PompInputError(f"fps={self.fps}; expected > 0", field="fps")
         if self.sample_offsets[: self.layout.trajectory_samples // 2].max(initial=-1) >= 0:
@@ -281,7 +288,7 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
                 pae_params: dict | None = None, pae_cfg: PAEConfig | None = None, pae_stats: dict | None = None,
                 terrain: Terrain | None = None, use_dynamics: bool = True, use_phase_module: bool = True,
                 window: InferenceWindowConfig | None = None, input_std_floor: float | None = 1e-2,
-                **config_fields) -> LoopModels:
+                rest_pose: Pose | None = None, **config_fields) -> LoopModels:
     """Check that the parts agree and build ``LoopModels``.
 
     skeleton: metres; default the sim character's. sim: from ``sim.step.make_sim`` (required with
@@ -289,7 +296,9 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
     ``InferenceWindowConfig(fps, pae_cfg.window_seconds)``. ``config_fields``: other ``LoopConfig`` fields
     (anchor, future_targets, blend, trajectory_spacing_s, root, pairs, kinematic_steps, faults).
     ``input_std_floor``: the checkpoint's std floor (``PairsConfig.std_floor``); see ``mask_static_inputs``
-    (None: no masking).
+    (None: no masking). rest_pose: the standing pose the characters start in (canonical, at the origin);
+    default the sim character's reference pose, else the skeleton's rest pose (a kinematic-only run of a
+    skeleton whose rest pose is not a standing pose, such as Bandai's, should pass the character's).
     """
     character = sim.meta.character if sim is not None else None
     if skeleton is None:
@@ -333,7 +342,11 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
             window = InferenceWindowConfig(fps=fps, window_seconds=pae_cfg.window_seconds)
     if layout.trajectory_samples < 3:
         raise PompInputError("the loop needs at least 3 trajectory samples", field="layout")
-    rest = _rest_pose(skeleton, character)
+    if rest_pose is not None:
+        check_shape("rest_pose.rotations", np.asarray(rest_pose.rotations), (j, 4))
+        rest = Pose(jnp.asarray(rest_pose.root_pos, jnp.float32), jnp.asarray(rest_pose.rotations, jnp.float32))
+    else:
+        rest = _rest_pose(skeleton, character)
     root = config_fields.pop("root", _root_of(skeleton, character))
     pairs = config_fields.pop("pairs", None)
     if pairs is None:
@@ -618,6 +631,8 @@ def kinematic_stage(models: LoopModels, state: LoopState, controls_t: Controls) 
     x = assemble_x(models, state, controls_t)
     norm = models.norm
     xn = (x - norm["x_mean"]) / norm["x_std"]
+    if cfg.input_clip is not None:          # inputs far outside the training range (e.g. contact spikes)
+        xn = jnp.clip(xn, -cfg.input_clip, cfg.input_clip)
     gs = lay.gate_slice
     yn = kinematic_apply(models.kinematic, cfg.kinematic, xn[None], xn[None, gs], key=k_kin,
                          steps=cfg.kinematic_steps)[0]
@@ -649,6 +664,11 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
     # root frame of the fed-back pose; its joint positions / velocities there
     if cfg.anchor == "simulated":
         rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], facing_yaw(gp, cfg.pairs)
+    elif cfg.anchor == "tracked":     # kinematic frame moved by how far the body is off its target
+        xz = jnp.array([0, 2])
+        k = cfg.anchor_gain
+        rpos = ks.kin_pos + k * (gp[cfg.root, xz] - target_gp[cfg.root, xz])
+        ryaw = _wrap(ks.kin_yaw + k * _wrap(facing_yaw(gp, cfg.pairs) - facing_yaw(target_gp, cfg.pairs)))
     else:
         rpos, ryaw = ks.kin_pos, ks.kin_yaw
     origin = jnp.stack([rpos[0], 0.0, rpos[1]])

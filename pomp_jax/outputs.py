@@ -118,6 +118,39 @@ def foot_joints(skeleton: Skeleton) -> tuple[list[int], list[int]]:
     return sorted(set(toes)), sorted(set(ankles) - set(toes))
 
 
+def path_following(root_xz: np.ndarray, path: np.ndarray, desired_xz: np.ndarray | None = None) -> dict:
+    """How well one character follows a polyline: root_xz (F, 2) its root's canonical (x, z) per frame (m),
+    path (W, 2) the waypoints, desired_xz (F, 2) optional: where the controls wanted it at each frame.
+
+    Returns {"progress_m": arc length of the path point nearest the final root position, "path_length_m",
+    "cross_track_mean_m" / "cross_track_max_m": distance from the root to the nearest point of the path
+    over the frames, "lag_mean_m": mean distance to the desired position (when given)}.
+    """
+    xz = np.asarray(root_xz, np.float64)
+    w = np.asarray(path, np.float64)
+    check_shape("root_xz", xz, (None, 2))
+    check_shape("path", w, (None, 2))
+    if len(w) < 2:
+        raise PompInputError("the path needs at least 2 waypoints", field="path")
+    a, b = w[:-1], w[1:]
+    seg = b - a
+    seg_len = np.linalg.norm(seg, axis=-1)
+    start_s = np.concatenate([[0.0], np.cumsum(seg_len)[:-1]])
+    t = np.clip(np.einsum("fsk,sk->fs", xz[:, None] - a[None], seg) / np.maximum(seg_len ** 2, 1e-12), 0.0, 1.0)
+    near = a[None] + t[..., None] * seg[None]                                     # (F, S, 2)
+    dist = np.linalg.norm(xz[:, None] - near, axis=-1)                            # (F, S)
+    k = dist.argmin(axis=1)
+    cross = dist[np.arange(len(xz)), k]
+    out = {"progress_m": float(start_s[k[-1]] + t[-1, k[-1]] * seg_len[k[-1]]),
+           "path_length_m": float(seg_len.sum()),
+           "cross_track_mean_m": float(cross.mean()), "cross_track_max_m": float(cross.max())}
+    if desired_xz is not None:
+        d = np.asarray(desired_xz, np.float64)
+        check_shape("desired_xz", d, (len(xz), 2))
+        out["lag_mean_m"] = float(np.linalg.norm(xz - d, axis=-1).mean())
+    return out
+
+
 def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleton, root: int, fps: float, *,
                     standing: np.ndarray, terrain=None, seconds: float | None = None,
                     compile_seconds: float | None = None) -> dict:
@@ -207,5 +240,5 @@ def write_metrics_json(path, metrics: dict) -> Path:
     return path
 
 
-__all__ = ["world_positions", "motion_clip", "with_end_sites", "write_motion_bvh", "foot_joints", "rollout_metrics", "write_metrics_json",
+__all__ = ["path_following", "world_positions", "motion_clip", "with_end_sites", "write_motion_bvh", "foot_joints", "rollout_metrics", "write_metrics_json",
            "FALL_FRACTION"]

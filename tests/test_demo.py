@@ -48,6 +48,10 @@ def test_model_folder_round_trip(tiny):
     assert "UNTRAINED" in b.source["note"]
     m = b.models(None, use_dynamics=False)
     assert m.sim is None and m.config.layout.n_gait == 2 and m.config.fps == FPS and m.pae is not None
+    # kinematic only, the characters still start in the character's standing reference pose
+    ch = b.character()
+    np.testing.assert_allclose(np.asarray(m.rest_pose.root_pos), ch.ref_root_pos, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(m.rest_pose.rotations), ch.ref_rotations, atol=1e-6)
 
 
 def test_model_folder_errors(tmp_path, tiny):
@@ -122,6 +126,10 @@ def test_demo_end_to_end_kinematic_only(tiny, tmp_path, capsys):
     assert m["frames_per_second"] > 0 and m["timing_s"]["compile"] > 0
     for k in ("foot_skating_mps", "penetration_ratio", "fallen_frames"):
         assert np.isfinite(m["mean"][k])
+    follow = m["path_following"]
+    assert len(follow["per_character"]) == 2 and follow["mean"]["path_length_m"] > 10.0
+    assert 0.0 <= follow["mean"]["progress_m"] <= follow["mean"]["path_length_m"]
+    assert np.isfinite(follow["mean"]["cross_track_mean_m"]) and np.isfinite(follow["mean"]["lag_mean_m"])
     clips = [read_bvh(out / f) for f in files[:2]]
     assert all(c.num_frames == 10 and abs(c.fps - FPS) < 1e-9 for c in clips)
     # the two characters started 1 m apart (side by side) and each followed its own shifted path

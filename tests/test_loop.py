@@ -236,3 +236,23 @@ def test_initial_pose_faces_yaw_above_the_start_whatever_the_reference_pose():
     assert abs(float(L.facing_yaw(gp, models.config.pairs)) - 0.3) < 1e-4
     np.testing.assert_allclose(np.asarray(pose.root_pos)[[0, 2]], [1.0, 2.0], atol=1e-6)
     np.testing.assert_allclose(float(pose.root_pos[1]), float(turned.root_pos[1]), atol=1e-6)
+
+
+def test_input_clip_bounds_normalised_inputs_and_options_are_checked():
+    """input_clip: an input far outside the training range (a contact spike) acts as one at the bound."""
+    models = tiny_models(None, use_dynamics=False, input_clip=2.0)
+    state = L.init_state(models, jax.random.PRNGKey(3))
+    c_a, _ = _controls()
+    ct = jax.tree_util.tree_map(lambda v: jnp.asarray(v[0]), c_a)
+    y = {}
+    for name, value in (("spike", 1e4), ("bound", 2.0), ("inside", 0.5)):
+        s = state._replace(impulses=jnp.full_like(state.impulses, value))      # x_std = 1, x_mean = 0 here
+        y[name] = np.asarray(L.kinematic_stage(models, s, ct).y)
+    np.testing.assert_allclose(y["spike"], y["bound"], atol=1e-6)
+    assert np.abs(y["inside"] - y["bound"]).max() > 1e-4
+    free = tiny_models(None, use_dynamics=False)
+    s = state._replace(impulses=jnp.full_like(state.impulses, 1e4))
+    assert np.abs(np.asarray(L.kinematic_stage(free, s, ct).y) - y["spike"]).max() > 1e-3
+    for bad in ({"input_clip": 0.0}, {"anchor": "nowhere"}, {"anchor_gain": 1.5}):
+        with pytest.raises(PompInputError, match=next(iter(bad))):
+            tiny_models(None, use_dynamics=False, **bad)

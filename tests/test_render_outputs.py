@@ -203,3 +203,25 @@ def test_mujoco_renderer_subprocess():
     if "NOGL" in res.stdout:
         pytest.skip(f"no OpenGL context with MUJOCO_GL=egl on this machine: {res.stdout.strip()}")
     assert "OK" in res.stdout
+
+
+def test_path_following_on_constructed_tracks():
+    from pomp_jax.errors import PompInputError
+    from pomp_jax.outputs import path_following
+
+    path = np.array([[0.0, 0.0], [0.0, 4.0], [3.0, 4.0]])                 # 4 m up, then 3 m right
+    t = np.linspace(0.0, 1.0, 50)
+    on = np.stack([np.zeros(50), 4.0 * t], -1)                            # walks the first leg exactly
+    r = path_following(on, path, desired_xz=on)
+    assert r["path_length_m"] == pytest.approx(7.0)
+    assert r["progress_m"] == pytest.approx(4.0, abs=1e-9)
+    assert r["cross_track_max_m"] < 1e-9 and r["lag_mean_m"] < 1e-9
+    beside = on + np.array([0.5, 0.0])                                     # 0.5 m to the side of the first leg
+    r = path_following(beside[:-15], path, desired_xz=on[:-15] + np.array([0.0, 1.0]))   # clear of the corner
+    assert r["cross_track_mean_m"] == pytest.approx(0.5, abs=1e-6)
+    assert r["lag_mean_m"] == pytest.approx(np.hypot(0.5, 1.0), abs=1e-6)
+    r = path_following(np.array([[0.2, 0.0], [2.0, 4.3]]), path)           # ends near the second leg
+    assert r["progress_m"] == pytest.approx(6.0, abs=1e-9)
+    assert r["cross_track_max_m"] == pytest.approx(0.3, abs=1e-9)
+    with pytest.raises(PompInputError, match="2 waypoints"):
+        path_following(on, path[:1])

@@ -49,9 +49,10 @@ def test_bandai_character(bandai):
     d = mujoco.MjData(model)
     mujoco.mj_forward(model, d)
     foot = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_foot_l")
-    # both boxes rest on the same ground at the reference pose and meet near the toe joint
-    for g in (foot, gid):
-        assert abs(d.geom_xpos[g, 2] - model.geom_size[g, 1] - (d.geom_xpos[foot, 2] - model.geom_size[foot, 1])) < 0.01
+    # both boxes share one sole plane (the ground of the foot's stance) and meet near the toe joint
+    up = {g: d.geom_xmat[g].reshape(3, 3)[:, 1] for g in (foot, gid)}
+    sole = {g: d.geom_xpos[g] - up[g] * model.geom_size[g, 1] for g in (foot, gid)}
+    assert abs((sole[gid] - sole[foot]) @ up[foot]) < 0.01 and up[foot] @ up[gid] > 0.99
     toe = d.xpos[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "Toes_L")]
     front_of_foot = d.geom_xpos[foot] + d.geom_xmat[foot].reshape(3, 3)[:, 2] * model.geom_size[foot, 2]
     assert np.linalg.norm((front_of_foot - toe)[:2]) < 0.02
@@ -116,3 +117,34 @@ def test_fallback_character_for_unknown_names():
     assert 30.0 < _mass(model) < 90.0
     heavier = build_model(build_character(tiny_skeleton(), config=CharacterConfig(density=2100.0)))
     assert abs(_mass(heavier) / _mass(model) - 2.0) < 0.01
+
+
+def test_feet_boxes_do_not_depend_on_the_reference_pose_of_each_foot():
+    """The shipped model's reference pose (frame 0 of a Bandai walk) has the left foot 13 cm up and pitched
+    toe-down; its boxes must still match the planted right foot's (same size, same placement on the bone),
+    not reach down to the ground of that pose (they came out 23 cm tall before)."""
+    from pomp_jax.bundle import load_bundle
+    from pomp_jax.demo import DEFAULT_MODEL
+
+    b = load_bundle(DEFAULT_MODEL)
+    sk = b.skeleton
+    pos, _ = fk(sk, b.ref_rotations)
+    assert pos[sk.index("Foot_L"), 1] - pos[sk.index("Foot_R"), 1] > 0.1          # the premise: left foot lifted
+    model = build_model(build_character(sk, ref_rotations=b.ref_rotations))
+    d = mujoco.MjData(model)
+    mujoco.mj_forward(model, d)
+    gid = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("c_foot_l", "c_foot_r",
+                                                                               "c_toes_l", "c_toes_r")}
+    for a, c in (("c_foot_l", "c_foot_r"), ("c_toes_l", "c_toes_r")):
+        np.testing.assert_allclose(model.geom_size[gid[a]], model.geom_size[gid[c]], atol=1e-3)
+
+    def bone_angle(geom, ankle, toe):      # angle between the box's up axis and the ankle -> toe joint line
+        bid = {n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in (ankle, toe)}
+        line = d.xpos[bid[toe]] - d.xpos[bid[ankle]]
+        up = d.geom_xmat[gid[geom]].reshape(3, 3)[:, 1]
+        return np.degrees(np.arccos(line @ up / np.linalg.norm(line)))
+
+    assert abs(bone_angle("c_foot_l", "Foot_L", "Toes_L") - bone_angle("c_foot_r", "Foot_R", "Toes_R")) < 1.0
+    # the lifted foot's box is off the ground in the reference pose; the planted one's is on it
+    bottom = {n: d.geom_xpos[g, 2] - np.abs(d.geom_xmat[g].reshape(3, 3)[2]) @ model.geom_size[g] for n, g in gid.items()}
+    assert bottom["c_foot_l"] - bottom["c_foot_r"] > 0.05

@@ -150,6 +150,40 @@ def _geom(c: ColliderSpec, s: float, idx, pos, up, lateral, ground: float):
     return dict(type="box", size=half, pos=centre, R=np.stack([xa, up, f], 1))
 
 
+def foot_stance_rotations(feet, index, pos: np.ndarray, up: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per foot collider: (R (3, 3), pivot (3,)) turning that foot, about its ankle (the centroid of ``from``),
+    from its reference-pose pitch to the stance pitch: the heel-to-toe-joint drop angle of the planted foot
+    (the foot whose toe joint is lowest in the reference pose). A reference pose taken from a walk has one
+    foot in the air, often toe-down; its box, made horizontal and down to the ground in that pose, came out
+    tilted and ~10 cm too tall (measured on Bandai's reference, a 64 vs 39 degree drop), so the character
+    stood on one platform shoe. Both feet of a skeleton are taken to share one anatomy."""
+    if not feet:
+        return {}
+
+    def ends(c):
+        return np.mean([pos[index(n)] for n in c.frm], 0), np.mean([pos[index(n)] for n in c.to], 0)
+
+    def drop(d):
+        return math.atan2(-(d @ up), float(np.linalg.norm(d - (d @ up) * up)))
+
+    planted = min(feet, key=lambda c: ends(c)[1] @ up)
+    p0, p1 = ends(planted)
+    want = drop(p1 - p0)
+    out = {}
+    for c in feet:
+        a, b = ends(c)
+        d = b - a
+        horiz = d - (d @ up) * up
+        if np.linalg.norm(horiz) < 1e-9 or np.linalg.norm(d) < 1e-9:
+            out[c.name] = (np.eye(3), a)
+            continue
+        axis = _unit(np.cross(up, horiz), [1.0, 0.0, 0.0])        # lateral axis of this foot
+        # rotating d about axis by +t lowers its tip for t > 0 (right-handed, axis = up x forward)
+        t = want - drop(d)
+        out[c.name] = (Rotation.from_rotvec(axis * t).as_matrix(), a)
+    return out
+
+
 def build_character(skeleton: Skeleton, rom: dict[str, float] | None = None,
                     ref_rotations: np.ndarray | None = None, config: CharacterConfig = CharacterConfig()) -> Character:
     """Character for ``skeleton`` (canonical metres). ``ref_rotations`` (J, 4): a standing pose (e.g. the first
@@ -192,6 +226,7 @@ def build_character(skeleton: Skeleton, rom: dict[str, float] | None = None,
     feet = [c for c in spec.colliders if c.shape == "foot"]
     toe_y = [pos[skeleton.index(n), 1] for c in feet for n in c.to]
     ground = (min(toe_y) if toe_y else ysub.min()) - 0.025 * s
+    stance = foot_stance_rotations(feet, skeleton.index, pos, up)
 
     geoms: dict[int, list[str]] = {j: [] for j in sub}
     cnames, cbodies = [], []
@@ -200,7 +235,17 @@ def build_character(skeleton: Skeleton, rom: dict[str, float] | None = None,
         b = skeleton.index(c.body)
         if kinds[b] == "above":
             raise PompInputError(f"collider {c.name!r} rides on {c.body!r}, above the root", field="colliders")
-        g = _geom(c, s, skeleton.index, pos, up, lateral, ground)
+        if c.shape == "foot":      # built on the foot turned flat (stance), then turned back with it
+            rc, pivot = stance[c.name]
+            sp = pos.copy()
+            for n in (*c.frm, *c.to):
+                k = skeleton.index(n)
+                sp[k] = pivot + rc @ (pos[k] - pivot)
+            own_ground = min(sp[skeleton.index(n), 1] for n in c.to) - 0.025 * s
+            g = _geom(c, s, skeleton.index, sp, up, lateral, own_ground)
+            g = dict(g, pos=pivot + rc.T @ (g["pos"] - pivot), R=rc.T @ g["R"])
+        else:
+            g = _geom(c, s, skeleton.index, pos, up, lateral, ground)
         Rb, ob = wR[b], pos[b]
         attrs = f'name={quoteattr("c_" + c.name)} type="{g["type"]}" size="{_fmt(g["size"])}"'
         if "fromto" in g:

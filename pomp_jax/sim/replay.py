@@ -53,7 +53,7 @@ from pomp_jax.sim.terrain import Terrain
 
 SLOTS = ("sim_positions", "sim_velocities", "impulses", "sim_failed")
 GRAVITY = 9.81
-VERSION = 1
+VERSION = 2          # 2: foot boxes built on the foot turned flat (character.foot_stance_rotations)
 
 
 @dataclass(frozen=True)
