@@ -62,3 +62,19 @@ def test_fig3_fig4_and_results_page(work):
     text = _script("make_results").main(files + ["--out", str(work / "results.md")])
     assert text.count("**SMOKE RUN**") == 4 and "| PFNN | 10.25 |" in text and "Measured ordering" in text and "Bandai-Namco" in text
     assert "table1_quality.py --smoke" in text and "Not run yet" not in text
+
+
+def test_loop_options_smoke_and_variant_parsing():
+    mod = _script("loop_options")
+    assert mod.parse_variant("tracked:0.2,clip=2.5") == ({"anchor": "tracked", "anchor_gain": 0.2, "input_clip": 2.5},
+                                                          False)
+    assert mod.parse_variant("kinematic-only") == ({}, True)
+    from pomp_jax.errors import PompInputError
+
+    for bad in ("simulated,clap=2", "tracked:x", ""):
+        with pytest.raises(PompInputError, match="variant"):
+            mod.parse_variant(bad)
+    res = mod.main(["--smoke"])
+    assert res["smoke"] and len(res["rows"]) == 1
+    row = res["rows"][0]
+    assert 0.0 <= row["progress_m"] <= row["path_length_m"] and row["cross_track_mean_m"] >= 0.0
