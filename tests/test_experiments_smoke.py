@@ -78,3 +78,27 @@ def test_loop_options_smoke_and_variant_parsing():
     assert res["smoke"] and len(res["rows"]) == 1
     row = res["rows"][0]
     assert 0.0 <= row["progress_m"] <= row["path_length_m"] and row["cross_track_mean_m"] >= 0.0
+
+
+def test_compare_replays_reads_two_simulate_records(tmp_path):
+    mod = _script("compare_replays")
+    from pomp_jax.errors import DatasetError
+
+    clips = {"a": {"split": "val", "labels": {"content": "run"}}, "b": {"split": "val", "labels": {"content": "run"}},
+             "c": {"split": "train", "labels": {"content": "walk"}}}
+    for name, rec in (("old", {"a": (50.0, 1, 100), "b": (20.0, 0, 300), "c": (30.0, 0, 10)}),
+                      ("new", {"a": (40.0, 0, 100), "b": (20.0, 2, 300)})):
+        (tmp_path / name).mkdir()
+        st = {"simulate": {"clips": {k: {"mpjpe_mm": m, "failures": f, "frames": n} for k, (m, f, n) in rec.items()}}}
+        (tmp_path / name / "manifest.json").write_text(json.dumps({"clips": clips, "stages": st}))
+    rows = mod.main([str(tmp_path / "old"), str(tmp_path / "new")])
+    assert len(rows) == 1                                   # clip c is not in the new record
+    r = rows[0]
+    assert (r["split"], r["content"], r["clips"], r["frames"]) == ("val", "run", 2, 400)
+    assert r["old_mpjpe_mm"] == pytest.approx((50 * 100 + 20 * 300) / 400)
+    assert r["new_mpjpe_mm"] == pytest.approx((40 * 100 + 20 * 300) / 400)
+    assert (r["old_clip_success"], r["new_clip_success"], r["old_reset_frames"], r["new_reset_frames"]) == (0.5, 0.5, 1, 2)
+    (tmp_path / "bare").mkdir()
+    (tmp_path / "bare" / "manifest.json").write_text(json.dumps({"clips": {}, "stages": {}}))
+    with pytest.raises(DatasetError, match="simulate stage"):
+        mod.compare(tmp_path / "bare", tmp_path / "new")
