@@ -5,7 +5,7 @@ each variant and seed, C MuJoCo physics (``pomp demo``'s default), no push.
         [--variants 'simulated' 'simulated,clip=2.5' 'kinematic,clip=2.5' 'tracked:0.05,clip=2.5' ...]
 
 A variant is ``ANCHOR[:GAIN][,clip=C]`` (``loop.LoopConfig``: ``anchor``, ``anchor_gain``, ``input_clip``) or
-``kinematic-only`` (no simulator). Per variant and seed: path progress (m along the path at the end), mean and
+``kinematic-only[,clip=C]`` (no simulator). Per variant and seed: path progress (m along the path at the end), mean and
 max cross-track error (m from the path), mean lag behind the desired position (m), falls, foot skating,
 sim resets (``outputs.path_following``, ``outputs.rollout_metrics``). Writes
 ``experiments/results/loop_options.json`` (rows and their means over the seeds). ``--smoke``: a tiny untrained

@@ -69,6 +69,7 @@ def test_loop_options_smoke_and_variant_parsing():
     assert mod.parse_variant("tracked:0.2,clip=2.5") == ({"anchor": "tracked", "anchor_gain": 0.2, "input_clip": 2.5},
                                                           False)
     assert mod.parse_variant("kinematic-only") == ({}, True)
+    assert mod.parse_variant("kinematic-only,clip=3") == ({"input_clip": 3.0}, True)
     from pomp_jax.errors import PompInputError
 
     for bad in ("simulated,clap=2", "tracked:x", ""):
