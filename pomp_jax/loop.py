@@ -14,7 +14,8 @@ quantities of frame i-1:
    ``controls.blend_trajectory``), terrain heights (``sim.terrain.terrain_features`` on 3 lines, minus the
    ground height under the character; zeros on flat ground and without a terrain), contact impulses of the
    last simulation step (the paper's j_{i}, produced by the step of frame i-1), gait and style one-hots
-   from the controls. Normalised with the checkpoint's x statistics.
+   from the controls. Normalised with the checkpoint's x statistics (then clipped to +-``input_clip``
+   standard deviations when set).
 3. **Kinematic module** (``kinematic_apply``, cfg.sample_steps DDIM steps, a fresh key per frame split
    from ``state.key``); y_i denormalised.
 4. **Target pose**: 6D rotations -> quaternions (``rotations.sixd_to_quat``); the root joint's rotation is
@@ -29,9 +30,11 @@ quantities of frame i-1:
    the fed-back pose exactly as ``features.motion_features`` defines it (root joint projected on y = 0,
    facing = horizontal normal of the summed left-right hip/shoulder vectors; unsmoothed: a causal loop
    cannot use the data pipeline's centred Gaussian), so the kinematic root frame never drifts away from the
-   simulated body; with ``anchor="kinematic"`` it is the root frame of step 4 (measured on the default model:
-   the unsmoothed facing of "simulated" swings with every step; "kinematic" walked straighter but fell
-   more). Joint positions and
+   simulated body; with ``anchor="kinematic"`` it is the root frame of step 4; with ``anchor="tracked"`` it is
+   the root frame of step 4 moved by ``anchor_gain`` times the offset of the simulated pose from the target
+   pose (root position, and facing measured the same unsmoothed way on both, so the gait's sway cancels).
+   Re-basing on the body's facing every frame ("simulated") integrates that frame's facing error into the
+   heading at the frame rate (``experiments/loop_options.py`` measures the anchors). Joint positions and
    velocities (backward difference of world positions times fps, as the data pipeline) in that frame.
 7. **Phase** (``use_phase_module``): the aligned-PAE inference window of the simulated character
    (``phase.window.inference_window``): the last H + 1 simulated velocities (a ring buffer in the state),
