@@ -152,3 +152,14 @@ def test_cli_pomp_with_dynamics_on_the_host_loop(smoke, tmp_path, capsys):
     assert res["use_dynamics"] is True and res["clips"] == 2
     assert np.isfinite(res["foot_skating"]) and np.isfinite(res["runtime_ms"])
     assert any("mpjpe" in k or "tracking" in k for k in res), sorted(res)
+
+
+def test_kinematic_only_generators_start_in_the_dataset_characters_standing_pose(smoke):
+    from pomp_jax.eval.evaluate import EvalConfig, dataset_character, load_generator
+
+    ds, paths, _ = smoke
+    ch = dataset_character(ds)
+    for kind in ("pomp", "pfnn"):
+        gen = load_generator(paths[kind], ds, EvalConfig(use_dynamics=False))
+        np.testing.assert_allclose(np.asarray(gen.models.rest_pose.rotations), ch.ref_rotations, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(gen.models.rest_pose.root_pos), ch.ref_root_pos, atol=1e-6)

@@ -124,23 +124,41 @@ def _masked_norm(meta: dict) -> dict:
     return norm
 
 
+def dataset_character(ds):
+    """The dataset's simulated character: bone lengths and standing pose of its reference clip (frame 0 of
+    the walk ``pomp simulate`` uses; ``sim.replay.choose_reference_clip``)."""
+    from pomp_jax.sim.character import build_character
+    from pomp_jax.sim.replay import choose_reference_clip
+
+    stage = ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
+    ref = ds.clip(choose_reference_clip(ds, stage.get("reference_clip")), ["local_rotations", "local_translations"])
+    sk = ds.skeleton().replace(offsets=np.asarray(ref["local_translations"][0], np.float64))
+    return build_character(sk, ref_rotations=np.asarray(ref["local_rotations"][0], np.float64))
+
+
+def dataset_rest_pose(ds):
+    """The standing pose kinematic-only rollouts start in: the dataset character's reference pose (a skeleton's
+    rest pose need not be a standing pose: Bandai's has the root on the floor)."""
+    from pomp_jax.sim.pose import Pose
+
+    ch = dataset_character(ds)
+    return Pose(np.asarray(ch.ref_root_pos, np.float32), np.asarray(ch.ref_rotations, np.float32))
+
+
 def dataset_sim(ds, terrain=None, substeps: int | None = None, root_bound: float | None = None):
     """A ``sim.step.Sim`` for the dataset's character (bone lengths and standing pose of its reference clip,
     the walk ``pomp simulate`` uses), on ``terrain`` (None: flat plane), at the dataset's fps, with the
     simulate stage's substeps and residual root bound (``model.json`` of a packed model holds the same):
     the simulator the model's training data came from. substeps / root_bound override them."""
-    from pomp_jax.sim.character import build_character
     from pomp_jax.sim.pd import PDConfig
-    from pomp_jax.sim.replay import character_mass, choose_reference_clip, root_bounded_pd, SimulateConfig
+    from pomp_jax.sim.replay import character_mass, root_bounded_pd, SimulateConfig
     from pomp_jax.sim.scene import build_model
     from pomp_jax.sim.step import SimConfig, make_sim
 
     stage = ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
     substeps = int(stage.get("substeps", SimulateConfig.substeps)) if substeps is None else int(substeps)
     root_bound = float(stage.get("root_bound", SimulateConfig.root_bound)) if root_bound is None else root_bound
-    ref = ds.clip(choose_reference_clip(ds, stage.get("reference_clip")), ["local_rotations", "local_translations"])
-    sk = ds.skeleton().replace(offsets=np.asarray(ref["local_translations"][0], np.float64))
-    ch = build_character(sk, ref_rotations=np.asarray(ref["local_rotations"][0], np.float64))
+    ch = dataset_character(ds)
     pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, root_bound)
     return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps, pd=pd))
 
@@ -192,7 +210,7 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
 
             cand = default_model_path(ds.path, True)
             pae_path = cand if cand.exists() else None
-        kw = {} if cfg.use_dynamics else {"skeleton": sk}
+        kw = {} if cfg.use_dynamics else {"skeleton": sk, "rest_pose": dataset_rest_pose(ds)}
         models = L.load_models(checkpoint_path, pae_path, sim=sim if cfg.use_dynamics else None, terrain=terrain,
                                fps=float(ds.fps), use_dynamics=cfg.use_dynamics,
                                use_phase_module=cfg.use_phase_module and pae_path is not None, **kw)
@@ -200,7 +218,8 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
     from pomp_jax.motion.canonical import root_joint
 
     models = L.make_models(params, kcfg, _masked_norm(meta), meta["layout"], fps=float(ds.fps), skeleton=sk,
-                           terrain=terrain, use_dynamics=False, use_phase_module=False, root=root_joint(sk))
+                           terrain=terrain, use_dynamics=False, use_phase_module=False, root=root_joint(sk),
+                           rest_pose=dataset_rest_pose(ds))
     feet = foot_joints(sk)
     rest = np.zeros(len(feet)) if foot_rest is None else np.asarray(foot_rest, np.float64)
     spec = PFNNSpec(meta["pairs"].get("pfnn_phase", "contacts"), tuple(int(f) for f in feet),
