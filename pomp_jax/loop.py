@@ -113,12 +113,12 @@ class LoopConfig:
     use_dynamics: bool = True
     use_phase_module: bool = True
     future_targets: str = "decode"
-    anchor: str = "simulated"
+    anchor: str = "kinematic"
     anchor_gain: float = 0.05
     blend: BlendConfig = BlendConfig()
     faults: FaultConfig = FaultConfig()
     kinematic_steps: int | None = None
-    input_clip: float | None = None
+    input_clip: float | None = 2.0
 
     def __post_init__(self) -> None:
         if self.anchor not in _ANCHORS:

@@ -98,7 +98,9 @@ def dyn():
     def losses(kin, state, controls):
         _, out = L.rollout(dataclasses.replace(models, kinematic=kin), state, controls)
         w = jnp.linspace(0.5, 1.5, out.sim_positions.size).reshape(out.sim_positions.shape)
-        sim_loss = jnp.sum(w * out.sim_positions) + jnp.sum(out.sim_pose.rotations) + jnp.sum(out.impulses)
+        # what the simulator returns (world poses; out.impulses are turned into the loop's root frame, whose
+        # yaw is the kinematic module's under the default anchor, so they rightly carry its gradient)
+        sim_loss = jnp.sum(w * out.sim_positions) + jnp.sum(out.sim_pose.rotations)
         target_loss = jnp.sum(w * out.target_positions) + jnp.sum(out.target.rotations)
         return jnp.stack([sim_loss, target_loss]), out
 
@@ -153,8 +155,12 @@ def test_closed_loop_wiring(dyn):
         assert np.all(xs["terrain"] == 0.0)                                 # flat ground
         # the simulated body carries weight: vertical impulse on some collider
         assert np.asarray(out.impulses)[..., 1].sum(-1).min() > 0.0
-        # the root frame follows the simulated root joint (anchor="simulated")
-        np.testing.assert_allclose(rp, np.asarray(out.sim_pose.root_pos)[:, [0, 2]], atol=1e-6)
+        # the root frame (anchor="kinematic", the default): the previous one advanced by the predicted d_i
+        assert models.config.anchor == "kinematic"
+        for t in range(1, F):
+            p, a = L.advance_root(jnp.asarray(rp[t - 1]), jnp.asarray(ry[t - 1]), jnp.asarray(ys["root_vel"][t]), FPS)
+            np.testing.assert_allclose(rp[t], np.asarray(p), atol=1e-5)
+            np.testing.assert_allclose(ry[t], np.asarray(a), atol=1e-5)
 
 
 def test_push_reaches_only_its_character(dyn):
@@ -250,9 +256,25 @@ def test_input_clip_bounds_normalised_inputs_and_options_are_checked():
         y[name] = np.asarray(L.kinematic_stage(models, s, ct).y)
     np.testing.assert_allclose(y["spike"], y["bound"], atol=1e-6)
     assert np.abs(y["inside"] - y["bound"]).max() > 1e-4
-    free = tiny_models(None, use_dynamics=False)
+    free = tiny_models(None, use_dynamics=False, input_clip=None)
     s = state._replace(impulses=jnp.full_like(state.impulses, 1e4))
     assert np.abs(np.asarray(L.kinematic_stage(free, s, ct).y) - y["spike"]).max() > 1e-3
     for bad in ({"input_clip": 0.0}, {"anchor": "nowhere"}, {"anchor_gain": 1.5}):
         with pytest.raises(PompInputError, match=next(iter(bad))):
             tiny_models(None, use_dynamics=False, **bad)
+
+
+def test_anchors_without_a_simulator():
+    """Kinematic only, the body is its target: "tracked" is exactly "kinematic", and "simulated" puts the root
+    frame on the fed-back root joint."""
+    c_a, _ = _controls()
+    ctl = jax.tree_util.tree_map(jnp.asarray, c_a)
+    outs = {}
+    for anchor in ("kinematic", "tracked", "simulated"):
+        models = tiny_models(None, use_dynamics=False, anchor=anchor, anchor_gain=0.3)
+        _, outs[anchor] = L.rollout_jit(models, L.init_state(models, jax.random.PRNGKey(2)), ctl)
+    for u, v in zip(jax.tree_util.tree_leaves(outs["kinematic"]), jax.tree_util.tree_leaves(outs["tracked"])):
+        np.testing.assert_allclose(np.asarray(u), np.asarray(v), atol=1e-6)
+    sim = outs["simulated"]
+    np.testing.assert_allclose(np.asarray(sim.root_pos), np.asarray(sim.sim_pose.root_pos)[:, [0, 2]], atol=1e-6)
+    assert np.abs(np.asarray(outs["kinematic"].root_pos) - np.asarray(sim.root_pos)).max() > 1e-4
