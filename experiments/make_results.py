@@ -32,22 +32,27 @@ NOTES = {
                "(`pomp_jax.realtime`), the characters stepped one after another; PFNN is a kinematic rollout "
                "of the whole batch in one jitted call. Runtimes are CPU milliseconds per frame for the batch, "
                "not the paper's RTX 3090 per-character numbers. The models are the CPU-trained small ones of "
-               "docs/model.md (10 epochs, 28 minutes each), whose closed-loop walking is poor (docs/usage.md, "
-               "Scenarios): a high FMD here mostly measures that, and the POMP rows' foot skating below the "
-               "mocap's reflects feet the simulator keeps planted under characters that move slower than the "
-               "clips, not better footwork."),
+               "docs/model.md (10 epochs, about 20 minutes for POMP). This run has no POMP-MoE row: after the "
+               "character fix (docs/physics.md) only POMP and PFNN were retrained on the new replays. The POMP "
+               "rows' foot skating below the mocap's reflects feet the simulator keeps planted, not better "
+               "footwork. The FMD encoder was trained on /tmp/default, whose mocap clips (the encoder's only "
+               "input) are the same as /tmp/default2's."),
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain. The kinematic models were trained on flat-ground data, so the terrain heights in x "
-               "are outside their training distribution. With the dynamic module the simulator keeps the feet "
-               "on the surface, so its penetrating frames are foot joints measured against terrain the collider is "
-               "not on (beside a box edge, or a character that stumbled onto its knees), hence the large mean "
-               "depth over those frames."),
-    "fig3": ("Root forward position per variant; the box appears at frame 40. In this run (CPU-trained default "
-             "model) only POMP crosses the box; without the phase encoding module and without the dynamic "
-             "module the character stops before it. One seed, one box."),
+               "are outside their training distribution and their feet go through the bumps and boxes (the "
+               "mocap path row: the same clips' own motion laid on the terrain). With the dynamic module the "
+               "simulator keeps the feet on the surface; what is left (about 1 % of foot frames, 2 cm deep on "
+               "average) is foot joints measured against terrain the collider is not on, e.g. beside a box edge. "
+               "Unlike the paper, POMP without the dynamic module penetrates more than PFNN here."),
+    "fig3": ("Root forward position per variant; the box (0.15 m) appears at frame 40. In this run (CPU-trained "
+             "default model) all three variants get past it: without the dynamic module the kinematic character "
+             "walks through the box (84 % of its foot frames inside it after frame 40), with it the simulated "
+             "feet go over it (7 % with the phase module, 0 % without). The previous default model and loop "
+             "defaults stopped before the box without PEM and without DM. One seed, one box."),
     "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. In "
-             "this run the gap is larger WITH the phase encoding module than without it: the paper's effect "
-             "is not reproduced by this small model."),
+             "this run the gap is smaller with the phase encoding module than without it (0.155 against 0.178 m/s "
+             "over frames 40-110), the paper's direction, but by little and on one seed; with the previous "
+             "default model and loop it was the reverse (0.19 against 0.04)."),
 }
 TITLES = {"table1": "Table 1: motion quality and cost", "table2": "Table 2: foot penetration on complex terrain",
           "fig3": "Fig. 3: obstacle at frame 40 (DM / PEM ablation)",

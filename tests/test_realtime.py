@@ -22,7 +22,9 @@ from tests.test_loop import FPS, _controls, skeleton_m, tiny_models
 def setup():
     ch = build_character(skeleton_m())
     sim = make_sim(ch, config=SimConfig(fps=FPS, substeps=8, pd=PDConfig(root_torque_limit=1000.0)))
-    models = tiny_models(sim)
+    # the anchor and clip of the measured parity run (both stages are the loop's own, whatever the options;
+    # with the default kinematic anchor a random network amplifies the float32 / float64 differences faster)
+    models = tiny_models(sim, anchor="simulated", input_clip=None)
     hips = sim.body_id("Hips")
     pushes = Pushes(jnp.array([[hips], [hips]], jnp.int32), jnp.array([[1], [1]], jnp.int32),
                     jnp.array([[2], [2]], jnp.int32),
@@ -46,12 +48,10 @@ def test_host_loop_matches_the_mjx_loop(setup):
                                atol=1e-5)
     # float64 C MuJoCo vs float32 MJX: the same targets give joint positions within 2 mm after one frame; the
     # closed loop with a random network then amplifies the difference (the open-loop MJX/C test in
-    # test_sim_step allows 2.5 cm over 100 frames): within 5 cm over the 6 frames, a 30 N s push included
-    # (measured 3.5 cm with the default kinematic anchor, 1.1 cm up to frame 4)
+    # test_sim_step allows 2.5 cm over 100 frames): within 3 cm over the 6 frames, a 30 N s push included
     err = np.abs(np.asarray(h.sim_positions) - np.asarray(m.sim_positions)).max(axis=(2, 3))     # (B, F)
     assert err[:, 0].max() < 0.002, err
-    assert err[:, :4].max() < 0.02, err
-    assert err.max() < 0.05, err
+    assert err.max() < 0.03, err
     # the push moved character B in both (and is counted as an impulse on the hips' collider)
     for out in (h, m):
         dx = np.asarray(out.sim_pose.root_pos)[1, -1, 0] - np.asarray(out.sim_pose.root_pos)[1, 0, 0]
