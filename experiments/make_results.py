@@ -32,8 +32,9 @@ NOTES = {
                "(`pomp_jax.realtime`), the characters stepped one after another; PFNN is a kinematic rollout "
                "of the whole batch in one jitted call. Runtimes are CPU milliseconds per frame for the batch, "
                "not the paper's RTX 3090 per-character numbers. The models are the CPU-trained small ones of "
-               "docs/model.md (10 epochs, about 20 minutes for POMP). This run has no POMP-MoE row: after the "
-               "character fix (docs/physics.md) only POMP and PFNN were retrained on the new replays. The POMP "
+               "docs/model.md (10 epochs, 20-25 minutes for POMP and POMP-MoE), all three trained on the same pairs "
+               "of the fixed character's replays (docs/physics.md). The previous models (platform-shoe character, "
+               "old loop defaults) gave FMD 727 / 383 / 539 for PFNN / POMP-MoE / POMP. The POMP "
                "rows' foot skating below the mocap's reflects feet the simulator keeps planted, not better "
                "footwork. The FMD encoder was trained on /tmp/default, whose mocap clips (the encoder's only "
                "input) are the same as /tmp/default2's."),
