@@ -82,11 +82,8 @@ class Bundle:
         sim = self.sim(fps, terrain) if use_dynamics else None
         kw = dict(loop_fields, fps=fps, use_dynamics=use_dynamics)
         if sim is None:       # kinematic only: start in the character's standing reference pose all the same
-            from pomp_jax.sim.pose import Pose
-
-            ch = self.character()
             kw["skeleton"] = self.skeleton
-            kw.setdefault("rest_pose", Pose(np.asarray(ch.ref_root_pos), np.asarray(ch.ref_rotations)))
+            kw.setdefault("character", self.character())
         return L.load_models(self.kinematic, self.pae, sim=sim, terrain=terrain, **kw)
 
     def sim(self, fps: float, terrain=None):

@@ -60,7 +60,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
 
@@ -84,6 +84,9 @@ from pomp_jax.sim.perturb import Pull, Pushes  # noqa: E402
 from pomp_jax.sim.pose import Pose  # noqa: E402
 from pomp_jax.sim.step import Sim, SimState, sim_init  # noqa: E402
 from pomp_jax.sim.terrain import Terrain, height_at, terrain_features  # noqa: E402
+
+if TYPE_CHECKING:
+    from pomp_jax.sim.character import Character
 
 _ANCHORS = ("tracked", "simulated", "kinematic")
 _FUTURE = ("decode", "hold")
@@ -291,7 +294,7 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
                 pae_params: dict | None = None, pae_cfg: PAEConfig | None = None, pae_stats: dict | None = None,
                 terrain: Terrain | None = None, use_dynamics: bool = True, use_phase_module: bool = True,
                 window: InferenceWindowConfig | None = None, input_std_floor: float | None = 1e-2,
-                rest_pose: Pose | None = None, **config_fields) -> LoopModels:
+                character: Character | None = None, **config_fields) -> LoopModels:
     """Check that the parts agree and build ``LoopModels``.
 
     skeleton: metres; default the sim character's. sim: from ``sim.step.make_sim`` (required with
@@ -299,11 +302,12 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
     ``InferenceWindowConfig(fps, pae_cfg.window_seconds)``. ``config_fields``: other ``LoopConfig`` fields
     (anchor, future_targets, blend, trajectory_spacing_s, root, pairs, kinematic_steps, faults).
     ``input_std_floor``: the checkpoint's std floor (``PairsConfig.std_floor``); see ``mask_static_inputs``
-    (None: no masking). rest_pose: the standing pose the characters start in (canonical, at the origin);
-    default the sim character's reference pose, else the skeleton's rest pose (a kinematic-only run of a
-    skeleton whose rest pose is not a standing pose, such as Bandai's, should pass the character's).
+    (None: no masking). character: the ``sim.character.Character`` whose reference (standing) pose the
+    characters start in when there is no sim (default: the skeleton's rest pose, which need not be a standing
+    pose: Bandai's has the root on the floor); with a sim, the sim's character.
     """
-    character = sim.meta.character if sim is not None else None
+    if sim is not None:
+        character = sim.meta.character
     if skeleton is None:
         if character is None:
             raise PompInputError("give a skeleton or a sim", field="skeleton")
@@ -345,11 +349,9 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
             window = InferenceWindowConfig(fps=fps, window_seconds=pae_cfg.window_seconds)
     if layout.trajectory_samples < 3:
         raise PompInputError("the loop needs at least 3 trajectory samples", field="layout")
-    if rest_pose is not None:
-        check_shape("rest_pose.rotations", np.asarray(rest_pose.rotations), (j, 4))
-        rest = Pose(jnp.asarray(rest_pose.root_pos, jnp.float32), jnp.asarray(rest_pose.rotations, jnp.float32))
-    else:
-        rest = _rest_pose(skeleton, character)
+    if character is not None and character.skeleton.num_joints != j:
+        raise PompInputError("character and skeleton disagree on the joint count", field="character")
+    rest = _rest_pose(skeleton, character)
     root = config_fields.pop("root", _root_of(skeleton, character))
     pairs = config_fields.pop("pairs", None)
     if pairs is None:

@@ -136,15 +136,6 @@ def dataset_character(ds):
     return build_character(sk, ref_rotations=np.asarray(ref["local_rotations"][0], np.float64))
 
 
-def dataset_rest_pose(ds):
-    """The standing pose kinematic-only rollouts start in: the dataset character's reference pose (a skeleton's
-    rest pose need not be a standing pose: Bandai's has the root on the floor)."""
-    from pomp_jax.sim.pose import Pose
-
-    ch = dataset_character(ds)
-    return Pose(np.asarray(ch.ref_root_pos, np.float32), np.asarray(ch.ref_rotations, np.float32))
-
-
 def dataset_sim(ds, terrain=None, substeps: int | None = None, root_bound: float | None = None):
     """A ``sim.step.Sim`` for the dataset's character (bone lengths and standing pose of its reference clip,
     the walk ``pomp simulate`` uses), on ``terrain`` (None: flat plane), at the dataset's fps, with the
@@ -210,7 +201,7 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
 
             cand = default_model_path(ds.path, True)
             pae_path = cand if cand.exists() else None
-        kw = {} if cfg.use_dynamics else {"skeleton": sk, "rest_pose": dataset_rest_pose(ds)}
+        kw = {} if cfg.use_dynamics else {"skeleton": sk, "character": dataset_character(ds)}
         models = L.load_models(checkpoint_path, pae_path, sim=sim if cfg.use_dynamics else None, terrain=terrain,
                                fps=float(ds.fps), use_dynamics=cfg.use_dynamics,
                                use_phase_module=cfg.use_phase_module and pae_path is not None, **kw)
@@ -219,7 +210,7 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
 
     models = L.make_models(params, kcfg, _masked_norm(meta), meta["layout"], fps=float(ds.fps), skeleton=sk,
                            terrain=terrain, use_dynamics=False, use_phase_module=False, root=root_joint(sk),
-                           rest_pose=dataset_rest_pose(ds))
+                           character=dataset_character(ds))
     feet = foot_joints(sk)
     rest = np.zeros(len(feet)) if foot_rest is None else np.asarray(foot_rest, np.float64)
     spec = PFNNSpec(meta["pairs"].get("pfnn_phase", "contacts"), tuple(int(f) for f in feet),

@@ -116,8 +116,9 @@ def _quat_str(rot_matrix) -> str:
     return _fmt(q)
 
 
-def _geom(c: ColliderSpec, s: float, idx, pos, up, lateral, ground: float):
-    """World (canonical, reference pose) geometry of one collider: dict(type, size, pos, R or fromto)."""
+def _geom(c: ColliderSpec, s: float, idx, pos, up, lateral, ground: float | None = None):
+    """World (canonical) geometry of one collider at joint positions ``pos``: dict(type, size, pos, R or
+    fromto). ``ground``: height of the sole, feet only (``build_character`` passes the foot turned flat)."""
     p0, p1 = _centroid(c.frm, idx, pos), _centroid(c.to, idx, pos)
     if c.shape == "capsule":
         r = c.radius * s
@@ -135,7 +136,9 @@ def _geom(c: ColliderSpec, s: float, idx, pos, up, lateral, ground: float):
         za = np.cross(xa, ya)
         half = [c.half[0] * s, np.linalg.norm(a) / 2 + c.pad * s, c.half[1] * s]
         return dict(type="box", size=half, pos=(p0 + p1) / 2, R=np.stack([xa, ya, za], 1))
-    # foot: horizontal box from heel to toe, bottom on the ground of the reference pose; "rear" ends at the
+    if ground is None:
+        raise ValueError(f"foot collider {c.name!r} needs a ground height")
+    # foot: horizontal box from heel to toe, bottom at ``ground``; "rear" ends at the
     # toe joint, "front" (a collider on the toe body) runs from the toe joint to the toe tip
     f = p1 - p0
     f = _unit(f - (f @ up) * up, np.cross(lateral, up))
@@ -224,8 +227,6 @@ def build_character(skeleton: Skeleton, rom: dict[str, float] | None = None,
     else:
         lateral = np.array([1.0, 0.0, 0.0])
     feet = [c for c in spec.colliders if c.shape == "foot"]
-    toe_y = [pos[skeleton.index(n), 1] for c in feet for n in c.to]
-    ground = (min(toe_y) if toe_y else ysub.min()) - 0.025 * s
     stance = foot_stance_rotations(feet, skeleton.index, pos, up)
 
     geoms: dict[int, list[str]] = {j: [] for j in sub}
@@ -245,7 +246,7 @@ def build_character(skeleton: Skeleton, rom: dict[str, float] | None = None,
             g = _geom(c, s, skeleton.index, sp, up, lateral, own_ground)
             g = dict(g, pos=pivot + rc.T @ (g["pos"] - pivot), R=rc.T @ g["R"])
         else:
-            g = _geom(c, s, skeleton.index, pos, up, lateral, ground)
+            g = _geom(c, s, skeleton.index, pos, up, lateral)
         Rb, ob = wR[b], pos[b]
         attrs = f'name={quoteattr("c_" + c.name)} type="{g["type"]}" size="{_fmt(g["size"])}"'
         if "fromto" in g:
