@@ -47,7 +47,7 @@ from pomp_jax.checkpoint import atomic_write_npz
 from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.contacts import c_geom_contact_forces, impulses_in_root_frame
-from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, Targets
+from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, Targets, substep_targets
 
 STATES = ("bumping", "lying", "getting-up")
 VERSION = 1
@@ -351,6 +351,7 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
     frozen = None
     getup_q = None
     pull_target = None
+    prev_tq = t.target_qpos[0]
     i = 0
     while True:
         i += 1
@@ -418,8 +419,12 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
             d.xfrc_applied[pull.body, :3] += f
             ext[pull_c] += f
         good = d.qpos.copy(), d.qvel.copy()
-        for _ in range(rep.cfg.substeps):
-            d.qfrc_applied[:] = pd(d.qpos, d.qvel, tq, tv)
+        K = rep.cfg.substeps
+        # the set point moves from the previous frame's target, as in ClipReplayer.track
+        tqs = substep_targets(model, prev_tq, tq, K, frame_dt) if rep.cfg.interpolate_targets else (tq,) * K
+        prev_tq = tq
+        for k in range(K):
+            d.qfrc_applied[:] = pd(d.qpos, d.qvel, tqs[k], tv)
             mujoco.mj_step(model, d)
             if d.ncon:
                 acc += c_geom_contact_forces(model, d)[t.geoms]

@@ -53,7 +53,8 @@ from pomp_jax.sim.terrain import Terrain
 
 SLOTS = ("sim_positions", "sim_velocities", "impulses", "sim_failed")
 GRAVITY = 9.81
-VERSION = 2          # 2: foot boxes built on the foot turned flat (character.foot_stance_rotations)
+VERSION = 3          # 2: foot boxes built on the foot turned flat (character.foot_stance_rotations)
+                     # 3: set point interpolated over each frame's substeps (SimulateConfig.interpolate_targets)
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,8 @@ class SimulateConfig:
     reference_clip: str | None = None     # clip whose frame 0 is the character's reference pose (None: auto)
     ground_quantile: float = 25.0         # percentile, over contact frames, of the feet's lowest point = ground
     lift_penetration: bool = True         # raise a target frame whose colliders would sink below the ground
+    interpolate_targets: bool = True      # PD set point moves from the previous frame's target to this one's
+                                          # over the substeps (else: this frame's target for every substep)
 
 
 def config_hash(cfg: SimulateConfig, fps: float) -> str:
@@ -97,6 +100,21 @@ class ClipResult:
     ground: float                # flat ground height used (canonical y, m)
     frames: int
     seconds: float
+
+
+def substep_targets(model: mujoco.MjModel, prev_qpos: np.ndarray, qpos: np.ndarray, substeps: int,
+                    frame_dt: float) -> np.ndarray:
+    """(substeps, nq) PD set points for one animation frame that move at constant generalised velocity from
+    ``prev_qpos`` (the previous frame's target, nq) to ``qpos`` (this frame's): the s-th is at time
+    (s + 1) / substeps of the frame (``mj_integratePos``; the last equals ``qpos``). Holding ``qpos`` for all
+    substeps instead leads the body by up to a frame: a running root's target is then ~5 cm ahead at the first
+    substep, which saturates the residual root force and puts the body ahead of the mocap (docs/physics.md)."""
+    v = np.zeros(model.nv)
+    mujoco.mj_differentiatePos(model, v, frame_dt, prev_qpos, qpos)
+    out = np.repeat(np.asarray(prev_qpos, np.float64)[None], substeps, axis=0)
+    for s in range(substeps):
+        mujoco.mj_integratePos(model, out[s], v, (s + 1) / substeps * frame_dt)
+    return out
 
 
 def root_bounded_pd(pd: PDConfig, mass: float, height: float, bound: float) -> PDConfig:
@@ -218,12 +236,15 @@ class ClipReplayer:
         failed = np.zeros(F, bool)
         reset(0)
         qpos[0] = d.qpos
+        K = self.cfg.substeps
         for i in range(1, F):
             tq = target_qpos[i]
+            tqs = (substep_targets(model, target_qpos[i - 1], tq, K, frame_dt) if self.cfg.interpolate_targets
+                   else (tq,) * K)
             tv = ref_vel[i] if self.cfg.track_velocity else None
             acc = np.zeros((len(geoms), 3))
-            for _ in range(self.cfg.substeps):
-                d.qfrc_applied[:] = pd(d.qpos, d.qvel, tq, tv)
+            for k in range(K):
+                d.qfrc_applied[:] = pd(d.qpos, d.qvel, tqs[k], tv)
                 mujoco.mj_step(model, d)
                 if d.ncon:
                     acc += c_geom_contact_forces(model, d)[geoms]
