@@ -24,7 +24,8 @@ from pomp_jax.sim.step import Sim, push_onto_colliders
 class CSim:
     """C MuJoCo twin of an MJX ``Sim`` (float64)."""
 
-    def __init__(self, sim: Sim, *, terrain=None, lift_targets: bool = False, track_velocity: str = "none"):
+    def __init__(self, sim: Sim, *, terrain=None, lift_targets: bool = False, track_velocity: str = "none",
+                 interpolate_targets: bool = False):
         """``lift_targets``: raise a target pose whose colliders would sink below ``terrain`` (None: flat
         y = 0) just enough, as the mocap replay does (``SimulateConfig.lift_penetration``): a PD target in
         the ground makes the contact solver launch the body. ``track_velocity``: the PD damps toward the
@@ -32,12 +33,15 @@ class CSim:
         mocap: ``SimulateConfig.track_velocity``) instead of toward rest; without it the damping (and the root
         residual's) brakes every motion of a moving set point. ``"root"``: only the root's horizontal and
         rotational velocity (for set points that jitter from frame to frame, such as a generator's output,
-        whose finite differences would turn the joint damping and the vertical root term into kicks)."""
+        whose finite differences would turn the joint damping and the vertical root term into kicks).
+        ``interpolate_targets``: the set point moves from the previous frame's target to this one over the
+        substeps (``replay.substep_targets``, as ``pomp simulate`` does) instead of jumping to it."""
         if track_velocity not in ("none", "root", "all"):
             raise PompInputError(f"track_velocity={track_velocity!r}; expected 'none', 'root' or 'all'",
                                  field="track_velocity")
         self.sim = sim
         self.track_velocity = track_velocity
+        self.interpolate_targets = interpolate_targets
         self._prev_target = None
         self.terrain = terrain
         self.lift_targets = lift_targets
@@ -76,11 +80,19 @@ class CSim:
             tq[2] += max(0.0, -float(clearance(self.model, tq[None], self._geoms, self.terrain,
                                                data=self._scratch)[0]))
         tv = None
+        prev = self._prev_target
+        self._prev_target = tq.copy()
+        K = self.cfg.substeps
+        if self.interpolate_targets and prev is not None:
+            from pomp_jax.sim.replay import substep_targets
+
+            tqs = substep_targets(self.model, prev, tq, K, self.sim.meta.frame_dt)
+        else:
+            tqs = (tq,) * K
         if self.track_velocity != "none":
             tv = np.zeros(self.model.nv)
-            if self._prev_target is not None:
-                mujoco.mj_differentiatePos(self.model, tv, self.sim.meta.frame_dt, self._prev_target, tq)
-            self._prev_target = tq.copy()
+            if prev is not None:
+                mujoco.mj_differentiatePos(self.model, tv, self.sim.meta.frame_dt, prev, tq)
             if self.track_velocity == "root":
                 tv[2] = 0.0          # horizontal root motion and root rotation only (see __init__)
                 tv[6:] = 0.0
@@ -88,8 +100,8 @@ class CSim:
         acc = np.zeros((len(self._geoms), 3))
         ext_sum = np.zeros((self.model.nbody, 3))
         perturbed = pushes is not None or pull is not None
-        for _ in range(self.cfg.substeps):
-            self.data.qfrc_applied[:] = self._pd(self.data.qpos, self.data.qvel, tq, tv)
+        for k in range(K):
+            self.data.qfrc_applied[:] = self._pd(self.data.qpos, self.data.qvel, tqs[k], tv)
             if perturbed:
                 ext = xfrc_np(self.model.nbody, self.frame, self.data.xpos, pushes, pull)
                 self.data.xfrc_applied[:] = ext
