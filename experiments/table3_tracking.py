@@ -7,6 +7,7 @@ reset, PHC's criterion: no joint ever > 0.5 m off), retargeting residual (mm).
 
     .venv/bin/python experiments/table3_tracking.py /tmp/bandai2-sim --split val --per-content 4 \
         --all-of walk run --bounds 1.0 0.0 --out /tmp/table3.json
+    .venv/bin/python experiments/table3_tracking.py /tmp/bandai2-sim --split train --every 8 ...
     .venv/bin/python experiments/table3_tracking.py --retarget-residual /work/shared/data
 """
 
@@ -33,6 +34,8 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default="val")
     ap.add_argument("--per-content", type=int, default=4, help="clips per content label (others)")
     ap.add_argument("--all-of", nargs="*", default=["walk", "run"], help="content prefixes taken in full")
+    ap.add_argument("--every", type=int, default=1, help="take every N-th clip of each content (a subsample of "
+                    "a large split, e.g. train)")
     ap.add_argument("--bounds", type=float, nargs="+", default=[SimulateConfig.root_bound, 0.0])
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
@@ -43,7 +46,7 @@ def main(argv=None) -> int:
         by.setdefault(clips[n]["labels"].get("content", "?"), []).append(n)
     names = []
     for c, ns in sorted(by.items()):
-        names += ns if any(c.startswith(p) for p in args.all_of) else ns[: args.per_content]
+        names += (ns if any(c.startswith(p) for p in args.all_of) else ns[: args.per_content])[:: args.every]
     ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
     cache: dict = {}
     reps = {b: ClipReplayer(ds.skeleton(), ds.fps, ref, replace(SimulateConfig(), root_bound=b), cache=cache)
