@@ -25,7 +25,13 @@ quantities of frame i-1:
    the predicted root-frame position q_i[root] of that frame.
 5. **Simulation** (``use_dynamics``): ``sim.faults.guarded_step`` (PD + MJX substeps, outputs behind
    ``stop_gradient``; a failed step is reset and flagged). Without dynamics the target pose is the
-   fed-back pose and the impulses are zero.
+   fed-back pose and the impulses are zero. The simulator's set point is the target pose conditioned as
+   ``realtime.HostLoop`` conditions it for C MuJoCo (all on by default): for the first ``ramp_seconds`` it
+   is blended in from the simulated pose (weight (frame + 1) / (ramp frames + 1); root linearly, rotations
+   by slerp), it is lifted out of the terrain (``lift_targets``; the characters also start with their lowest
+   collider ``sim.clearance.GROUND_CLEARANCE`` above it), and the root residual damps toward its horizontal
+   and rotational velocity (``track_velocity="root"``; finite difference of consecutive set points, the
+   previous one held in ``SimState.prev_target``). ``StepOutputs.target`` stays the kinematic module's pose.
 6. **Root frame of i** for the fed-back pose: with ``anchor="simulated"`` (default) it is re-derived from
    the fed-back pose exactly as ``features.motion_features`` defines it (root joint projected on y = 0,
    facing = horizontal normal of the summed left-right hip/shoulder vectors; unsmoothed: a causal loop
@@ -78,10 +84,11 @@ from pomp_jax.motion.skeleton import forward_kinematics  # noqa: E402
 from pomp_jax.motion.types import Skeleton  # noqa: E402
 from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode  # noqa: E402
 from pomp_jax.phase.window import InferenceWindowConfig, inference_window, phase_variables  # noqa: E402
+from pomp_jax.sim.clearance import TRACK_VELOCITY, blend_poses, on_ground  # noqa: E402
 from pomp_jax.sim.faults import FaultConfig, guarded_step  # noqa: E402
 from pomp_jax.sim.contacts import impulses_in_root_frame  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes  # noqa: E402
-from pomp_jax.sim.pose import Pose  # noqa: E402
+from pomp_jax.sim.pose import Pose, qpos_to_pose  # noqa: E402
 from pomp_jax.sim.step import Sim, SimState, sim_init  # noqa: E402
 from pomp_jax.sim.terrain import Terrain, height_at, terrain_features  # noqa: E402
 
@@ -102,7 +109,10 @@ class LoopConfig:
     facing (``features.across_pairs``). trajectory_spacing_s: seconds between trajectory samples (1/6).
     use_dynamics / use_phase_module: ablation switches (module doc). future_targets: "decode" | "hold".
     anchor: "tracked" | "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the model
-    config's sample_steps).
+    config's sample_steps). Simulator set-point conditioning (module doc, step 5; the defaults are
+    ``realtime.HostLoop``'s, whose ``lift_targets=False`` is ``lift_targets=False, track_velocity="none"``
+    here): lift_targets (start on and lift targets out of the terrain), track_velocity "root" | "all" |
+    "none" (what the PD damps toward: the set point's velocity or rest), ramp_seconds (0: no start ramp).
     """
 
     layout: MotionLayout
@@ -122,6 +132,9 @@ class LoopConfig:
     faults: FaultConfig = FaultConfig()
     kinematic_steps: int | None = None
     input_clip: float | None = 2.0
+    lift_targets: bool = True
+    track_velocity: str = "root"
+    ramp_seconds: float = 0.5
 
     def __post_init__(self) -> None:
         if self.anchor not in _ANCHORS:
@@ -136,6 +149,11 @@ class LoopConfig:
             raise PompInputError(f"anchor_gain={self.anchor_gain}; expected in [0, 1]", field="anchor_gain")
         if not self.fps > 0:
             raise PompInputError(f"fps={self.fps}; expected > 0", field="fps")
+        if self.track_velocity not in TRACK_VELOCITY:
+            raise PompInputError(f"track_velocity={self.track_velocity!r}; expected one of {TRACK_VELOCITY}",
+                                 field="track_velocity")
+        if not self.ramp_seconds >= 0:
+            raise PompInputError(f"ramp_seconds={self.ramp_seconds}; expected >= 0", field="ramp_seconds")
         if self.sample_offsets[: self.layout.trajectory_samples // 2].max(initial=-1) >= 0:
             raise PompInputError("trajectory_spacing_s * fps rounds to 0 frames", field="trajectory_spacing_s")
         if self.use_phase_module and (self.pae is None or self.window is None):
@@ -146,6 +164,11 @@ class LoopConfig:
         """Frame offsets of the trajectory samples (S,), e.g. -60 .. 60 by 10 at 60 fps."""
         half = self.layout.trajectory_samples // 2
         return np.round(np.arange(-half, half + 1) * self.trajectory_spacing_s * self.fps).astype(np.int64)
+
+    @property
+    def ramp_frames(self) -> int:
+        """Frames of the start ramp (``ramp_seconds`` at ``fps``, rounded as ``realtime.HostLoop``)."""
+        return int(round(self.ramp_seconds * self.fps))
 
     @property
     def history_frames(self) -> int:
@@ -517,7 +540,9 @@ def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) 
     local = _rot3(gp - jnp.stack([rpos[0], 0.0, rpos[1]]), -ryaw)
     k = lay.trajectory_samples // 2
     h = cfg.window.half_frames if cfg.window is not None else 0
-    sim_state = sim_init(models.sim, pose) if cfg.use_dynamics else None
+    sim_state = None
+    if cfg.use_dynamics:     # with lift_targets the simulator starts on the terrain (as realtime.HostLoop)
+        sim_state = sim_init(models.sim, on_ground(models.sim, pose, models.terrain) if cfg.lift_targets else pose)
     return LoopState(
         key=key, frame=jnp.zeros((), jnp.int32), sim=sim_state, root_pos=rpos, root_yaw=ryaw,
         root_vel=jnp.zeros(3), positions=local, velocities=jnp.zeros((j, 3)), world_positions=gp,
@@ -709,15 +734,28 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
     return new, out
 
 
+def ramp_target(models: LoopModels, state: LoopState, target: Pose) -> Pose:
+    """The simulator's set point during the start ramp: ``target`` blended from the simulated pose with weight
+    (frame + 1) / (ramp_frames + 1) while frame < ramp_frames (module doc, step 5), else ``target``."""
+    n = models.config.ramp_frames
+    if n == 0:
+        return target
+    current = qpos_to_pose(models.sim.meta.pose_map, state.sim.data.qpos)
+    w = (state.frame + 1).astype(jnp.float32) / (n + 1)
+    blended = blend_poses(current, target, w)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(state.frame < n, a, b), blended, target)
+
+
 def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tuple[LoopState, StepOutputs]:
     """One frame of the closed loop for ONE character (module doc). Pure; vmap / scan / jit it.
-    ``kinematic_stage`` -> PD + MJX step (``guarded_step``, behind stop_gradient) -> ``feedback_stage``;
-    ``pomp_jax.realtime`` runs the same two stages around C MuJoCo instead."""
+    ``kinematic_stage`` -> PD + MJX step (``guarded_step``, behind stop_gradient, toward the conditioned
+    target) -> ``feedback_stage``; ``pomp_jax.realtime`` runs the same two stages around C MuJoCo instead."""
     cfg = models.config
     ks = kinematic_stage(models, state, controls_t)
     if cfg.use_dynamics:
-        sim_state, fed, impulses, failed = guarded_step(models.sim, state.sim, ks.target, state.pushes, state.pull,
-                                                        cfg.faults)
+        sim_state, fed, impulses, failed = guarded_step(
+            models.sim, state.sim, ramp_target(models, state, ks.target), state.pushes, state.pull, cfg.faults,
+            terrain=models.terrain, lift_targets=cfg.lift_targets, track_velocity=cfg.track_velocity)
     else:
         sim_state, fed = None, ks.target
         impulses, failed = jnp.zeros((cfg.layout.num_colliders, 3)), jnp.zeros((), bool)
@@ -749,6 +787,6 @@ def batch_init(models: LoopModels, keys: jax.Array, root_xz: jax.Array, yaw: jax
 
 
 __all__ = ["LoopConfig", "LoopModels", "LoopState", "StepOutputs", "make_models", "load_models", "init_state",
-           "batch_init", "pomp_step", "mask_static_inputs", "KinematicStage", "kinematic_stage", "feedback_stage", "initial_pose",
+           "batch_init", "pomp_step", "ramp_target", "mask_static_inputs", "KinematicStage", "kinematic_stage", "feedback_stage", "initial_pose",
            "rollout", "batch_rollout", "rollout_jit", "batch_rollout_jit",
            "assemble_x", "target_pose", "trajectory_window", "advance_root", "facing_yaw", "default_pairs"]

@@ -11,8 +11,11 @@ apart from the physics engine (Unity's PhysX there).
 1. ``loop.kinematic_stage`` for all B characters (one jitted, vmapped call): x_i -> y_i -> target pose;
 2. one ``CSim.guarded_step`` per character: the same MJCF, PD law (float64 twin), substeps, contact-impulse
    definition, pushes / pulls and fault reset as ``sim_step`` / ``guarded_step`` (``tests/test_realtime.py``
-   checks the two agree). Three additions, all on by default (``lift_targets``): the root residual damps
-   toward the target's horizontal and yaw velocity (finite difference of consecutive targets, as
+   checks the two agree). The simulator's set point is conditioned in three ways, all on by default
+   (``lift_targets``, ``ramp_seconds``), exactly as the MJX loop conditions it (``loop.LoopConfig``'s
+   ``lift_targets``, ``track_velocity="root"`` and ``ramp_seconds``; ``tests/test_realtime.py`` checks the two
+   loops agree with them on): the root residual damps toward the target's horizontal and yaw
+   velocity (finite difference of consecutive targets, as
    ``pomp simulate`` tracks the mocap; damping toward rest, with its kd of ~2,400 N s/m, held a walking
    character in place; the joints and the root height keep damping toward rest, because the finite
    differences of a generator's frame-to-frame jitter turned into kicks that threw the character 4 m up);
@@ -42,11 +45,10 @@ import numpy as np
 from pomp_jax import loop as L
 from pomp_jax.controls import Controls
 from pomp_jax.errors import PompInputError, check_shape
+from pomp_jax.sim.clearance import GROUND_CLEARANCE   # m, lowest collider above the terrain at the start
 from pomp_jax.sim.cmujoco import CSim
 from pomp_jax.sim.pose import Pose
 
-
-GROUND_CLEARANCE = 0.002      # m, between the lowest collider and the terrain at the start
 
 # module-level jits: every HostLoop of models with the same static config and shapes shares one compilation
 _kinematic_batch = jax.jit(jax.vmap(L.kinematic_stage, in_axes=(None, 0, 0)))

@@ -259,7 +259,8 @@ def test_input_clip_bounds_normalised_inputs_and_options_are_checked():
     free = tiny_models(None, use_dynamics=False, input_clip=None)
     s = state._replace(impulses=jnp.full_like(state.impulses, 1e4))
     assert np.abs(np.asarray(L.kinematic_stage(free, s, ct).y) - y["spike"]).max() > 1e-3
-    for bad in ({"input_clip": 0.0}, {"anchor": "nowhere"}, {"anchor_gain": 1.5}):
+    for bad in ({"input_clip": 0.0}, {"anchor": "nowhere"}, {"anchor_gain": 1.5}, {"track_velocity": "joints"},
+                {"ramp_seconds": -0.1}):
         with pytest.raises(PompInputError, match=next(iter(bad))):
             tiny_models(None, use_dynamics=False, **bad)
 

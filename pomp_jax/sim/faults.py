@@ -41,12 +41,14 @@ def reset_state(good: SimState) -> SimState:
 
 
 def guarded_step(sim: Sim, state: SimState, target: Pose, pushes=None, pull=None,
-                 config: FaultConfig = FaultConfig()):
-    """``sim_step`` that never returns a bad state. Returns (state, pose, impulses, flag)."""
-    new, pose, imp = sim_step(sim, state, target, pushes, pull)
+                 config: FaultConfig = FaultConfig(), **conditioning):
+    """``sim_step`` that never returns a bad state. Returns (state, pose, impulses, flag). ``conditioning``:
+    ``sim_step``'s keyword options (terrain, lift_targets, track_velocity). A reset state keeps the new
+    frame count and the new ``prev_target`` (as ``CSim.guarded_step``: the target was stepped toward)."""
+    new, pose, imp = sim_step(sim, state, target, pushes, pull, **conditioning)
     bad = is_bad(new, config) | is_bad(state, config)
     fallback = reset_state(state)
-    fallback = fallback._replace(frame=new.frame)
+    fallback = fallback._replace(frame=new.frame, prev_target=new.prev_target)
     keep = lambda a, b: jnp.where(bad, a, b)  # noqa: E731
     out_state = jax.tree_util.tree_map(keep, fallback, new)
     old_pose = qpos_to_pose(sim.meta.pose_map, state.data.qpos)

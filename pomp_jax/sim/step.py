@@ -10,6 +10,9 @@ frame (heading only, the ``features.motion_features`` definition). The conversio
 purpose: the root frame's heading is defined by the facing of the whole pose (hips and shoulders), which the
 data pipeline (``clip_features``) and the closed loop (``loop.facing_yaw``) compute; one conversion function
 keeps the stored impulses and the loop's impulses in the same frame.
+
+Optional target conditioning (``lift_targets``, ``track_velocity``; off by default) mirrors C MuJoCo's
+``cmujoco.CSim``: the closed loop (``loop.LoopConfig``) turns both on, as ``realtime.HostLoop`` does.
 """
 
 from __future__ import annotations
@@ -26,7 +29,9 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
+from pomp_jax.errors import PompInputError  # noqa: E402
 from pomp_jax.sim.character import C2M, Character  # noqa: E402
+from pomp_jax.sim.clearance import TRACK_VELOCITY, lift_qpos, target_velocity  # noqa: E402
 from pomp_jax.sim.contacts import geom_contact_forces, impulses_in_root_frame  # noqa: E402,F401
 from pomp_jax.sim.pd import PDConfig, model_gains, pd_torques, with_root_damping  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes, xfrc  # noqa: E402
@@ -81,8 +86,13 @@ class Sim:
 
 
 class SimState(NamedTuple):
+    """data: MJX state; frame: () int32 animation frames stepped since ``sim_init``; prev_target: (nq,) the
+    qpos of the last target stepped toward (after any lift; meaningful when frame > 0), which target-velocity
+    tracking differentiates against (None in states built by hand: no tracking possible)."""
+
     data: mjx.Data
-    frame: jax.Array      # int32 animation frame counter
+    frame: jax.Array
+    prev_target: jax.Array | None = None
 
 
 def make_sim(character: Character, terrain: Terrain | None = None, config: SimConfig = SimConfig()) -> Sim:
@@ -114,7 +124,7 @@ def _sim_init(sim: Sim, pose: Pose, qvel: jax.Array) -> SimState:
     qpos = pose_to_qpos(sim.meta.pose_map, pose)
     d = d.replace(qpos=qpos, qvel=qvel)
     d = mjx.kinematics(sim.model, d)
-    return SimState(d, jnp.zeros((), jnp.int32))
+    return SimState(d, jnp.zeros((), jnp.int32), qpos)
 
 
 def push_onto_colliders(meta: SimMeta) -> np.ndarray:
@@ -130,18 +140,37 @@ def push_onto_colliders(meta: SimMeta) -> np.ndarray:
 
 
 def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = None,
-             pull: Pull | None = None) -> tuple[SimState, Pose, jax.Array]:
+             pull: Pull | None = None, *, terrain: Terrain | None = None, lift_targets: bool = False,
+             track_velocity: str = "none") -> tuple[SimState, Pose, jax.Array]:
     """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s in canonical
-    world axes; see ``impulses_in_root_frame``)."""
+    world axes; see ``impulses_in_root_frame``).
+
+    Target conditioning (static switches, off by default; ``cmujoco.CSim``'s options of the same names):
+    ``lift_targets`` raises a target whose colliders would sink below ``terrain`` (None: flat y = 0) just
+    enough (``clearance.lift_qpos``); ``track_velocity`` "root" | "all" makes the PD damp toward the
+    target's velocity, the finite difference of this target and ``state.prev_target``
+    (``clearance.target_velocity``; zero on the first frame after ``sim_init``), "none" toward rest."""
+    if track_velocity not in TRACK_VELOCITY:
+        raise PompInputError(f"track_velocity={track_velocity!r}; expected one of {TRACK_VELOCITY}",
+                             field="track_velocity")
     meta, m = sim.meta, sim.model
     pm, cfg = meta.pose_map, meta.config
     target = jax.tree_util.tree_map(jax.lax.stop_gradient, target)
     tq = pose_to_qpos(pm, target)
+    if lift_targets:
+        tq = lift_qpos(sim, tq, terrain, state.data)
+    tv = None
+    if track_velocity != "none":
+        if state.prev_target is None:
+            raise PompInputError("track_velocity needs state.prev_target (build the state with sim_init)",
+                                 field="state.prev_target")
+        tv = target_velocity(pm, state.prev_target, tq, meta.frame_dt, track_velocity)
+        tv = jnp.where(state.frame > 0, tv, 0.0)
     dt = meta.frame_dt / cfg.substeps
     geoms = np.asarray(meta.collider_geoms)
 
     def sub(d, _):
-        qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq, cfg.pd)
+        qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq, cfg.pd, target_qvel=tv)
         ext = xfrc(m.nbody, state.frame, d.xpos, pushes, pull)
         d = d.replace(qfrc_applied=qfrc, xfrc_applied=ext)
         d = mjx.step(m, d)
@@ -153,5 +182,6 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
     # pulls would), like the perturbed training episodes (perturb_replay)
     forces = forces.sum(0) + jnp.asarray(push_onto_colliders(meta)) @ ext.sum(0)
     world = forces * dt @ jnp.asarray(C2M, forces.dtype)                         # (C, 3) canonical world, N s
-    out = (SimState(d, state.frame + 1), pose, world)
+    prev = None if state.prev_target is None else tq.astype(state.prev_target.dtype)
+    out = (SimState(d, state.frame + 1, prev), pose, world)
     return jax.tree_util.tree_map(jax.lax.stop_gradient, out)

@@ -1,0 +1,116 @@
+"""Target conditioning in JAX: how far a pose's colliders are above the terrain, lifting a pose out of it,
+and the root velocity of consecutive targets. The jittable twins of what the C MuJoCo host loop does with
+``replay.clearance`` and ``mj_differentiatePos`` (``cmujoco.CSim(lift_targets=True, track_velocity=...)``).
+
+``collider_clearance(sim, qpos, terrain)`` is ``replay.clearance`` for one qpos: MJX kinematics, the
+lowest point of every collider geom (box corners, capsule and sphere bottoms), the lowest of them, minus
+the terrain height under that geom's centre (``terrain.height_at``; flat or None: y = 0). Pure, jittable,
+vmappable.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion import rotations as R
+from pomp_jax.sim.pose import Pose, PoseMap, pose_to_qpos
+from pomp_jax.sim.terrain import Terrain, height_at
+
+GROUND_CLEARANCE = 0.002      # m, between the lowest collider and the terrain when a character starts
+TRACK_VELOCITY = ("none", "root", "all")
+_BOX, _CAPSULE, _SPHERE = (int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+                           int(mujoco.mjtGeom.mjGEOM_SPHERE))
+
+
+def _geom_tables(mj_model: mujoco.MjModel, geoms) -> tuple[np.ndarray, ...]:
+    g = np.asarray(geoms, np.int64)
+    typ = np.asarray(mj_model.geom_type, np.int64)[g]
+    size = np.asarray(mj_model.geom_size, np.float64)[g]
+    bad = [int(i) for i, t in zip(g, typ) if int(t) not in (_BOX, _CAPSULE, _SPHERE)]
+    if bad:
+        raise PompInputError(f"collider geoms {bad} are not boxes, capsules or spheres (no lowest-point rule)",
+                             field="collider_geoms")
+    return g, typ, size
+
+
+def lowest_point(sim, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
+    """Lowest point of the sim's collider geoms in ``data`` (kinematics already computed): canonical height ()
+    m and canonical (x, z) (2,) of the centre of the geom it belongs to (``replay.lowest_points``)."""
+    g, typ, size = _geom_tables(sim.meta.mj_model, sim.meta.collider_geoms)
+    pos = data.geom_xpos[g]                                           # (C, 3) MuJoCo world (z up)
+    rz = data.geom_xmat[g][:, 2, :]                                   # (C, 3) third row of each rotation
+    sz = jnp.asarray(size, pos.dtype)
+    box = jnp.sum(jnp.abs(rz) * sz, axis=-1)
+    cap = sz[:, 0] + jnp.abs(rz[:, 2]) * sz[:, 1]
+    drop = jnp.where(jnp.asarray(typ == _BOX), box, jnp.where(jnp.asarray(typ == _CAPSULE), cap, sz[:, 0]))
+    z = pos[:, 2] - drop
+    k = jnp.argmin(z)
+    return z[k], pos[k, jnp.array([1, 0])]                            # MuJoCo (x, y) = canonical (z, x)
+
+
+def collider_clearance(sim, qpos: jax.Array, terrain: Terrain | None = None,
+                       data: mjx.Data | None = None) -> jax.Array:
+    """() m: height of the colliders' lowest point at ``qpos`` (nq,) above ``terrain`` (None or flat: y = 0),
+    as ``replay.clearance``. ``data``: an ``mjx.Data`` of ``sim.model`` to run the kinematics in (e.g. the
+    simulated state's; its qpos is replaced; default a fresh one)."""
+    d = mjx.make_data(sim.model) if data is None else data
+    d = mjx.kinematics(sim.model, d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype)))
+    low, xz = lowest_point(sim, d)
+    if terrain is None or terrain.flat:
+        return low
+    return low - height_at(terrain, xz).astype(low.dtype)
+
+
+def lift_qpos(sim, qpos: jax.Array, terrain: Terrain | None = None, data: mjx.Data | None = None) -> jax.Array:
+    """``qpos`` raised vertically (MuJoCo z, canonical y) just enough that no collider is below the terrain
+    (unchanged when none is): ``CSim(lift_targets=True)``'s target lift."""
+    c = collider_clearance(sim, qpos, terrain, data)
+    return qpos.at[2].add(jnp.maximum(0.0, -c))
+
+
+def on_ground(sim, pose: Pose, terrain: Terrain | None = None, gap: float = GROUND_CLEARANCE) -> Pose:
+    """``pose`` moved vertically so its colliders' lowest point is ``gap`` m above the terrain (the start
+    pose of ``realtime.HostLoop`` and of the MJX loop with ``lift_targets``)."""
+    c = collider_clearance(sim, pose_to_qpos(sim.meta.pose_map, pose), terrain)
+    root = jnp.asarray(pose.root_pos)
+    return Pose(root.at[1].add(gap - c.astype(root.dtype)), pose.rotations)
+
+
+def target_velocity(pm: PoseMap, prev_qpos: jax.Array, qpos: jax.Array, dt: float, mode: str) -> jax.Array:
+    """(nv,) velocity that moves ``prev_qpos`` to ``qpos`` in ``dt`` s (``mj_differentiatePos`` for the free
+    root and ball joints, in MuJoCo's dof frames). ``mode`` "root": only the root's horizontal (MuJoCo x, y)
+    and rotational components, the vertical root component and the joints zero (``CSim``'s "root");
+    "all": every dof; "none": zeros."""
+    if mode not in TRACK_VELOCITY:
+        raise PompInputError(f"track_velocity={mode!r}; expected one of {TRACK_VELOCITY}", field="track_velocity")
+    tv = jnp.zeros(pm.nv, qpos.dtype)
+    if mode == "none":
+        return tv
+
+    def ang(q1, q2):      # mju_subQuat(q2, q1): q1 * exp(res) = q2, res in the child frame
+        return R.quat_to_axis_angle(R.quat_mul(R.quat_conj(q1), q2)) / dt
+
+    lin = (qpos[0:3] - prev_qpos[0:3]) / dt
+    tv = tv.at[0:3].set(lin).at[3:6].set(ang(prev_qpos[3:7], qpos[3:7]))
+    if mode == "root":
+        return tv.at[2].set(0.0)
+    if pm.ball:
+        qi = np.asarray(pm.ball_qadr)[:, None] + np.arange(4)[None]
+        di = np.asarray(pm.ball_dadr)[:, None] + np.arange(3)[None]
+        tv = tv.at[di].set(ang(prev_qpos[qi], qpos[qi]))
+    return tv
+
+
+def blend_poses(a: Pose, b: Pose, w: jax.Array) -> Pose:
+    """(1 - w) a + w b: root positions linearly, rotations by slerp per joint (``realtime._blend`` in JAX)."""
+    w = jnp.asarray(w, jnp.result_type(a.root_pos))
+    return Pose((1 - w) * a.root_pos + w * b.root_pos, R.quat_slerp(a.rotations, b.rotations, w))
+
+
+__all__ = ["GROUND_CLEARANCE", "TRACK_VELOCITY", "lowest_point", "collider_clearance", "lift_qpos", "on_ground",
+           "target_velocity", "blend_poses"]
