@@ -28,18 +28,34 @@ from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, _prepare_config, choose_reference_clip  # noqa: E402
 
 
-def main(argv=None) -> int:
+def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("dataset")
+    ap.add_argument("dataset", nargs="?", default=None)
     ap.add_argument("--split", default="val")
     ap.add_argument("--per-content", type=int, default=4, help="clips per content label (others)")
     ap.add_argument("--all-of", nargs="*", default=["walk", "run"], help="content prefixes taken in full")
     ap.add_argument("--every", type=int, default=1, help="take every N-th clip of each content (a subsample of "
                     "a large split, e.g. train)")
     ap.add_argument("--bounds", type=float, nargs="+", default=[SimulateConfig.root_bound, 0.0])
-    ap.add_argument("--out", default=None)
+    ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="SimulateConfig overrides, e.g. interpolate_targets=false substeps=6")
+    ap.add_argument("--smoke", action="store_true", help="the tiny synthetic dataset of the other smoke modes, "
+                    "no retargeting fit (retarget_steps=0): checks the script in seconds; numbers mean nothing")
+    ap.add_argument("--work", default=None, help="smoke dataset folder (default: a temp dir)")
+    ap.add_argument("--out", default=None, help="JSON: per-clip rows, the summary table and the run's settings")
     args = ap.parse_args(argv)
-    ds = PreparedDataset(args.dataset)
+    if args.smoke:
+        import tempfile
+
+        from pomp_jax.eval.smoke import smoke_dataset
+
+        ds = smoke_dataset(Path(args.work or tempfile.mkdtemp(prefix="pomp-smoke-")))
+        args.set = ["retarget_steps=0", *args.set]
+    elif args.dataset is None:
+        raise SystemExit("table3_tracking.py: give a prepared DATASET folder (or --smoke)")
+    else:
+        ds = PreparedDataset(args.dataset)
+    sim_cfg = simulate_overrides(args.set)
     clips = ds.manifest["clips"]
     by: dict[str, list[str]] = {}
     for n in ds.clip_names(args.split):
@@ -47,9 +63,12 @@ def main(argv=None) -> int:
     names = []
     for c, ns in sorted(by.items()):
         names += (ns if any(c.startswith(p) for p in args.all_of) else ns[: args.per_content])[:: args.every]
+    if not names:
+        raise SystemExit(f"table3_tracking.py: no clips of split {args.split!r} match --all-of {args.all_of} / "
+                         f"--per-content {args.per_content}")
     ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
     cache: dict = {}
-    reps = {b: ClipReplayer(ds.skeleton(), ds.fps, ref, replace(SimulateConfig(), root_bound=b), cache=cache)
+    reps = {b: ClipReplayer(ds.skeleton(), ds.fps, ref, replace(sim_cfg, root_bound=b), cache=cache)
             for b in args.bounds}
     pc = _prepare_config(ds)
     rows = []
@@ -64,25 +83,65 @@ def main(argv=None) -> int:
         print(f"[{i + 1}/{len(names)}] {n}: " + ", ".join(
             f"b={x['bound']:g} {x['mpjpe_mm']:.1f} mm {x['failures']} resets" for x in rows[-len(reps):]) +
             f" ({time.perf_counter() - t0:.0f} s)", flush=True)
-    print("\n| content | bound | clips | frames | MPJPE (mm) | frame success | clip success | retarget (mm) |")
-    print("|---|---|---|---|---|---|---|---|")
+    summary = summarise(rows, args.bounds)
+    table = ["| content | bound | clips | frames | MPJPE (mm) | frame success | clip success | retarget (mm) |",
+             "|---|---|---|---|---|---|---|---|"]
+    table += [f"| {g['content']} | {g['bound']:g} | {g['clips']} | {g['frames']} | {g['mpjpe_mm']:.1f} | "
+              f"{100 * g['frame_success']:.2f} % | {100 * g['clip_success']:.1f} % | {g['retarget_mm']:.2f} |"
+              for g in summary]
+    print("\n" + "\n".join(table))
+    res = {"dataset": str(ds.path), "split": args.split, "set": list(args.set), "smoke": bool(args.smoke),
+           "command": " ".join(["experiments/table3_tracking.py"] + list(sys.argv[1:] if argv is None else argv)),
+           "summary": summary, "table": "\n".join(table), "rows": rows}
+    if args.out:
+        Path(args.out).write_text(json.dumps(res, indent=1))
+    return res
+
+
+def summarise(rows: list[dict], bounds: list[float]) -> list[dict]:
+    """Per content group (each content, "ALL", "walk+run") and bound: clips, frames, frame-weighted MPJPE (mm)
+    and retargeting residual (mm), frame success (frames not reset) and clip success (clips without a reset)."""
+    out = []
     groups = sorted({r["content"] for r in rows}) + ["ALL", "walk+run"]
     for g in groups:
-        for b in args.bounds:
+        for b in bounds:
             sel = [r for r in rows if r["bound"] == b and (g == "ALL" or r["content"] == g or
                                                             (g == "walk+run" and r["content"].startswith(("walk", "run"))))]
             if not sel:
                 continue
             fr = sum(r["frames"] for r in sel)
-            mp = sum(r["mpjpe_mm"] * r["frames"] for r in sel) / fr
-            fs = 1 - sum(r["failures"] for r in sel) / fr
-            cs = np.mean([r["failures"] == 0 for r in sel])
-            rt = sum(r["retarget_mm"] * r["frames"] for r in sel) / fr
-            print(f"| {g} | {b:g} | {len(sel)} | {fr} | {mp:.1f} | {100 * fs:.2f} % | {100 * cs:.1f} % | {rt:.2f} |")
-    if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=1))
-    return 0
+            out.append({"content": g, "bound": b, "clips": len(sel), "frames": fr,
+                        "mpjpe_mm": sum(r["mpjpe_mm"] * r["frames"] for r in sel) / fr,
+                        "frame_success": 1 - sum(r["failures"] for r in sel) / fr,
+                        "clip_success": float(np.mean([r["failures"] == 0 for r in sel])),
+                        "retarget_mm": sum(r["retarget_mm"] * r["frames"] for r in sel) / fr})
+    return out
 
+
+def simulate_overrides(items: list[str]) -> SimulateConfig:
+    """``SimulateConfig`` with ``FIELD=VALUE`` overrides (bool, int, float or str fields)."""
+    from dataclasses import fields
+
+    types = {f.name: f.type for f in fields(SimulateConfig)}
+    changes = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in types or types[key] not in ("bool", "int", "float", "str", "float | None",
+                                                             "str | None"):
+            simple = sorted(k for k, t in types.items() if t in ("bool", "int", "float", "str"))
+            raise SystemExit(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {simple}")
+        t = types[key]
+        if t == "bool":
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise SystemExit(f"--set {item!r}: expected true or false")
+            changes[key] = value.lower() in ("true", "1")
+        elif t == "int":
+            changes[key] = int(value)
+        elif t.startswith("float"):
+            changes[key] = float(value)
+        else:
+            changes[key] = value
+    return replace(SimulateConfig(), **changes)
 
 
 def retarget_residuals(data_root: str, frames: int = 120) -> list[dict]:
@@ -126,4 +185,4 @@ if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--retarget-residual":   # --retarget-residual DATA_ROOT
         retarget_residuals(sys.argv[2] if len(sys.argv) > 2 else "/work/shared/data")
         raise SystemExit(0)
-    raise SystemExit(main())
+    main()

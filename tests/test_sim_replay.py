@@ -146,3 +146,31 @@ def test_replay_runs_on_the_clips_fitted_terrain(tmp_path):
     # resume knows the clip was done on this terrain
     again = simulate_dataset(tmp_path / "ds", FAST, progress=False)
     assert again.skipped == 1
+
+
+def test_table3_tracking_smoke_writes_the_summary_and_applies_overrides(tmp_path):
+    """experiments/table3_tracking.py --smoke (synthetic clips, no retargeting fit): JSON summary per content
+    and bound, and a ``--set`` override reaches the replay (held targets track differently)."""
+    import importlib
+    import json
+    import sys
+    from pathlib import Path
+
+    exp = Path(__file__).resolve().parents[1] / "experiments"
+    if str(exp) not in sys.path:
+        sys.path.insert(0, str(exp))
+    t3 = importlib.import_module("table3_tracking")
+    out = tmp_path / "t3.json"
+    a = t3.main(["--smoke", "--work", str(tmp_path / "w"), "--split", "test", "--all-of", "walk",
+                 "--per-content", "0", "--bounds", "1", "--out", str(out)])
+    saved = json.loads(out.read_text())
+    assert saved["smoke"] and saved["set"] == ["retarget_steps=0"]
+    walk = [g for g in saved["summary"] if g["content"] == "walk"]
+    assert len(walk) == 1 and walk[0]["frames"] > 0 and walk[0]["mpjpe_mm"] > 0
+    assert 0.0 <= walk[0]["frame_success"] <= 1.0 and "| walk | 1 |" in saved["table"]
+    b = t3.main(["--smoke", "--work", str(tmp_path / "w"), "--split", "test", "--all-of", "walk",
+                 "--per-content", "0", "--bounds", "1", "--set", "interpolate_targets=false"])
+    assert b["set"] == ["retarget_steps=0", "interpolate_targets=false"]
+    assert b["rows"][0]["mpjpe_mm"] != a["rows"][0]["mpjpe_mm"]
+    with pytest.raises(SystemExit, match="FIELD=VALUE"):
+        t3.simulate_overrides(["no_such_field=1"])
