@@ -296,17 +296,20 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--characters", type=int, default=16, help="clips evaluated (Table 1: 16)")
     ap.add_argument("--frames", type=int, default=300, help="frames per clip (Table 1: 300)")
     ap.add_argument("--seed", type=int, default=0, help="jitter and subset draws")
-    ap.add_argument("--table1", default=str(RESULTS / "table1.json"),
-                    help="Table 1 JSON whose FMD rows are drawn on the plot and checked against identity")
+    ap.add_argument("--table1", default=None,
+                    help="Table 1 JSON whose FMD rows are drawn on the plot and whose mocap row is checked against "
+                         "identity (default experiments/results/table1.json; smoke: WORK/table1.json)")
     add_common_arguments(ap, NAME)
     args = ap.parse_args(argv)
     if args.smoke:
         ds, _, enc = smoke_setup(args, models=(), encoder=True)
-        args.characters, args.frames, args.table1 = None, None, None
+        args.characters, args.frames = None, None          # all 3 test clips, the longest clip (table1 --smoke)
+        args.table1 = args.table1 or str(Path(args.work) / "table1.json")
     else:
         ds, enc = PreparedDataset(args.dataset), Path(args.fmd_encoder)
         if not enc.exists():
             raise PompInputError("no FMD encoder (train one with `pomp fmd-encoder`)", path=enc)
+    args.table1 = args.table1 or str(RESULTS / "table1.json")
     out, fig = output_paths(args, NAME)
     scorer = load_fmd_scorer(enc, ds, args.split)
     sc = Scale(ds, scorer, args.split, args.characters, args.frames)

@@ -103,3 +103,21 @@ def test_compare_replays_reads_two_simulate_records(tmp_path):
     (tmp_path / "bare" / "manifest.json").write_text(json.dumps({"clips": {}, "stages": {}}))
     with pytest.raises(DatasetError, match="simulate stage"):
         mod.compare(tmp_path / "bare", tmp_path / "new")
+
+
+def test_fmd_scale_smoke(work):
+    """experiments/fmd_scale.py on the smoke data: identity is Table 1's mocap row (when table1 --smoke ran in
+    this work folder), degradations score above it, and the JSON / plot are written."""
+    res = _script("fmd_scale").main(["--smoke", "--work", str(work)])
+    rows = res["rows"]
+    ident = rows["identity (Table 1 mocap row)"]
+    assert ident["windows"] >= 2 and ident["fmd"] is not None and ident["x_floor"] == 1.0
+    for name in ("speed 0.5x", "jitter 3 cm", "sliding statue (mean pose on the root path)",
+                 "in place (root path removed)", "time-reversed"):
+        assert rows[name]["fmd"] > ident["fmd"], name
+    assert rows["speed 0.5x"]["windows"] >= ident["windows"]         # slower playback: the clip lasts longer
+    if (work / "table1.json").exists():
+        assert res["identity_check"]["matches"], res["identity_check"]
+    saved = json.loads((work / "fmd_scale.json").read_text())
+    assert saved["smoke"] and "| identity (Table 1 mocap row) |" in saved["table"]
+    assert (work / "fmd_scale.png").stat().st_size > 0
