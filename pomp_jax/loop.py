@@ -113,6 +113,7 @@ class LoopConfig:
     ``realtime.HostLoop``'s, whose ``lift_targets=False`` is ``lift_targets=False, track_velocity="none"``
     here): lift_targets (start on and lift targets out of the terrain), track_velocity "root" | "all" |
     "none" (what the PD damps toward: the set point's velocity or rest), ramp_seconds (0: no start ramp).
+    ``HostLoop`` does not read these three fields (it takes its own arguments).
     """
 
     layout: MotionLayout
