@@ -9,7 +9,7 @@ to the world joint positions and scores the windows with the same ``motion_windo
 
 - identity (must equal Table 1's mocap row), a random subset of its windows (the sample-size bias of the
   rows with fewer windows), the evaluated clips of the other splits (real motion, other clips);
-- slowed playback (0.75x, 0.5x: positions resampled in time with a cubic spline, the character covers the
+- slowed playback (0.75x, 0.5x, 0.35x: positions resampled in time with a cubic spline, the character covers the
   path more slowly and the clip lasts longer), faster playback (1.5x), time-reversed playback;
 - i.i.d. Gaussian jitter of every joint coordinate (0.1, 0.3, 1, 3 cm), a Gaussian low-pass in time (0.05 s, 0.1 s);
 - a sliding statue (the clip's mean root-frame pose carried along its real root path and heading), the pose
@@ -17,10 +17,16 @@ to the world joint positions and scores the windows with the same ``motion_windo
   content only (scored against the whole split);
 - the encoder's input, per frame [root-frame positions (J*3) | velocities (J*3)], with a block replaced by the
   encoder's training mean (0 after its input normalisation): positions only, velocities only, the root
-  joint's velocity only.
+  joint's velocity only;
+- with ``--generated NAME=CHECKPOINT`` (and ``--dynamics``, as Table 1): the model's rollout scored as
+  generated (Table 1's number) and low-passed in time, to see how much of its FMD is high-frequency content.
+
+Every row also gives the windows' mean horizontal root speed and the RMS change of the joint velocities per
+second (high-frequency content), both read from the encoder's input.
 
     .venv/bin/python experiments/fmd_scale.py [DATASET] [--fmd-encoder ENC] [--split test] [--characters 16]
-        [--frames 300] [--table1 experiments/results/table1.json] [--out JSON] [--figure PNG]
+        [--frames 300] [--table1 experiments/results/table1.json] [--generated NAME=CKPT ...] [--dynamics]
+        [--out JSON] [--figure PNG]
     .venv/bin/python experiments/fmd_scale.py --smoke
 """
 
@@ -191,6 +197,7 @@ def degradation_windows(sc: Scale, seed: int) -> dict[str, tuple[str, Callable[[
     rows: dict[str, tuple[str, Callable[[], np.ndarray]]] = {"identity (Table 1 mocap row)": ("real", lambda: ident)}
     rows["speed 0.75x"] = ("timing", lambda: sc.seq_windows([time_stretch(w, 0.75) for w in sc.worlds]))
     rows["speed 0.5x"] = ("timing", lambda: sc.seq_windows([time_stretch(w, 0.5) for w in sc.worlds]))
+    rows["speed 0.35x"] = ("timing", lambda: sc.seq_windows([time_stretch(w, 0.35) for w in sc.worlds]))
     rows["speed 1.5x"] = ("timing", lambda: sc.seq_windows([time_stretch(w, 1.5) for w in sc.worlds]))
     rows["time-reversed"] = ("timing", lambda: sc.seq_windows([w[::-1].copy() for w in sc.worlds]))
     rows["jitter 0.1 cm"] = ("noise", lambda: sc.seq_windows([jitter(w, 0.001, rng) for w in sc.worlds]))
@@ -220,6 +227,39 @@ def _moved(world: np.ndarray, clip: dict) -> np.ndarray:
     return out
 
 
+def window_stats(windows: np.ndarray, root: int, fps: float) -> dict[str, float | None]:
+    """Physical reading of encoder windows (N, T, 6 J): the mean horizontal root speed (m/s) and the RMS
+    frame-to-frame change of the joint velocities times fps (m/s^2, high-frequency content)."""
+    if len(windows) == 0:
+        return {"root_speed": None, "accel_rms": None}
+    j = windows.shape[2] // 6
+    vel = windows[..., 3 * j:].reshape(windows.shape[0], windows.shape[1], j, 3).astype(np.float64)
+    speed = float(np.mean(np.linalg.norm(vel[:, :, root, [0, 2]], axis=-1)))
+    return {"root_speed": speed, "accel_rms": float(np.sqrt(np.mean(np.diff(vel, axis=1) ** 2)) * fps)}
+
+
+def generated_windows(sc: "Scale", spec: str, dynamics: bool, seed: int) -> dict[str, tuple[str, Callable]]:
+    """Rows of a model's rollout (``evaluate`` with Table 1's settings; ``spec`` NAME=CHECKPOINT): as
+    generated (Table 1's windows), and low-passed in time (0.05 s, 0.1 s) under the same mask."""
+    from dataclasses import replace
+
+    from pomp_jax.eval.evaluate import evaluate
+
+    name, path = spec.split("=", 1) if "=" in spec else (Path(spec).stem, spec)
+    from pomp_jax.kinematic.train import load_model
+
+    kind = load_model(path)[2]["model"]
+    cfg = replace(sc.cfg, use_dynamics=dynamics and kind != "pfnn", seed=seed)
+    r = evaluate(path, sc.ds, cfg, scorer=sc.scorer, log=print)
+    world, mask = np.asarray(r["_rollout"].positions, np.float64), np.asarray(r["_mask"], bool)
+    win = r["_windows"]
+    rows = {f"generated {name}": ("generated", lambda: win)}
+    for sig in (0.05, 0.1):
+        rows[f"generated {name}, low-pass {sig:g} s"] = (
+            "generated", lambda sig=sig: sc.windows(low_pass(world, sig, sc.fps).astype(np.float32), mask))
+    return rows
+
+
 def subset_floor(scorer, windows: np.ndarray, n: int, draws: int, seed: int) -> float | None:
     """Mean FMD of ``draws`` random n-subsets of ``windows`` (the sampling floor at n windows)."""
     if n < 2 or n >= len(windows):
@@ -244,7 +284,8 @@ def other_split_rows(ds, scorer, split: str, characters: int | None, frames: int
         w = sc.identity_windows()
         mix = Counter(f"{c}" for c in sc.content)
         out[f"{len(sc.names)} {other} clips (real, other clips)"] = {
-            "group": "real", "fmd": scorer.score(w), "windows": int(len(w)), "contents": dict(sorted(mix.items()))}
+            "group": "real", "fmd": scorer.score(w), "windows": int(len(w)), "contents": dict(sorted(mix.items())),
+            "_stats": window_stats(w, sc.root, sc.fps)}
     return out
 
 
@@ -265,7 +306,7 @@ def figure(rows: dict, gen: dict[str, float], path: Path) -> None:
     vals = [max(rows[n]["fmd"], 1e-3) for n in names]
     groups = sorted({rows[n]["group"] for n in names})
     colors = dict(zip(groups, plt.cm.tab10.colors))
-    fig, ax = plt.subplots(figsize=(8, 0.32 * len(names) + 1.4))
+    fig, ax = plt.subplots(figsize=(10, 0.28 * len(names) + 1.4))
     y = np.arange(len(names))[::-1]
     ax.barh(y, vals, color=[colors[rows[n]["group"]] for n in names])
     ax.set_yticks(y, names, fontsize=7)
@@ -274,8 +315,10 @@ def figure(rows: dict, gen: dict[str, float], path: Path) -> None:
     for k, (name, v) in enumerate(gen.items()):
         if name.startswith("mocap"):
             continue
-        ax.axvline(v, color="k", ls=("--", ":", "-.")[k % 3], lw=1)
-        ax.text(v, len(names) - 0.4, f" {name} {v:.0f}", rotation=90, fontsize=6, va="top")
+        ax.axvline(v, color="k", ls=("--", ":", "-.")[k % 3], lw=1, label=f"Table 1 {name}: {v:.0f}")
+    if gen:
+        ax.legend(fontsize=7, loc="upper left")
+    ax.set_ylim(-0.7, len(names) - 0.3)
     ax.tick_params(axis="x", labelsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -299,6 +342,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--table1", default=None,
                     help="Table 1 JSON whose FMD rows are drawn on the plot and whose mocap row is checked against "
                          "identity (default experiments/results/table1.json; smoke: WORK/table1.json)")
+    ap.add_argument("--generated", nargs="*", default=[], metavar="NAME=CHECKPOINT",
+                    help="also score these models' rollouts (Table 1's settings), raw and low-passed")
+    ap.add_argument("--dynamics", action="store_true", help="with --generated: POMP rows with the dynamic module")
     add_common_arguments(ap, NAME)
     args = ap.parse_args(argv)
     if args.smoke:
@@ -317,12 +363,16 @@ def main(argv: list[str] | None = None) -> dict:
           f"({len(ds.clip_names(args.split))} clips)", flush=True)
     rows: dict[str, dict] = {}
     ident = None
-    for name, (group, make) in degradation_windows(sc, args.seed).items():
+    todo = degradation_windows(sc, args.seed)
+    for spec in args.generated:
+        todo.update(generated_windows(sc, spec, args.dynamics, args.seed))
+    for name, (group, make) in todo.items():
         w = make()
         if ident is None:
             ident = w
         rows[name] = {"group": group, "fmd": scorer.score(w), "windows": int(len(w)),
-                      "floor_same_n": subset_floor(scorer, ident, len(w), SUBSET_DRAWS, args.seed)}
+                      "floor_same_n": subset_floor(scorer, ident, len(w), SUBSET_DRAWS, args.seed),
+                      **window_stats(w, sc.root, sc.fps)}
         print(f"  {name}: {rows[name]}", flush=True)
         if name.startswith("identity"):
             half = len(w) // 2
@@ -330,7 +380,9 @@ def main(argv: list[str] | None = None) -> dict:
                 "group": "real", "fmd": subset_floor(scorer, ident, half, SUBSET_DRAWS, args.seed),
                 "windows": half}
             for k, v in other_split_rows(ds, scorer, args.split, args.characters, args.frames).items():
-                rows[k] = dict(v, floor_same_n=subset_floor(scorer, ident, v["windows"], SUBSET_DRAWS, args.seed))
+                stats = v.pop("_stats")
+                rows[k] = dict(v, floor_same_n=subset_floor(scorer, ident, v["windows"], SUBSET_DRAWS, args.seed),
+                               **stats)
     floor = rows["identity (Table 1 mocap row)"]["fmd"]
     for r in rows.values():
         r["x_floor"] = None if r["fmd"] is None or not floor else r["fmd"] / floor
@@ -340,9 +392,10 @@ def main(argv: list[str] | None = None) -> dict:
         check = {"table1_fmd_mocap": gen["mocap (same clips)"], "identity_fmd": floor,
                  "matches": bool(abs(gen["mocap (same clips)"] - floor) < 0.01)}
         print(f"identity {floor:.4f} vs Table 1 mocap row {gen['mocap (same clips)']:.4f}")
-    cols = ["fmd", "x_floor", "windows", "floor_same_n"]
-    heads = {"fmd": "FMD", "x_floor": "x identity", "windows": "windows", "floor_same_n": "floor at same N"}
-    fmts = {"x_floor": "{:.1f}", "floor_same_n": "{:.2f}"}
+    cols = ["fmd", "x_floor", "windows", "floor_same_n", "root_speed", "accel_rms"]
+    heads = {"fmd": "FMD", "x_floor": "x identity", "windows": "windows", "floor_same_n": "floor at same N",
+             "root_speed": "root speed (m/s)", "accel_rms": "accel RMS (m/s²)"}
+    fmts = {"x_floor": "{:.1f}", "floor_same_n": "{:.2f}", "root_speed": "{:.2f}", "accel_rms": "{:.1f}"}
     table = markdown_table(rows, columns=cols, headers=heads, formats=fmts, row_header="Mocap of the same clips")
     print(table)
     contents = dict(sorted(Counter(str(c) for c in sc.content).items()))
