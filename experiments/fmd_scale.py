@@ -69,10 +69,11 @@ def jitter(world: np.ndarray, sigma_m: float, rng: np.random.Generator) -> np.nd
 
 
 def low_pass(world: np.ndarray, sigma_s: float, fps: float) -> np.ndarray:
-    """Gaussian filter in time (sigma ``sigma_s`` seconds, edges held)."""
+    """Gaussian filter in time (sigma ``sigma_s`` seconds, edges held) of positions (F, J, 3), or of a
+    batch (B, F, J, 3) along its frame axis."""
     from scipy.ndimage import gaussian_filter1d
 
-    return gaussian_filter1d(world, sigma_s * fps, axis=0, mode="nearest")
+    return gaussian_filter1d(world, sigma_s * fps, axis=world.ndim - 3, mode="nearest")
 
 
 def statue(clip: dict) -> np.ndarray:

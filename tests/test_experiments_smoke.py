@@ -108,7 +108,8 @@ def test_compare_replays_reads_two_simulate_records(tmp_path):
 def test_fmd_scale_smoke(work):
     """experiments/fmd_scale.py on the smoke data: identity is Table 1's mocap row (when table1 --smoke ran in
     this work folder), degradations score above it, and the JSON / plot are written."""
-    res = _script("fmd_scale").main(["--smoke", "--work", str(work)])
+    mod = _script("fmd_scale")
+    res = mod.main(["--smoke", "--work", str(work)])
     rows = res["rows"]
     ident = rows["identity (Table 1 mocap row)"]
     assert ident["windows"] >= 2 and ident["fmd"] is not None and ident["x_floor"] == 1.0
@@ -121,3 +122,8 @@ def test_fmd_scale_smoke(work):
     saved = json.loads((work / "fmd_scale.json").read_text())
     assert saved["smoke"] and "| identity (Table 1 mocap row) |" in saved["table"]
     assert (work / "fmd_scale.png").stat().st_size > 0
+    import numpy as np
+
+    clips = np.random.default_rng(0).normal(size=(2, 40, 3, 3))      # a batch filters along frames, per clip
+    np.testing.assert_allclose(mod.low_pass(clips, 0.1, 30.0), np.stack([mod.low_pass(c, 0.1, 30.0) for c in clips]))
+    assert len(mod.time_stretch(clips[0], 0.5)) == 79
