@@ -112,8 +112,9 @@ class LoopConfig:
     config's sample_steps). Simulator set-point conditioning (module doc, step 5; the defaults are
     ``realtime.HostLoop``'s, whose ``lift_targets=False`` is ``lift_targets=False, track_velocity="none"``
     here): lift_targets (start on and lift targets out of the terrain), track_velocity "root" | "all" |
-    "none" (what the PD damps toward: the set point's velocity or rest), ramp_seconds (0: no start ramp).
-    ``HostLoop`` does not read these three fields (it takes its own arguments).
+    "none" (what the PD damps toward: the set point's velocity or rest), ramp_seconds (0: no start ramp),
+    interpolate_targets (the set point moves from the previous frame's target over the substeps, as
+    ``pomp simulate`` tracks the mocap). ``realtime.HostLoop`` reads the same four fields by default.
     """
 
     layout: MotionLayout
@@ -136,6 +137,7 @@ class LoopConfig:
     lift_targets: bool = True
     track_velocity: str = "root"
     ramp_seconds: float = 0.5
+    interpolate_targets: bool = True
 
     def __post_init__(self) -> None:
         if self.anchor not in _ANCHORS:
@@ -756,7 +758,8 @@ def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tup
     if cfg.use_dynamics:
         sim_state, fed, impulses, failed = guarded_step(
             models.sim, state.sim, ramp_target(models, state, ks.target), state.pushes, state.pull, cfg.faults,
-            terrain=models.terrain, lift_targets=cfg.lift_targets, track_velocity=cfg.track_velocity)
+            terrain=models.terrain, lift_targets=cfg.lift_targets, track_velocity=cfg.track_velocity,
+            interpolate_targets=cfg.interpolate_targets)
     else:
         sim_state, fed = None, ks.target
         impulses, failed = jnp.zeros((cfg.layout.num_colliders, 3)), jnp.zeros((), bool)

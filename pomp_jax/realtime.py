@@ -11,10 +11,12 @@ apart from the physics engine (Unity's PhysX there).
 1. ``loop.kinematic_stage`` for all B characters (one jitted, vmapped call): x_i -> y_i -> target pose;
 2. one ``CSim.guarded_step`` per character: the same MJCF, PD law (float64 twin), substeps, contact-impulse
    definition, pushes / pulls and fault reset as ``sim_step`` / ``guarded_step`` (``tests/test_realtime.py``
-   checks the two agree). The simulator's set point is conditioned in three ways, all on by default
-   (``lift_targets``, ``ramp_seconds``), exactly as the MJX loop conditions it (``loop.LoopConfig``'s
-   ``lift_targets``, ``track_velocity="root"`` and ``ramp_seconds``; ``tests/test_realtime.py`` checks the two
-   loops agree with them on): the root residual damps toward the target's horizontal and yaw
+   checks the two agree). The simulator's set point is conditioned in four ways, all on by default and
+   read from ``loop.LoopConfig`` (``lift_targets``, ``track_velocity="root"``, ``ramp_seconds``,
+   ``interpolate_targets``), exactly as the MJX loop conditions it (``tests/test_realtime.py`` checks the two
+   loops agree with them on): the set point moves from the previous frame's target to this one over the
+   substeps (as ``pomp simulate`` tracks the mocap; a target held for the whole frame leads the body by up to
+   a frame and saturates the root residual); the root residual damps toward the target's horizontal and yaw
    velocity (finite difference of consecutive targets, as
    ``pomp simulate`` tracks the mocap; damping toward rest, with its kd of ~2,400 N s/m, held a walking
    character in place; the joints and the root height keep damping toward rest, because the finite
@@ -77,8 +79,11 @@ class HostLoop:
     >>> state, out = host.rollout(state, controls)                 # controls (B, F, ...)
     """
 
-    def __init__(self, models: L.LoopModels, characters: int = 1, *, lift_targets: bool = True,
-                 ramp_seconds: float = 0.5):
+    def __init__(self, models: L.LoopModels, characters: int = 1, *, lift_targets: bool | None = None,
+                 ramp_seconds: float | None = None, track_velocity: str | None = None,
+                 interpolate_targets: bool | None = None):
+        """The set-point conditioning options default to ``models.config``'s (``loop.LoopConfig``
+        lift_targets, ramp_seconds, track_velocity, interpolate_targets), so both loops run the same."""
         if models.sim is None or not models.config.use_dynamics:
             raise PompInputError("HostLoop needs models built with physics on (models.sim is None or "
                                  "use_dynamics is False); use loop.rollout for the kinematic-only ablation",
@@ -87,10 +92,14 @@ class HostLoop:
             raise PompInputError(f"characters={characters}; expected >= 1", field="characters")
         self.models = models
         self.characters = characters
-        self.lift_targets = lift_targets
-        self.ramp_frames = int(round(ramp_seconds * models.config.fps))
-        self.sims = [CSim(models.sim, terrain=models.terrain, lift_targets=lift_targets,
-                          track_velocity="root" if lift_targets else "none")
+        cfg = models.config
+        self.lift_targets = cfg.lift_targets if lift_targets is None else bool(lift_targets)
+        ramp_seconds = cfg.ramp_seconds if ramp_seconds is None else float(ramp_seconds)
+        track_velocity = cfg.track_velocity if track_velocity is None else track_velocity
+        interpolate = cfg.interpolate_targets if interpolate_targets is None else bool(interpolate_targets)
+        self.ramp_frames = int(round(ramp_seconds * cfg.fps))
+        self.sims = [CSim(models.sim, terrain=models.terrain, lift_targets=self.lift_targets,
+                          track_velocity=track_velocity, interpolate_targets=interpolate)
                      for _ in range(characters)]
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))

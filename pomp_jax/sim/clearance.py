@@ -106,6 +106,19 @@ def target_velocity(pm: PoseMap, prev_qpos: jax.Array, qpos: jax.Array, dt: floa
     return tv
 
 
+def substep_qpos(pm: PoseMap, prev_qpos: jax.Array, qpos: jax.Array, w: jax.Array) -> jax.Array:
+    """(nq,) set point a fraction ``w`` of the way from ``prev_qpos`` to ``qpos`` at constant generalised
+    velocity: root position linearly, the root and ball quaternions by slerp (the geodesic that
+    ``mj_integratePos`` follows with ``mj_differentiatePos``'s velocity; ``replay.substep_targets`` in JAX)."""
+    w = jnp.asarray(w, qpos.dtype)
+    out = qpos.at[0:3].set(prev_qpos[0:3] + w * (qpos[0:3] - prev_qpos[0:3]))
+    out = out.at[3:7].set(R.quat_slerp(prev_qpos[3:7], qpos[3:7], w))
+    if pm.ball:
+        qi = np.asarray(pm.ball_qadr)[:, None] + np.arange(4)[None]
+        out = out.at[qi].set(R.quat_slerp(prev_qpos[qi], qpos[qi], w))
+    return out
+
+
 def blend_poses(a: Pose, b: Pose, w: jax.Array) -> Pose:
     """(1 - w) a + w b: root positions linearly, rotations by slerp per joint (``realtime._blend`` in JAX)."""
     w = jnp.asarray(w, jnp.result_type(a.root_pos))
@@ -113,4 +126,4 @@ def blend_poses(a: Pose, b: Pose, w: jax.Array) -> Pose:
 
 
 __all__ = ["GROUND_CLEARANCE", "TRACK_VELOCITY", "lowest_point", "collider_clearance", "lift_qpos", "on_ground",
-           "target_velocity", "blend_poses"]
+           "target_velocity", "substep_qpos", "blend_poses"]

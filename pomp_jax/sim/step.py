@@ -31,7 +31,7 @@ from mujoco import mjx  # noqa: E402
 
 from pomp_jax.errors import PompInputError  # noqa: E402
 from pomp_jax.sim.character import C2M, Character  # noqa: E402
-from pomp_jax.sim.clearance import TRACK_VELOCITY, lift_qpos, target_velocity  # noqa: E402
+from pomp_jax.sim.clearance import TRACK_VELOCITY, lift_qpos, substep_qpos, target_velocity  # noqa: E402
 from pomp_jax.sim.contacts import geom_contact_forces, impulses_in_root_frame  # noqa: E402,F401
 from pomp_jax.sim.pd import PDConfig, model_gains, pd_torques, with_root_damping  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes, xfrc  # noqa: E402
@@ -141,7 +141,7 @@ def push_onto_colliders(meta: SimMeta) -> np.ndarray:
 
 def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = None,
              pull: Pull | None = None, *, terrain: Terrain | None = None, lift_targets: bool = False,
-             track_velocity: str = "none") -> tuple[SimState, Pose, jax.Array]:
+             track_velocity: str = "none", interpolate_targets: bool = False) -> tuple[SimState, Pose, jax.Array]:
     """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s in canonical
     world axes; see ``impulses_in_root_frame``).
 
@@ -149,7 +149,9 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
     ``lift_targets`` raises a target whose colliders would sink below ``terrain`` (None: flat y = 0) just
     enough (``clearance.lift_qpos``); ``track_velocity`` "root" | "all" makes the PD damp toward the
     target's velocity, the finite difference of this target and ``state.prev_target``
-    (``clearance.target_velocity``; zero on the first frame after ``sim_init``), "none" toward rest."""
+    (``clearance.target_velocity``; zero on the first frame after ``sim_init``), "none" toward rest;
+    ``interpolate_targets`` moves the set point from ``state.prev_target`` to this target over the substeps
+    (``clearance.substep_qpos``, as ``pomp simulate`` and ``CSim``; the first frame holds the target)."""
     if track_velocity not in TRACK_VELOCITY:
         raise PompInputError(f"track_velocity={track_velocity!r}; expected one of {TRACK_VELOCITY}",
                              field="track_velocity")
@@ -168,15 +170,22 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
         tv = jnp.where(state.frame > 0, tv, 0.0)
     dt = meta.frame_dt / cfg.substeps
     geoms = np.asarray(meta.collider_geoms)
+    if interpolate_targets and state.prev_target is None:
+        raise PompInputError("interpolate_targets needs state.prev_target (build the state with sim_init)",
+                             field="state.prev_target")
 
-    def sub(d, _):
-        qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq, cfg.pd, target_qvel=tv)
+    def sub(d, k):
+        tq_k = tq
+        if interpolate_targets:
+            w = (k + 1).astype(tq.dtype) / cfg.substeps
+            tq_k = jnp.where(state.frame > 0, substep_qpos(pm, state.prev_target.astype(tq.dtype), tq, w), tq)
+        qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq_k, cfg.pd, target_qvel=tv)
         ext = xfrc(m.nbody, state.frame, d.xpos, pushes, pull)
         d = d.replace(qfrc_applied=qfrc, xfrc_applied=ext)
         d = mjx.step(m, d)
         return d, (geom_contact_forces(m, d)[geoms], ext[:, :3])
 
-    d, (forces, ext) = jax.lax.scan(sub, state.data, None, length=cfg.substeps)
+    d, (forces, ext) = jax.lax.scan(sub, state.data, jnp.arange(cfg.substeps))
     pose = qpos_to_pose(pm, d.qpos)
     # pushes / pulls count as contacts on the collider of the body they act on (as the object that bumps or
     # pulls would), like the perturbed training episodes (perturb_replay)
