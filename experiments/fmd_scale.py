@@ -290,6 +290,17 @@ def other_split_rows(ds, scorer, split: str, characters: int | None, frames: int
     return out
 
 
+def shared_windows(ds, split: str, windows: np.ndarray, stride_seconds: float, tol: float = 0.1) -> int:
+    """How many of ``windows`` (N, T, D) are, within ``tol`` (max abs, metres or m/s), one of the split's own
+    reference windows (``dataset_windows``): the identity row scores mostly the reference against itself."""
+    from pomp_jax.eval.fmd_encoder import dataset_windows
+
+    real, _ = dataset_windows(ds, split, seconds=windows.shape[1] / float(ds.fps), stride_seconds=stride_seconds)
+    if real.shape[1:] != windows.shape[1:]:
+        return 0
+    return int(sum(np.abs(real - w[None]).max(axis=(1, 2)).min() < tol for w in windows))
+
+
 def generated_rows(path: Path | None) -> dict[str, float]:
     """{row: FMD} of a table1 JSON (generated rows and the mocap row), {} when absent."""
     if path is None or not Path(path).exists():
@@ -385,6 +396,8 @@ def main(argv: list[str] | None = None) -> dict:
                 rows[k] = dict(v, floor_same_n=subset_floor(scorer, ident, v["windows"], SUBSET_DRAWS, args.seed),
                                **stats)
     floor = rows["identity (Table 1 mocap row)"]["fmd"]
+    shared = shared_windows(ds, args.split, ident, sc.cfg.stride_seconds)
+    print(f"{shared} of the {len(ident)} identity windows are windows of the reference set (within 0.1)")
     for r in rows.values():
         r["x_floor"] = None if r["fmd"] is None or not floor else r["fmd"] / floor
     gen = generated_rows(args.table1)
@@ -402,7 +415,8 @@ def main(argv: list[str] | None = None) -> dict:
     contents = dict(sorted(Counter(str(c) for c in sc.content).items()))
     res = {"experiment": NAME, "contents": contents, **run_record(args, argv, "fmd_scale.py"), "dataset": str(ds.path),
            "split": args.split, "fmd_encoder": str(enc), "clips": sc.names, "frames": sc.frames,
-           "warmup_s": sc.cfg.warmup_s, "real_windows": int(len(scorer.real)), "rows": rows,
+           "warmup_s": sc.cfg.warmup_s, "real_windows": int(len(scorer.real)),
+           "identity_windows_in_reference": shared, "rows": rows,
            "generated": {k: v for k, v in gen.items() if not k.startswith("mocap")}, "identity_check": check,
            "table": table, "figure": str(fig)}
     figure(rows, res["generated"], fig)
