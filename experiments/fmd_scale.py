@@ -329,10 +329,10 @@ def figure(rows: dict, gen: dict[str, float], path: Path) -> None:
             continue
         ax.axvline(v, color="k", ls=("--", ":", "-.")[k % 3], lw=1, label=f"Table 1 {name}: {v:.0f}")
     if gen:
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="upper right")
     ax.set_ylim(-0.7, len(names) - 0.3)
     ax.tick_params(axis="x", labelsize=7)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.34, right=0.98, top=0.99, bottom=0.6 / (0.28 * len(names) + 1.4))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)

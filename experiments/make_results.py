@@ -58,7 +58,8 @@ NOTES = {
 TITLES = {"table1": "Table 1: motion quality and cost", "table2": "Table 2: foot penetration on complex terrain",
           "fig3": "Fig. 3: obstacle at frame 40 (DM / PEM ablation)",
           "fig4": "Fig. 4: simulated vs target velocity with and without PEM"}
-ORDER = ("table1", "table2", "fig3", "fig4")
+ORDER = ("table1", "fmd_scale", "table2", "fig3", "fig4")
+REQUIRED = ("table1", "table2", "fig3", "fig4")      # listed under "Not run yet" when missing
 
 
 def _provenance(r: dict) -> list[str]:
@@ -106,10 +107,67 @@ def _banner(r: dict) -> list[str]:
             "setting.", ""]
 
 
+FMD_SCALE_NOTE = (
+    "Each row scores the mocap of Table 1's evaluated clips (16 test clips, 300 frames, the first second masked, "
+    "1 s windows every 0.25 s) after one change, with Table 1's encoder, against all 344 windows of the test "
+    "split's 22 clips; `x identity` divides by the identity row, `floor at same N` is the mean FMD of random "
+    "subsets of the identity windows of that size (the bias of the rows with fewer windows), root speed (mean "
+    "horizontal) and accel RMS (frame-to-frame change of the joint velocities, per second) are read from the "
+    "windows the encoder sees. The generated rows are rerun with `--generated` (same settings as Table 1): PFNN "
+    "gives Table 1's 685.48 again, POMP and POMP-MoE came out at 731 and 790 instead of 654 and 771 because the "
+    "closed loop changed after Table 1 was run (Table 1 at commit 15f9c8a, this run at db4a319; the loop is "
+    "deterministic, two reruns agree), a shift as large as the gaps between the models. Reading: (1) 7.76 is not the FMD of new real motion: 128 of the 149 identity windows are the "
+    "reference's own windows; the evaluated clips of the train and val splits, real motion of the same contents, "
+    "score 87 and 177. (2) Slowness does not explain 650: the generated characters' root speed is 87-93 % of the "
+    "clips' (1.25-1.34 against 1.44 m/s), and the mocap played at 0.5x scores 28, at 0.35x 64. (3) Jitter does "
+    "not either: the generated motion has 4-13 times the mocap's velocity change, but i.i.d. jitter of the mocap "
+    "saturates near 330 (already 222 at 1 mm), and low-passing the generated motion raises its FMD (PFNN 685 -> "
+    "744, POMP 731 -> 780 at 0.1 s) instead of lowering it. (4) 654-771 lies where the clips of a single "
+    "content, scored against the whole split, lie (336-725, floors 16-47 at their window counts), above a "
+    "sliding statue (470) and time-reversed playback (415), below the pose motion without its root path "
+    "(1248): the encoder puts the generated windows as far from the test split as another kind of motion, not "
+    "as a slowed, noisy or smoothed copy of the right one. (5) Input blocks: with the velocities replaced by the "
+    "encoder's training mean the mocap scores 31, with the positions replaced 297, so the embedding follows "
+    "the root-frame pose most; at motion level removing the root translation (1248) costs more than freezing "
+    "the pose (470), since the velocities carry both. Block replacement leaves the data manifold, so these rows "
+    "bound the effect of each input rather than split the FMD into parts.")
+
+
+def _placement(rows: dict, value: float) -> str:
+    """Which degraded-mocap rows a generated FMD lies between."""
+    ref = sorted(((v["fmd"], k) for k, v in rows.items()
+                  if v.get("group") != "generated" and isinstance(v.get("fmd"), (int, float))))
+    below = [r for r in ref if r[0] <= value]
+    above = [r for r in ref if r[0] > value]
+    parts = ([f"above {below[-1][1]} ({below[-1][0]:.0f})"] if below else []) + \
+            ([f"below {above[0][1]} ({above[0][0]:.0f})"] if above else [])
+    return " and ".join(parts)
+
+
+def fmd_scale_section(r: dict) -> list[str]:
+    """The ``experiments/fmd_scale.py`` subsection under Table 1."""
+    out = ["### Reading Table 1's FMD: degraded mocap on the same encoder", ""] + _banner(r)
+    out += [r["table"].rstrip(), ""]
+    gen = r.get("generated") or {}
+    if gen:
+        out += ["Table 1's generated rows on this scale: " + "; ".join(
+            f"{k} ({v:.0f}) lies {_placement(r['rows'], v)}" for k, v in gen.items()) + ".", ""]
+    chk = r.get("identity_check") or {}
+    if chk:
+        out += [f"Identity check: {chk['identity_fmd']:.4f} here against {chk['table1_fmd_mocap']:.4f} in Table 1's "
+                f"mocap row ({'same windows' if chk['matches'] else 'MISMATCH'}).", ""]
+    out += [FMD_SCALE_NOTE, ""]
+    if r.get("figure"):
+        out += [f"Figure: `{r['figure']}`", ""]
+    return out + _provenance(r) + [""]
+
+
 def section(r: dict) -> list[str]:
     from pomp_jax.eval.report import markdown_table
 
     name = r["experiment"]
+    if name == "fmd_scale":
+        return fmd_scale_section(r)
     out = [f"## {TITLES.get(name, name)}", ""] + _banner(r)
     if name in ("table1", "table2"):
         out += ["Ours:", "", r["table"].rstrip(), ""]
@@ -155,7 +213,7 @@ def main(argv: list[str] | None = None) -> str:
     for name in ORDER + tuple(sorted(set(runs) - set(ORDER))):
         if name in runs:
             lines += section(runs[name])
-    missing = [TITLES[n] for n in ORDER if n not in runs]
+    missing = [TITLES[n] for n in REQUIRED if n not in runs]
     if missing:
         lines += ["## Not run yet", ""] + [f"- {m}" for m in missing] + [""]
     text = "\n".join(lines).rstrip() + "\n"

@@ -127,3 +127,5 @@ def test_fmd_scale_smoke(work):
     clips = np.random.default_rng(0).normal(size=(2, 40, 3, 3))      # a batch filters along frames, per clip
     np.testing.assert_allclose(mod.low_pass(clips, 0.1, 30.0), np.stack([mod.low_pass(c, 0.1, 30.0) for c in clips]))
     assert len(mod.time_stretch(clips[0], 0.5)) == 79
+    text = _script("make_results").main([str(work / "fmd_scale.json"), "--out", str(work / "results_fmd.md")])
+    assert "### Reading Table 1's FMD" in text and "| identity (Table 1 mocap row) |" in text
