@@ -245,10 +245,9 @@ def generated_windows(sc: "Scale", spec: str, dynamics: bool, seed: int) -> dict
     from dataclasses import replace
 
     from pomp_jax.eval.evaluate import evaluate
-
-    name, path = spec.split("=", 1) if "=" in spec else (Path(spec).stem, spec)
     from pomp_jax.kinematic.train import load_model
 
+    name, path = spec.split("=", 1) if "=" in spec else (Path(spec).stem, spec)
     kind = load_model(path)[2]["model"]
     cfg = replace(sc.cfg, use_dynamics=dynamics and kind != "pfnn", seed=seed)
     r = evaluate(path, sc.ds, cfg, scorer=sc.scorer, log=print)
@@ -263,13 +262,14 @@ def generated_windows(sc: "Scale", spec: str, dynamics: bool, seed: int) -> dict
 
 def subset_floor(scorer, windows: np.ndarray, n: int, draws: int, seed: int) -> float | None:
     """Mean FMD of ``draws`` random n-subsets of ``windows`` (the sampling floor at n windows)."""
+    import jax.numpy as jnp
+
+    from pomp_jax.eval.metrics import fmd
+
     if n < 2 or n >= len(windows):
         return None
     rng = np.random.default_rng(seed)
     feats = scorer.embed(windows)
-    from pomp_jax.eval.metrics import fmd
-    import jax.numpy as jnp
-
     vals = [float(fmd(jnp.asarray(feats[rng.choice(len(feats), n, replace=False)]), jnp.asarray(scorer.real)))
             for _ in range(draws)]
     return float(np.mean(vals))
