@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, _prepare_config, choose_reference_clip  # noqa: E402
@@ -90,9 +91,11 @@ def main(argv=None) -> dict:
               f"{100 * g['frame_success']:.2f} % | {100 * g['clip_success']:.1f} % | {g['retarget_mm']:.2f} |"
               for g in summary]
     print("\n" + "\n".join(table))
-    res = {"dataset": str(ds.path), "split": args.split, "set": list(args.set), "smoke": bool(args.smoke),
-           "command": " ".join(["experiments/table3_tracking.py"] + list(sys.argv[1:] if argv is None else argv)),
-           "summary": summary, "table": "\n".join(table), "rows": rows}
+    from common import run_record
+
+    res = {"experiment": "table3", **run_record(args, argv, "table3_tracking.py"), "dataset": str(ds.path),
+           "split": args.split, "every": args.every, "set": list(args.set), "summary": summary,
+           "table": "\n".join(table), "rows": rows}
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))
     return res

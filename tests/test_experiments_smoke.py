@@ -58,10 +58,15 @@ def test_fig3_fig4_and_results_page(work):
     (r4,) = f4["runs"]
     assert r4["gap_all"] == 0.0            # kinematic only: the simulated pose is the target pose
 
-    files = [str(work / f"{n}.json") for n in ("table1", "table2", "fig3", "fig4")]
+    t3 = _script("table3_tracking").main(["--smoke", "--work", str(work / "t3"), "--split", "test", "--all-of",
+                                          "walk", "--per-content", "0", "--bounds", "1",
+                                          "--out", str(work / "table3.json")])
+    assert t3["experiment"] == "table3" and t3["smoke"]
+    files = [str(work / f"{n}.json") for n in ("table1", "table2", "table3", "fig3", "fig4")]
     text = _script("make_results").main(files + ["--out", str(work / "results.md")])
-    assert text.count("**SMOKE RUN**") == 4 and "| PFNN | 10.25 |" in text and "Measured ordering" in text and "Bandai-Namco" in text
+    assert text.count("**SMOKE RUN**") == 5 and "| PFNN | 10.25 |" in text and "Measured ordering" in text and "Bandai-Namco" in text
     assert "table1_quality.py --smoke" in text and "Not run yet" not in text
+    assert "| test, walk, bound 1 |" in text and "| POMP test | 100 % | 29.8 |" in text
 
 
 def test_loop_options_smoke_and_variant_parsing():
