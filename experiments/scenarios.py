@@ -117,9 +117,9 @@ def write_video(args, name: str, models, terrain, out, host) -> str | None:
 def scenario_bump(args, bundle) -> dict:
     from dataclasses import replace as dc_replace
 
-    if args.root_bound is not None:          # a weaker residual lets large pushes knock the character down
+    if args.root_bound is not None:
         bundle = dc_replace(bundle, root_bound=args.root_bound)
-    models = bundle.models(None)
+    models = bundle.models(None, **({} if args.push_scale is None else {"push_residual_scale": args.push_scale}))
     cfg = models.config
     fps = cfg.fps
     imps = [float(v) for v in args.impulses]
@@ -146,7 +146,8 @@ def scenario_bump(args, bundle) -> dict:
                      "lateral_displacement_m": float(out.sim_positions[i, -1, cfg.root, 0] - starts[i, 0])})
         print(f"[bump] {v:6.0f} N s: {rows[-1]['outcome']:9s} min root height {rows[-1]['min_root_height_m']:.2f} m",
               flush=True)
-    res = {"impulses": rows, "root_bound": bundle.root_bound, "bump_frame": frame, "bump_seconds": n / fps, "body": models.skeleton.names[cfg.root],
+    res = {"impulses": rows, "root_bound": bundle.root_bound, "push_residual_scale": cfg.push_residual_scale,
+           "push_recover_s": cfg.push_recover_s, "bump_frame": frame, "bump_seconds": n / fps, "body": models.skeleton.names[cfg.root],
            "walk_speed_mps": args.speed, "frames": args.frames, "fps": fps, "metrics": m}
     if args.plot:
         import matplotlib
@@ -300,9 +301,12 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--impulses", type=float, nargs="*", default=[0, 50, 100, 200, 400, 800])
     p.add_argument("--bump-time", type=float, default=2.0, help="seconds before the push / the pull starts")
-    p.add_argument("--root-bound", type=float, default=0.5,
-                   help="bump: residual root force/torque bound in body weights (the model's own: 1.0; default 0.5, "
-                        "so that large pushes can knock it down; at 0.3 the trained model falls unpushed)")
+    p.add_argument("--root-bound", type=float, default=None,
+                   help="bump: residual root force/torque bound in body weights (default: the model's own, 1.0 "
+                        "for the shipped one); around each push the loop's push schedule scales it "
+                        "(LoopConfig.push_residual_scale, 0.3)")
+    p.add_argument("--push-scale", type=float, default=None,
+                   help="bump: LoopConfig.push_residual_scale (default: the loop's, 0.3; 1.0 = no schedule)")
     p.add_argument("--stiffness", type=float, default=400.0)
     p.add_argument("--max-force", type=float, default=150.0)
     p.add_argument("--kinds", nargs="*", default=["flat", "bumps", "stairs", "boxes"])

@@ -87,7 +87,7 @@ from pomp_jax.phase.window import InferenceWindowConfig, inference_window, phase
 from pomp_jax.sim.clearance import TRACK_VELOCITY, blend_poses, on_ground  # noqa: E402
 from pomp_jax.sim.faults import FaultConfig, guarded_step  # noqa: E402
 from pomp_jax.sim.contacts import impulses_in_root_frame  # noqa: E402
-from pomp_jax.sim.perturb import Pull, Pushes  # noqa: E402
+from pomp_jax.sim.perturb import Pull, Pushes, residual_scale  # noqa: E402
 from pomp_jax.sim.pose import Pose, qpos_to_pose  # noqa: E402
 from pomp_jax.sim.step import Sim, SimState, sim_init  # noqa: E402
 from pomp_jax.sim.terrain import Terrain, height_at, terrain_features  # noqa: E402
@@ -115,6 +115,10 @@ class LoopConfig:
     "none" (what the PD damps toward: the set point's velocity or rest), ramp_seconds (0: no start ramp),
     interpolate_targets (the set point moves from the previous frame's target over the substeps, as
     ``pomp simulate`` tracks the mocap). ``realtime.HostLoop`` reads the same four fields by default.
+    Push schedule (both loops): from the first frame of a non-zero push until ``push_recover_s`` after its last
+    the residual root limits are ``push_residual_scale`` times the simulator's (``perturb.residual_scale``; the
+    perturbed training episodes' protocol: full bound until the bump, ``free_root_bound`` 0.3 of it after),
+    so small pushes are absorbed and large ones knock the character down; 1.0 turns it off.
     """
 
     layout: MotionLayout
@@ -138,6 +142,8 @@ class LoopConfig:
     track_velocity: str = "root"
     ramp_seconds: float = 0.5
     interpolate_targets: bool = True
+    push_residual_scale: float = 0.3
+    push_recover_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.anchor not in _ANCHORS:
@@ -155,6 +161,11 @@ class LoopConfig:
         if self.track_velocity not in TRACK_VELOCITY:
             raise PompInputError(f"track_velocity={self.track_velocity!r}; expected one of {TRACK_VELOCITY}",
                                  field="track_velocity")
+        if not 0.0 <= self.push_residual_scale <= 1.0:
+            raise PompInputError(f"push_residual_scale={self.push_residual_scale}; expected in [0, 1]",
+                                 field="push_residual_scale")
+        if not self.push_recover_s >= 0:
+            raise PompInputError(f"push_recover_s={self.push_recover_s}; expected >= 0", field="push_recover_s")
         if not self.ramp_seconds >= 0:
             raise PompInputError(f"ramp_seconds={self.ramp_seconds}; expected >= 0", field="ramp_seconds")
         if self.sample_offsets[: self.layout.trajectory_samples // 2].max(initial=-1) >= 0:
@@ -167,6 +178,11 @@ class LoopConfig:
         """Frame offsets of the trajectory samples (S,), e.g. -60 .. 60 by 10 at 60 fps."""
         half = self.layout.trajectory_samples // 2
         return np.round(np.arange(-half, half + 1) * self.trajectory_spacing_s * self.fps).astype(np.int64)
+
+    @property
+    def push_recover_frames(self) -> int:
+        """Frames after a push's end during which the push schedule still holds (``push_recover_s``)."""
+        return int(round(self.push_recover_s * self.fps))
 
     @property
     def ramp_frames(self) -> int:
@@ -759,7 +775,9 @@ def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tup
         sim_state, fed, impulses, failed = guarded_step(
             models.sim, state.sim, ramp_target(models, state, ks.target), state.pushes, state.pull, cfg.faults,
             terrain=models.terrain, lift_targets=cfg.lift_targets, track_velocity=cfg.track_velocity,
-            interpolate_targets=cfg.interpolate_targets)
+            interpolate_targets=cfg.interpolate_targets,
+            root_scale=residual_scale(state.pushes, state.sim.frame, cfg.push_recover_frames,
+                                      cfg.push_residual_scale))
     else:
         sim_state, fed = None, ks.target
         impulses, failed = jnp.zeros((cfg.layout.num_colliders, 3)), jnp.zeros((), bool)

@@ -16,7 +16,8 @@ apart from the physics engine (Unity's PhysX there).
    ``interpolate_targets``), exactly as the MJX loop conditions it (``tests/test_realtime.py`` checks the two
    loops agree with them on): the set point moves from the previous frame's target to this one over the
    substeps (as ``pomp simulate`` tracks the mocap; a target held for the whole frame leads the body by up to
-   a frame and saturates the root residual); the root residual damps toward the target's horizontal and yaw
+   a frame and saturates the root residual); around a push the residual root limits follow the push schedule
+   (``LoopConfig.push_residual_scale``, ``push_recover_s``); the root residual damps toward the target's horizontal and yaw
    velocity (finite difference of consecutive targets, as
    ``pomp simulate`` tracks the mocap; damping toward rest, with its kd of ~2,400 N s/m, held a walking
    character in place; the joints and the root height keep damping toward rest, because the finite
@@ -49,6 +50,7 @@ from pomp_jax.controls import Controls
 from pomp_jax.errors import PompInputError, check_shape
 from pomp_jax.sim.clearance import GROUND_CLEARANCE   # m, lowest collider above the terrain at the start
 from pomp_jax.sim.cmujoco import CSim
+from pomp_jax.sim.perturb import residual_scale_np
 from pomp_jax.sim.pose import Pose
 
 
@@ -149,12 +151,14 @@ class HostLoop:
         tgt_root, tgt_rot = np.asarray(ks.target.root_pos), np.asarray(ks.target.rotations)
         roots, rots, imps, failed = [], [], [], []
         frames = np.asarray(state.frame)
+        cfg = self.models.config
         for i, s in enumerate(self.sims):
             target = Pose(tgt_root[i], tgt_rot[i])
             if frames[i] < self.ramp_frames:
                 target = self._ramp(s, target, (frames[i] + 1) / (self.ramp_frames + 1))
-            pose, imp, bad = s.guarded_step(target, _take(state.pushes, i), _take(state.pull, i),
-                                            self.models.config.faults)
+            pushes = _take(state.pushes, i)
+            scale = residual_scale_np(pushes, s.frame, cfg.push_recover_frames, cfg.push_residual_scale)
+            pose, imp, bad = s.guarded_step(target, pushes, _take(state.pull, i), cfg.faults, root_scale=scale)
             roots.append(pose.root_pos)
             rots.append(pose.rotations)
             imps.append(imp)

@@ -118,6 +118,88 @@ def test_numpy_pd_equals_the_jax_pd():
             np.testing.assert_allclose(a, np.asarray(b), rtol=1e-4, atol=1e-3)
 
 
+def test_push_schedule_scales_the_residual_root_limits():
+    """``perturb.residual_scale`` (JAX) and ``residual_scale_np`` agree frame by frame: the scale holds from a
+    non-zero push's start until ``recover`` frames after its stop, a zero push changes nothing; the JAX and
+    numpy PD clip the residual root force / torque at the scaled limits."""
+    from pomp_jax.sim.perturb import Pushes, residual_scale, residual_scale_np
+
+    pushes = Pushes(jnp.array([1, 2], jnp.int32), jnp.array([10, 40], jnp.int32), jnp.array([13, 41], jnp.int32),
+                    jnp.array([[300.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), jnp.zeros((2, 3)))
+    got = np.array([float(residual_scale(pushes, jnp.int32(f), 5, 0.3)) for f in range(50)])
+    ref = np.array([residual_scale_np(pushes, f, 5, 0.3) for f in range(50)])
+    np.testing.assert_allclose(got, ref)
+    np.testing.assert_allclose(got[[9, 10, 17, 18, 40]], [1.0, 0.3, 0.3, 1.0, 1.0])   # the zero push (40) is ignored
+    assert residual_scale_np(None, 10, 5, 0.3) == 1.0
+
+    ch = build_character(tiny_skeleton())
+    m = build_model(ch)
+    pm = make_pose_map(ch, m)
+    cfg = PDConfig(root_force_limit=500.0, root_torque_limit=300.0)
+    kp, kd = model_gains(m, pm, ch.spec.groups, ch.skeleton.names, cfg)
+    q = np.zeros(m.nq)
+    q[3], q[2] = 1.0, 0.9
+    for a in pm.ball_qadr:
+        q[a] = 1.0
+    t = q.copy()
+    t[:3] += [0.5, -0.3, 0.2]                   # far off: both residual terms saturate
+    t[3:7] = [np.cos(0.4), np.sin(0.4), 0.0, 0.0]
+    v = np.zeros(m.nv)
+    for scale in (1.0, 0.3):
+        a = NumpyPD(pm, kp, kd, cfg)(q, v, t, None, scale)
+        b = np.asarray(pd_torques(pm, jnp.asarray(kp), jnp.asarray(kd), jnp.asarray(q), jnp.asarray(v),
+                                  jnp.asarray(t), cfg, root_scale=jnp.float32(scale)))
+        np.testing.assert_allclose(np.linalg.norm(a[0:3]), 500.0 * scale, rtol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(a[3:6]), 300.0 * scale, rtol=1e-6)
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3)
+
+
+def test_a_pull_relaxes_the_pd_of_its_limb_only():
+    """``step.pull_dof_scales``: pulling an end effector scales the PD of the joints up its limb by
+    ``pull_gain_scales`` in order and stops at the branching body (no torso or other-limb dof changes, the
+    free root never); the JAX and numpy PD apply the same per-dof scale."""
+    import mujoco
+
+    from pomp_jax.sim.step import pull_dof_scales
+
+    sk = tiny_skeleton()
+    ch = build_character(sk)
+    m = build_model(ch)
+    pm = make_pose_map(ch, m)
+    table = pull_dof_scales(m, (0.0, 0.25, 0.5))
+    names = {b: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in range(m.nbody)}
+    hand = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, sk.names[-1])     # an end effector (RightToe)
+    row = table[hand]
+    assert np.all(row[:6] == 1.0)                                    # the free root is never scaled
+    changed = sorted({float(v) for v in row if v != 1.0})
+    assert changed and changed[0] == 0.0 and set(changed) <= {0.0, 0.25, 0.5}
+    # only bodies on the path from the hand up to the first branching body change
+    path, a = set(), hand
+    while a > 0:
+        path.add(a)
+        a = int(m.body_parentid[a])
+    for b in range(1, m.nbody):
+        if m.body_dofnum[b] and b not in path:
+            adr = m.body_dofadr[b]
+            assert np.all(row[adr:adr + m.body_dofnum[b]] == 1.0), names[b]
+    cfg = PDConfig()
+    kp, kd = model_gains(m, pm, ch.spec.groups, ch.skeleton.names, cfg)
+    rng = np.random.default_rng(2)
+    q, t = np.zeros(m.nq), np.zeros(m.nq)
+    q[3] = t[3] = 1.0
+    for a in pm.ball_qadr:
+        q[a:a + 4] = [1.0, 0.0, 0.0, 0.0]
+        t[a:a + 4] = rng.normal(size=4)
+        t[a:a + 4] /= np.linalg.norm(t[a:a + 4])
+    v = rng.normal(size=m.nv)
+    full = NumpyPD(pm, kp, kd, cfg)(q, v, t, v)
+    a = NumpyPD(pm, kp, kd, cfg)(q, v, t, v, 1.0, row)
+    b = np.asarray(pd_torques(pm, jnp.asarray(kp), jnp.asarray(kd), jnp.asarray(q), jnp.asarray(v), jnp.asarray(t),
+                              cfg, jnp.asarray(v), dof_scale=jnp.asarray(row)))
+    np.testing.assert_allclose(a, full * row, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3)
+
+
 def test_replay_runs_on_the_clips_fitted_terrain(tmp_path):
     """A walk up a 10 % slope: the terrain stage fits the slope patch, `pomp simulate` replays the clip on that
     heightfield (recorded per clip) and tracks it."""

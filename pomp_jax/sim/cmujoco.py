@@ -69,10 +69,11 @@ class CSim:
         self.frame = 0
         self._prev_target = None
 
-    def step(self, target: Pose, pushes=None, pull=None):
+    def step(self, target: Pose, pushes=None, pull=None, root_scale: float = 1.0):
         """One animation frame; returns (pose, impulses (C, 3) N s in canonical world axes, as ``sim_step``).
         ``pushes`` / ``pull`` (``sim.perturb``, this character's, unbatched) act through ``xfrc_applied`` on
-        the frames they name and count as impulses on the collider they act on, as in ``sim_step``."""
+        the frames they name and count as impulses on the collider they act on, as in ``sim_step``.
+        ``root_scale`` multiplies the residual root limits for this frame (``sim_step``'s)."""
         tq = self._to_qpos(target)
         if self.lift_targets:
             from pomp_jax.sim.replay import clearance
@@ -96,12 +97,16 @@ class CSim:
             if self.track_velocity == "root":
                 tv[2] = 0.0          # horizontal root motion and root rotation only (see __init__)
                 tv[6:] = 0.0
+        dof_scale = None
+        if pull is not None and np.shape(pull.body)[0] > 0 and self.cfg.pull_gain_scales:
+            rows = self.sim.meta.pull_dof_scales[np.asarray(pull.body)]
+            dof_scale = np.prod(np.where(np.asarray(pull.active)[:, None], rows, 1.0), axis=0)
         dt = self.model.opt.timestep
         acc = np.zeros((len(self._geoms), 3))
         ext_sum = np.zeros((self.model.nbody, 3))
         perturbed = pushes is not None or pull is not None
         for k in range(K):
-            self.data.qfrc_applied[:] = self._pd(self.data.qpos, self.data.qvel, tqs[k], tv)
+            self.data.qfrc_applied[:] = self._pd(self.data.qpos, self.data.qvel, tqs[k], tv, root_scale, dof_scale)
             if perturbed:
                 ext = xfrc_np(self.model.nbody, self.frame, self.data.xpos, pushes, pull)
                 self.data.xfrc_applied[:] = ext
@@ -121,7 +126,8 @@ class CSim:
         return int(sum(w[k].number for k in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                                               mujoco.mjtWarning.mjWARN_BADQACC)))
 
-    def guarded_step(self, target: Pose, pushes=None, pull=None, config: FaultConfig = FaultConfig()):
+    def guarded_step(self, target: Pose, pushes=None, pull=None, config: FaultConfig = FaultConfig(),
+                     root_scale: float = 1.0):
         """``step`` that never leaves a bad state (as ``sim.faults.guarded_step``): when the new state is
         non-finite or exploded, the pre-step state is restored with zero velocity and the previous pose and
         zero impulses are returned. Returns (pose, impulses, failed)."""
@@ -130,7 +136,7 @@ class CSim:
         mujoco.mj_getState(self.model, self.data, saved, spec)
         old = qpos_to_poses_np(self.pm, self.data.qpos[None].copy())
         warned = self._instability_warnings()
-        pose, imp = self.step(target, pushes, pull)
+        pose, imp = self.step(target, pushes, pull, root_scale)
         q, v = self.data.qpos, self.data.qvel
         bad = (self._instability_warnings() > warned               # MuJoCo reset the data itself
                or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))

@@ -98,8 +98,13 @@ def _clip_norm(v, limit):
 
 
 def pd_torques(pm: PoseMap, kp: jax.Array, kd: jax.Array, qpos: jax.Array, qvel: jax.Array,
-               target_qpos: jax.Array, config: PDConfig, target_qvel: jax.Array | None = None) -> jax.Array:
+               target_qpos: jax.Array, config: PDConfig, target_qvel: jax.Array | None = None,
+               root_scale: jax.Array | None = None, dof_scale: jax.Array | None = None) -> jax.Array:
     """Generalised forces (nv,) in MuJoCo's dof frames for qpos/target (nq,), qvel (nv,).
+
+    ``root_scale`` (optional, () traced): multiplies the residual root force / torque limits (the loops'
+    push schedule, ``perturb.residual_scale``); a limit of 0 in ``config`` stays off. ``dof_scale`` (nv,)
+    (optional) scales the joints' kp and set-point velocity torques (a pulled limb, ``step.pull_dof_scale``).
 
     ``target_qvel`` (nv,) (optional, MuJoCo dof frames): a moving set point, the damping term becomes
     kd (qdot* - qdot) (with ``damping_in_model`` the +kd qdot* part is added here explicitly)."""
@@ -113,16 +118,19 @@ def pd_torques(pm: PoseMap, kp: jax.Array, kd: jax.Array, qpos: jax.Array, qvel:
             tau = tau - kd[di] * qvel[di]
         if target_qvel is not None:
             tau = tau + kd[di] * target_qvel[di]
+        if dof_scale is not None:
+            tau = tau * dof_scale[di]
         qfrc = qfrc.at[di].set(tau)
     tv = jnp.zeros_like(qvel) if target_qvel is None else target_qvel
+    rs = 1.0 if root_scale is None else root_scale
     if config.root_force_limit > 0:
         f = config.root_kp_pos * (target_qpos[0:3] - qpos[0:3]) + config.root_kd_pos * (tv[0:3] - qvel[0:3])
-        qfrc = qfrc.at[0:3].set(_clip_norm(f, config.root_force_limit))
+        qfrc = qfrc.at[0:3].set(_clip_norm(f, config.root_force_limit * rs))
     if config.root_torque_limit > 0:
         q = qpos[3:7]
         e = R.quat_to_axis_angle(R.quat_mul(target_qpos[3:7], R.quat_conj(q)))                     # world frame
         w = R.quat_rotate(q, qvel[3:6] - tv[3:6])                                # body -> world
-        t = _clip_norm(config.root_kp_rot * e - config.root_kd_rot * w, config.root_torque_limit)
+        t = _clip_norm(config.root_kp_rot * e - config.root_kd_rot * w, config.root_torque_limit * rs)
         qfrc = qfrc.at[3:6].set(R.quat_rotate(R.quat_conj(q), t))
     return qfrc
 
@@ -144,7 +152,8 @@ class NumpyPD:
         self._err = np.zeros((self.nb, 3))
 
     def __call__(self, qpos: np.ndarray, qvel: np.ndarray, target_qpos: np.ndarray,
-                 target_qvel: np.ndarray | None = None) -> np.ndarray:
+                 target_qvel: np.ndarray | None = None, root_scale: float = 1.0,
+                 dof_scale: np.ndarray | None = None) -> np.ndarray:
         cfg = self.cfg
         qfrc = np.zeros(self.nv)
         err = self._err
@@ -157,17 +166,20 @@ class NumpyPD:
                 tau -= self.kd_b * qvel[self.di]
             if target_qvel is not None:
                 tau += self.kd_b * target_qvel[self.di]
+            if dof_scale is not None:
+                tau *= dof_scale[self.di]
             qfrc[self.di] = tau
         dv = qvel if target_qvel is None else qvel - target_qvel
         if cfg.root_force_limit > 0:
             f = cfg.root_kp_pos * (target_qpos[0:3] - qpos[0:3]) - cfg.root_kd_pos * dv[0:3]
-            qfrc[0:3] = _np_clip_norm(f, cfg.root_force_limit)
+            qfrc[0:3] = _np_clip_norm(f, cfg.root_force_limit * root_scale)
         if cfg.root_torque_limit > 0:
             # pd_torques: world torque kp log(t conj(q)) - kd w_world, clipped, rotated into the body frame;
             # in the body frame that is kp log(conj(q) t) - kd qvel[3:6] (the norm clip is rotation invariant)
             e = np.zeros(3)
             mujoco.mju_subQuat(e, target_qpos[3:7], qpos[3:7])
-            qfrc[3:6] = _np_clip_norm(cfg.root_kp_rot * e - cfg.root_kd_rot * dv[3:6], cfg.root_torque_limit)
+            qfrc[3:6] = _np_clip_norm(cfg.root_kp_rot * e - cfg.root_kd_rot * dv[3:6],
+                                      cfg.root_torque_limit * root_scale)
         return qfrc
 
 

@@ -45,6 +45,28 @@ def impulse(body: int, frame: int, impulse_ns, frame_dt: float, frames: int = 1)
                   jnp.array([frame + frames], jnp.int32), f[None], jnp.zeros((1, 3)))
 
 
+def residual_scale(pushes: Pushes | None, frame: jax.Array, recover_frames: int, scale: float) -> jax.Array:
+    """() multiplier of the residual root force / torque limits on ``frame``: ``scale`` from the first frame of
+    any non-zero push until ``recover_frames`` after its last, else 1. This is the perturbed training
+    episodes' protocol (``perturb_replay``: the replay's bound until the bump, ``free_root_bound`` 0.3 of it
+    after), so a push meets the body the kinematic module learnt its bump reactions from."""
+    one = jnp.ones((), jnp.float32)
+    if pushes is None or pushes.body.shape[0] == 0 or scale == 1.0:
+        return one
+    hit = (jnp.sum(jnp.abs(pushes.force), -1) + jnp.sum(jnp.abs(pushes.torque), -1)) > 0
+    on = hit & (frame >= pushes.start) & (frame < pushes.stop + recover_frames)
+    return jnp.where(jnp.any(on), jnp.float32(scale), one)
+
+
+def residual_scale_np(pushes: Pushes | None, frame: int, recover_frames: int, scale: float) -> float:
+    """``residual_scale`` in numpy for ONE character (C MuJoCo host loop)."""
+    if pushes is None or np.shape(pushes.body)[0] == 0 or scale == 1.0:
+        return 1.0
+    hit = (np.abs(np.asarray(pushes.force)).sum(-1) + np.abs(np.asarray(pushes.torque)).sum(-1)) > 0
+    on = hit & (frame >= np.asarray(pushes.start)) & (frame < np.asarray(pushes.stop) + recover_frames)
+    return float(scale) if bool(np.any(on)) else 1.0
+
+
 def xfrc(nbody: int, frame: jax.Array, xpos: jax.Array, pushes: Pushes | None, pull: Pull | None) -> jax.Array:
     """(nbody, 6) MuJoCo-frame force/torque for the current frame; xpos (nbody, 3) MuJoCo body positions."""
     out = jnp.zeros((nbody, 6), xpos.dtype)

@@ -17,6 +17,8 @@ Optional target conditioning (``lift_targets``, ``track_velocity``; off by defau
 
 from __future__ import annotations
 
+import functools
+
 import os
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
@@ -42,7 +44,11 @@ from pomp_jax.sim.terrain import Terrain  # noqa: E402
 
 @dataclass(frozen=True)
 class SimConfig:
-    """fps of the animation; ``substeps`` physics steps per frame (timestep = 1 / (fps * substeps))."""
+    """fps of the animation; ``substeps`` physics steps per frame (timestep = 1 / (fps * substeps)).
+    ``pull_gain_scales``: while a ``Pull`` acts on a body, the PD torque (kp error and set-point velocity
+    terms; the joint damping stays) of the first joint up the chain from that body is scaled by the first
+    value, the next joint's by the second, ... (paper Sec. 4.2, target tracking: the pulled end effector's
+    PD influence is removed and reduced proportionally on the related limbs; ``pull_dof_scales``)."""
 
     fps: float = 30.0
     substeps: int = 8
@@ -50,6 +56,7 @@ class SimConfig:
     iterations: int = 10
     ls_iterations: int = 10
     max_contact_points: int = -1
+    pull_gain_scales: tuple[float, ...] = (0.0, 0.25, 0.5)
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,6 +68,13 @@ class SimMeta:
     collider_geoms: tuple[int, ...]
     mj_model: mujoco.MjModel = field(repr=False)
     character: Character = field(repr=False)
+
+    @functools.cached_property
+    def pull_dof_scales(self) -> np.ndarray:
+        """(nbody, nv) float32: row b = the PD torque scale of every dof while body b is pulled
+        (``SimConfig.pull_gain_scales`` over the jointed bodies from b up to the root; 1 elsewhere; the free
+        root's dofs are never scaled)."""
+        return pull_dof_scales(self.mj_model, self.config.pull_gain_scales)
 
     @property
     def frame_dt(self) -> float:
@@ -127,6 +141,33 @@ def _sim_init(sim: Sim, pose: Pose, qvel: jax.Array) -> SimState:
     return SimState(d, jnp.zeros((), jnp.int32), qpos)
 
 
+def pull_dof_scales(model: mujoco.MjModel, scales: tuple[float, ...]) -> np.ndarray:
+    """(nbody, nv) float32 PD torque scales per pulled body (``SimConfig.pull_gain_scales``): walking from the
+    body to its ancestors, the k-th body that has a ball / hinge joint gets ``scales[k]`` on its dofs. The walk
+    stays on the limb: it stops at the first body with more than one child (chest, pelvis) and at the root."""
+    out = np.ones((model.nbody, model.nv), np.float32)
+    free = {int(model.jnt_bodyid[j]) for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE}
+    children = np.bincount(np.asarray(model.body_parentid)[1:], minlength=model.nbody)
+    for b in range(1, model.nbody):
+        k, a = 0, b
+        while a > 0 and k < len(scales) and (a == b or children[a] <= 1):
+            n = int(model.body_dofnum[a])
+            if n > 0 and a not in free:
+                adr = int(model.body_dofadr[a])
+                out[b, adr:adr + n] = scales[k]
+                k += 1
+            a = int(model.body_parentid[a])
+    return out
+
+
+def pull_dof_scale(meta: SimMeta, pull: Pull | None) -> jax.Array | None:
+    """(nv,) product of the active pulls' rows of ``meta.pull_dof_scales`` (None without a pull)."""
+    if pull is None or pull.body.shape[0] == 0 or not meta.config.pull_gain_scales:
+        return None
+    rows = jnp.asarray(meta.pull_dof_scales)[pull.body]                                   # (K, nv)
+    return jnp.prod(jnp.where(jnp.asarray(pull.active)[:, None], rows, 1.0), axis=0)
+
+
 def push_onto_colliders(meta: SimMeta) -> np.ndarray:
     """(C, nbody) 0/1 matrix: an external force on a body counts on the first collider of that body (the
     object that pushes or pulls touches it there); bodies without a collider are dropped."""
@@ -141,7 +182,8 @@ def push_onto_colliders(meta: SimMeta) -> np.ndarray:
 
 def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = None,
              pull: Pull | None = None, *, terrain: Terrain | None = None, lift_targets: bool = False,
-             track_velocity: str = "none", interpolate_targets: bool = False) -> tuple[SimState, Pose, jax.Array]:
+             track_velocity: str = "none", interpolate_targets: bool = False,
+             root_scale: jax.Array | None = None) -> tuple[SimState, Pose, jax.Array]:
     """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s in canonical
     world axes; see ``impulses_in_root_frame``).
 
@@ -151,7 +193,8 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
     target's velocity, the finite difference of this target and ``state.prev_target``
     (``clearance.target_velocity``; zero on the first frame after ``sim_init``), "none" toward rest;
     ``interpolate_targets`` moves the set point from ``state.prev_target`` to this target over the substeps
-    (``clearance.substep_qpos``, as ``pomp simulate`` and ``CSim``; the first frame holds the target)."""
+    (``clearance.substep_qpos``, as ``pomp simulate`` and ``CSim``; the first frame holds the target).
+    ``root_scale`` (() traced, optional) multiplies the residual root limits for this frame (``pd_torques``)."""
     if track_velocity not in TRACK_VELOCITY:
         raise PompInputError(f"track_velocity={track_velocity!r}; expected one of {TRACK_VELOCITY}",
                              field="track_velocity")
@@ -174,12 +217,15 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
         raise PompInputError("interpolate_targets needs state.prev_target (build the state with sim_init)",
                              field="state.prev_target")
 
+    dof_scale = pull_dof_scale(meta, pull)
+
     def sub(d, k):
         tq_k = tq
         if interpolate_targets:
             w = (k + 1).astype(tq.dtype) / cfg.substeps
             tq_k = jnp.where(state.frame > 0, substep_qpos(pm, state.prev_target.astype(tq.dtype), tq, w), tq)
-        qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq_k, cfg.pd, target_qvel=tv)
+        qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq_k, cfg.pd, target_qvel=tv, root_scale=root_scale,
+                          dof_scale=dof_scale)
         ext = xfrc(m.nbody, state.frame, d.xpos, pushes, pull)
         d = d.replace(qfrc_applied=qfrc, xfrc_applied=ext)
         d = mjx.step(m, d)
