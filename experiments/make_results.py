@@ -48,18 +48,24 @@ NOTES = {
                "the terrain. The kinematic models were trained on flat-ground data, so the terrain heights in x "
                "are outside their training distribution and their feet go through the bumps and boxes (the "
                "mocap path row: the same clips' own motion laid on the terrain). With the dynamic module the "
-               "simulator keeps the feet on the surface; what is left (about 1 % of foot frames, 2 cm deep on "
-               "average) is foot joints measured against terrain the collider is not on, e.g. beside a box edge. "
-               "Unlike the paper, POMP without the dynamic module penetrates more than PFNN here."),
+               "simulator keeps the feet on the surface; what is left (0.6-1.7 % of foot frames, about 1 cm deep "
+               "on average) is foot joints measured against terrain the collider is not on, e.g. beside a box "
+               "edge (0.8 / 1.3 % before this version's loop changes). Unlike the paper, POMP without the "
+               "dynamic module penetrates more than PFNN here (its kinematic rollout also skates 2-4x more: the "
+               "kinematic-only POMP runs its x inputs from its own outputs, which drift further from the "
+               "flat-ground training data than PFNN's do)."),
     "fig3": ("Root forward position per variant; the box (0.15 m) appears at frame 40. In this run (CPU-trained "
-             "default model) all three variants get past it: without the dynamic module the kinematic character "
-             "walks through the box (84 % of its foot frames inside it after frame 40), with it the simulated "
-             "feet go over it (7 % with the phase module, 0 % without). The previous default model and loop "
-             "defaults stopped before the box without PEM and without DM. One seed, one box."),
+             "default model) the paper's Fig. 3 outcome: without the dynamic module the kinematic character "
+             "walks through the box (84 % of its foot frames inside it after frame 40), without the phase "
+             "encoding module the simulated character does not get past it, and POMP goes over it (6 % of its "
+             "foot frames below the surface after frame 40, at the box edges). Before this version's loop "
+             "changes all three got past. One seed, one box."),
     "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. In "
-             "this run the gap is smaller with the phase encoding module than without it (0.155 against 0.178 m/s "
-             "over frames 40-110), the paper's direction, but by little and on one seed; with the previous "
-             "default model and loop it was the reverse (0.19 against 0.04)."),
+             "this run the gap is larger with the phase encoding module than without it (0.256 against 0.188 "
+             "m/s over frames 40-110; 0.48 against 0.21 over the whole run), the reverse of the paper; before "
+             "this version's loop changes it was 0.155 against 0.178 (the paper's direction), and before that "
+             "0.19 against 0.04. One seed: with this model the sign of the effect changes with loop settings, "
+             "so the figure does not show that the PEM narrows the gap."),
 }
 NOTES["table3"] = (
     "Tracking of the offline replay (`pomp simulate`: C MuJoCo, the PD of paper eq. (1) with the residual root "
