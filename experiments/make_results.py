@@ -51,9 +51,10 @@ NOTES = {
                "simulator keeps the feet on the surface; what is left (0.6-1.7 % of foot frames, about 1 cm deep "
                "on average) is foot joints measured against terrain the collider is not on, e.g. beside a box "
                "edge (0.8 / 1.3 % before this version's loop changes). Unlike the paper, POMP without the "
-               "dynamic module penetrates more than PFNN here (its kinematic rollout also skates 2-4x more: the "
-               "kinematic-only POMP runs its x inputs from its own outputs, which drift further from the "
-               "flat-ground training data than PFNN's do)."),
+               "dynamic module penetrates more than PFNN here; its kinematic rollout also skates 2-3x more than "
+               "PFNN's (4.2 against 1.9 m/s on bumps, 3.0 against 1.0 on boxes), so its feet slide through the "
+               "terrain rather than plant on it; why the kinematic-only POMP does worse than PFNN was not "
+               "investigated."),
     "fig3": ("Root forward position per variant; the box (0.15 m) appears at frame 40. In this run (CPU-trained "
              "default model) the paper's Fig. 3 outcome: without the dynamic module the kinematic character "
              "walks through the box (84 % of its foot frames inside it after frame 40), without the phase "
