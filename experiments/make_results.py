@@ -53,8 +53,11 @@ NOTES = {
                "edge (0.8 / 1.3 % before this version's loop changes). Unlike the paper, POMP without the "
                "dynamic module penetrates more than PFNN here; its kinematic rollout also skates 2-3x more than "
                "PFNN's (4.2 against 1.9 m/s on bumps, 3.0 against 1.0 on boxes), so its feet slide through the "
-               "terrain rather than plant on it; why the kinematic-only POMP does worse than PFNN was not "
-               "investigated."),
+               "terrain rather than plant on it. PFNN's feet also float more (3.8 / 6.4 % of contact frames on "
+               "bumps / boxes above the surface by more than 5 cm, against 1.3 / 1.5 % for POMP w/o DM), and the "
+               "mocap's own feet, planted on flat ground, are below the bumps in 91 % of frames: on terrain a "
+               "flat-trained model never saw, feet that stay higher penetrate less, so PFNN's lower share is not "
+               "better footwork (values from the `details` of experiments/results/table2.json)."),
     "fig3": ("Root forward position per variant; the box (0.15 m) appears at frame 40. In this run (CPU-trained "
              "default model) the paper's Fig. 3 outcome: without the dynamic module the kinematic character "
              "walks through the box (84 % of its foot frames inside it after frame 40), without the phase "
