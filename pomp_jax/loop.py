@@ -31,7 +31,10 @@ quantities of frame i-1:
    by slerp), it is lifted out of the terrain (``lift_targets``; the characters also start with their lowest
    collider ``sim.clearance.GROUND_CLEARANCE`` above it), and the root residual damps toward its horizontal
    and rotational velocity (``track_velocity="root"``; finite difference of consecutive set points, the
-   previous one held in ``SimState.prev_target``). ``StepOutputs.target`` stays the kinematic module's pose.
+   previous one held in ``SimState.prev_target``), and inside the frame the set point moves from the previous
+   target to this one over the substeps (``interpolate_targets``). Around a push the residual root limits
+   follow the push schedule (``push_residual_scale``, ``push_recover_s``). ``StepOutputs.target`` stays the
+   kinematic module's pose.
 6. **Root frame of i** for the fed-back pose: with ``anchor="simulated"`` (default) it is re-derived from
    the fed-back pose exactly as ``features.motion_features`` defines it (root joint projected on y = 0,
    facing = horizontal normal of the summed left-right hip/shoulder vectors; unsmoothed: a causal loop
@@ -109,9 +112,7 @@ class LoopConfig:
     facing (``features.across_pairs``). trajectory_spacing_s: seconds between trajectory samples (1/6).
     use_dynamics / use_phase_module: ablation switches (module doc). future_targets: "decode" | "hold".
     anchor: "tracked" | "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the model
-    config's sample_steps). Simulator set-point conditioning (module doc, step 5; the defaults are
-    ``realtime.HostLoop``'s, whose ``lift_targets=False`` is ``lift_targets=False, track_velocity="none"``
-    here): lift_targets (start on and lift targets out of the terrain), track_velocity "root" | "all" |
+    config's sample_steps). Simulator set-point conditioning (module doc, step 5): lift_targets (start on and lift targets out of the terrain), track_velocity "root" | "all" |
     "none" (what the PD damps toward: the set point's velocity or rest), ramp_seconds (0: no start ramp),
     interpolate_targets (the set point moves from the previous frame's target over the substeps, as
     ``pomp simulate`` tracks the mocap). ``realtime.HostLoop`` reads the same four fields by default.

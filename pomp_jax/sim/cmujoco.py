@@ -18,7 +18,7 @@ from pomp_jax.sim.faults import FaultConfig
 from pomp_jax.sim.pd import NumpyPD
 from pomp_jax.sim.perturb import xfrc_np
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
-from pomp_jax.sim.step import Sim, push_onto_colliders
+from pomp_jax.sim.step import Sim, pull_dof_scale_np, push_onto_colliders
 
 
 class CSim:
@@ -97,10 +97,7 @@ class CSim:
             if self.track_velocity == "root":
                 tv[2] = 0.0          # horizontal root motion and root rotation only (see __init__)
                 tv[6:] = 0.0
-        dof_scale = None
-        if pull is not None and np.shape(pull.body)[0] > 0 and self.cfg.pull_gain_scales:
-            rows = self.sim.meta.pull_dof_scales[np.asarray(pull.body)]
-            dof_scale = np.prod(np.where(np.asarray(pull.active)[:, None], rows, 1.0), axis=0)
+        dof_scale = pull_dof_scale_np(self.sim.meta, pull)
         dt = self.model.opt.timestep
         acc = np.zeros((len(self._geoms), 3))
         ext_sum = np.zeros((self.model.nbody, 3))

@@ -43,7 +43,8 @@ def reset_state(good: SimState) -> SimState:
 def guarded_step(sim: Sim, state: SimState, target: Pose, pushes=None, pull=None,
                  config: FaultConfig = FaultConfig(), **conditioning):
     """``sim_step`` that never returns a bad state. Returns (state, pose, impulses, flag). ``conditioning``:
-    ``sim_step``'s keyword options (terrain, lift_targets, track_velocity). A reset state keeps the new
+    ``sim_step``'s keyword options (terrain, lift_targets, track_velocity, interpolate_targets,
+    root_scale). A reset state keeps the new
     frame count and the new ``prev_target`` (as ``CSim.guarded_step``: the target was stepped toward)."""
     new, pose, imp = sim_step(sim, state, target, pushes, pull, **conditioning)
     bad = is_bad(new, config) | is_bad(state, config)

@@ -11,14 +11,14 @@ purpose: the root frame's heading is defined by the facing of the whole pose (hi
 data pipeline (``clip_features``) and the closed loop (``loop.facing_yaw``) compute; one conversion function
 keeps the stored impulses and the loop's impulses in the same frame.
 
-Optional target conditioning (``lift_targets``, ``track_velocity``; off by default) mirrors C MuJoCo's
-``cmujoco.CSim``: the closed loop (``loop.LoopConfig``) turns both on, as ``realtime.HostLoop`` does.
+Optional target conditioning (``lift_targets``, ``track_velocity``, ``interpolate_targets``, ``root_scale``;
+off by default) mirrors C MuJoCo's ``cmujoco.CSim``: the closed loop (``loop.LoopConfig``) turns it on, as
+``realtime.HostLoop`` does.
 """
 
 from __future__ import annotations
 
 import functools
-
 import os
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
@@ -168,6 +168,14 @@ def pull_dof_scale(meta: SimMeta, pull: Pull | None) -> jax.Array | None:
     return jnp.prod(jnp.where(jnp.asarray(pull.active)[:, None], rows, 1.0), axis=0)
 
 
+def pull_dof_scale_np(meta: SimMeta, pull: Pull | None) -> np.ndarray | None:
+    """``pull_dof_scale`` in numpy for ONE character (C MuJoCo, ``cmujoco.CSim``)."""
+    if pull is None or np.shape(pull.body)[0] == 0 or not meta.config.pull_gain_scales:
+        return None
+    rows = meta.pull_dof_scales[np.asarray(pull.body)]
+    return np.prod(np.where(np.asarray(pull.active)[:, None], rows, 1.0), axis=0)
+
+
 def push_onto_colliders(meta: SimMeta) -> np.ndarray:
     """(C, nbody) 0/1 matrix: an external force on a body counts on the first collider of that body (the
     object that pushes or pulls touches it there); bodies without a collider are dropped."""
@@ -213,17 +221,18 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
         tv = jnp.where(state.frame > 0, tv, 0.0)
     dt = meta.frame_dt / cfg.substeps
     geoms = np.asarray(meta.collider_geoms)
-    if interpolate_targets and state.prev_target is None:
-        raise PompInputError("interpolate_targets needs state.prev_target (build the state with sim_init)",
-                             field="state.prev_target")
-
+    if interpolate_targets:
+        if state.prev_target is None:
+            raise PompInputError("interpolate_targets needs state.prev_target (build the state with sim_init)",
+                                 field="state.prev_target")
+        w = (jnp.arange(cfg.substeps) + 1).astype(tq.dtype) / cfg.substeps
+        moving = jax.vmap(lambda wk: substep_qpos(pm, state.prev_target.astype(tq.dtype), tq, wk))(w)
+        tqs = jnp.where(state.frame > 0, moving, tq[None])                    # (substeps, nq) set points
+    else:
+        tqs = jnp.broadcast_to(tq, (cfg.substeps, tq.shape[0]))
     dof_scale = pull_dof_scale(meta, pull)
 
-    def sub(d, k):
-        tq_k = tq
-        if interpolate_targets:
-            w = (k + 1).astype(tq.dtype) / cfg.substeps
-            tq_k = jnp.where(state.frame > 0, substep_qpos(pm, state.prev_target.astype(tq.dtype), tq, w), tq)
+    def sub(d, tq_k):
         qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq_k, cfg.pd, target_qvel=tv, root_scale=root_scale,
                           dof_scale=dof_scale)
         ext = xfrc(m.nbody, state.frame, d.xpos, pushes, pull)
@@ -231,7 +240,7 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
         d = mjx.step(m, d)
         return d, (geom_contact_forces(m, d)[geoms], ext[:, :3])
 
-    d, (forces, ext) = jax.lax.scan(sub, state.data, jnp.arange(cfg.substeps))
+    d, (forces, ext) = jax.lax.scan(sub, state.data, tqs)
     pose = qpos_to_pose(pm, d.qpos)
     # pushes / pulls count as contacts on the collider of the body they act on (as the object that bumps or
     # pulls would), like the perturbed training episodes (perturb_replay)
