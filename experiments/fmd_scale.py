@@ -146,6 +146,8 @@ class Scale:
         self.frames = int(self.batch.mask.shape[1])
         self.warmup = int(round(self.cfg.warmup_s * self.fps))
         self.root = root_joint(sk)
+        # the encoder reads its cfg.joints only: the root's place among them (windows are (N, T, 6 J'))
+        self.win_root = list(scorer.joints).index(self.root) if scorer.joints else self.root
         self.pairs = across_pairs(sk, self.batch.world[0], left_right_pairs(list(sk.names)))
         self.perm = np.asarray(mirror_pairs(list(sk.names)))
         self.smooth = float(ds.manifest["prepare_config"].get("features", {}).get(
@@ -161,7 +163,7 @@ class Scale:
         from pomp_jax.eval.evaluate import motion_windows
 
         return motion_windows(world, mask, self.fps, self.root, self.pairs, self.scorer.window,
-                              self.scorer.stride, self.smooth)
+                              self.scorer.stride, self.smooth, self.scorer.joints)
 
     def identity_windows(self) -> np.ndarray:
         """The windows of ``evaluate``'s ``fmd_mocap``: ``batch.world`` under the metric mask."""
@@ -180,7 +182,7 @@ def degradation_windows(sc: Scale, seed: int) -> dict[str, tuple[str, Callable[[
     """{row name: (group, thunk -> windows (N, T, D))}, identity first."""
     rng = np.random.default_rng(seed)
     fps = sc.fps
-    j = sc.batch.world.shape[2]
+    j = len(sc.scorer.joints) or sc.batch.world.shape[2]
     ident = sc.identity_windows()
     mean = np.asarray(sc.scorer.params["norm"]["mean"], np.float32)
 
@@ -194,7 +196,7 @@ def degradation_windows(sc: Scale, seed: int) -> dict[str, tuple[str, Callable[[
     pos = np.zeros(6 * j, bool)
     pos[: 3 * j] = True
     root_vel = np.zeros(6 * j, bool)
-    root_vel[3 * j + 3 * sc.root: 3 * j + 3 * sc.root + 3] = True
+    root_vel[3 * j + 3 * sc.win_root: 3 * j + 3 * sc.win_root + 3] = True
     rows: dict[str, tuple[str, Callable[[], np.ndarray]]] = {"identity (Table 1 mocap row)": ("real", lambda: ident)}
     rows["speed 0.75x"] = ("timing", lambda: sc.seq_windows([time_stretch(w, 0.75) for w in sc.worlds]))
     rows["speed 0.5x"] = ("timing", lambda: sc.seq_windows([time_stretch(w, 0.5) for w in sc.worlds]))
@@ -286,16 +288,18 @@ def other_split_rows(ds, scorer, split: str, characters: int | None, frames: int
         mix = Counter(f"{c}" for c in sc.content)
         out[f"{len(sc.names)} {other} clips (real, other clips)"] = {
             "group": "real", "fmd": scorer.score(w), "windows": int(len(w)), "contents": dict(sorted(mix.items())),
-            "_stats": window_stats(w, sc.root, sc.fps)}
+            "_stats": window_stats(w, sc.win_root, sc.fps)}
     return out
 
 
-def shared_windows(ds, split: str, windows: np.ndarray, stride_seconds: float, tol: float = 0.1) -> int:
+def shared_windows(ds, split: str, windows: np.ndarray, stride_seconds: float, tol: float = 0.1,
+                   joints: tuple[int, ...] = ()) -> int:
     """How many of ``windows`` (N, T, D) are, within ``tol`` (max abs, metres or m/s), one of the split's own
     reference windows (``dataset_windows``): the identity row scores mostly the reference against itself."""
     from pomp_jax.eval.fmd_encoder import dataset_windows
 
-    real, _ = dataset_windows(ds, split, seconds=windows.shape[1] / float(ds.fps), stride_seconds=stride_seconds)
+    real, _ = dataset_windows(ds, split, seconds=windows.shape[1] / float(ds.fps), stride_seconds=stride_seconds,
+                              joints=joints or None)
     if real.shape[1:] != windows.shape[1:]:
         return 0
     return int(sum(np.abs(real - w[None]).max(axis=(1, 2)).min() < tol for w in windows))
@@ -384,7 +388,7 @@ def main(argv: list[str] | None = None) -> dict:
             ident = w
         rows[name] = {"group": group, "fmd": scorer.score(w), "windows": int(len(w)),
                       "floor_same_n": subset_floor(scorer, ident, len(w), SUBSET_DRAWS, args.seed),
-                      **window_stats(w, sc.root, sc.fps)}
+                      **window_stats(w, sc.win_root, sc.fps)}
         print(f"  {name}: {rows[name]}", flush=True)
         if name.startswith("identity"):
             half = len(w) // 2
@@ -396,7 +400,7 @@ def main(argv: list[str] | None = None) -> dict:
                 rows[k] = dict(v, floor_same_n=subset_floor(scorer, ident, v["windows"], SUBSET_DRAWS, args.seed),
                                **stats)
     floor = rows["identity (Table 1 mocap row)"]["fmd"]
-    shared = shared_windows(ds, args.split, ident, sc.cfg.stride_seconds)
+    shared = shared_windows(ds, args.split, ident, sc.cfg.stride_seconds, joints=scorer.joints)
     print(f"{shared} of the {len(ident)} identity windows are windows of the reference set (within 0.1)")
     for r in rows.values():
         r["x_floor"] = None if r["fmd"] is None or not floor else r["fmd"] / floor

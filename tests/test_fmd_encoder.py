@@ -187,12 +187,18 @@ def _write_prepared_dataset(root, fps=20.0):
         tt = np.arange(f)[:, None, None] / fps
         pos = np.sin(2 * np.pi * (1.0 if content == "walk" else 3.0) * tt + rng.uniform(0, 6, (1, 2, 3)))
         pos = (pos + 0.1 * rng.normal(size=(f, 2, 3))).astype(np.float32)
+        # joint 0: a static scene node above the hips (Bandai's joint_Root): arbitrary root-frame position,
+        # zero velocity; the encoder must leave it out
+        pos = np.concatenate([rng.uniform(-3, 3, (f, 1, 3)).astype(np.float32), pos], axis=1)
         vel = (np.gradient(pos, axis=0) * fps).astype(np.float32)
+        vel[:, 0] = 0.0
         name = f"{content}_normal_{i:03d}"
         np.savez(root / "clips" / f"{name}.npz", positions=pos, velocities=vel)
         clips[name] = {"file": f"clips/{name}.npz", "frames": f, "split": "val" if i >= 10 else "train",
                        "labels": {"content": content, "style": "normal"}}
-    manifest = {"format_version": 1, "prepare_config": {"target_fps": fps}, "clips": clips,
+    skeleton = {"names": ["joint_Root", "Hips", "Foot"], "parents": [-1, 0, 1],
+                "offsets": [[0, 0, 0], [0, 0.9, -4.0], [0, -0.9, 0]]}
+    manifest = {"format_version": 1, "prepare_config": {"target_fps": fps}, "clips": clips, "skeleton": skeleton,
                 "vocab": {"content": ["run", "walk"], "style": ["normal"]}, "failures": {}, "stages": {}}
     (root / "manifest.json").write_text(json.dumps(manifest))
 
@@ -210,5 +216,45 @@ def test_cmd_fmd_encoder_trains_and_saves(tmp_path, capsys):
     assert E.cmd_fmd_encoder(args) == 0
     params, cfg, meta = E.load_encoder(out)
     assert cfg.in_dim == 12 and cfg.heads == (2, 2) and cfg.channels == (8,) and cfg.embed_dim == 4
+    assert cfg.joints == (1, 2)                          # the static joint_Root above the Hips is left out
     assert len(meta["history"]) == 3 and meta["fps"] == 20.0
-    assert "val accuracy" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "val accuracy" in printed and "joint_Root" in printed
+
+
+def test_body_joints_leave_out_scene_nodes_above_the_root_motion_joint():
+    from pomp_jax.motion.canonical import body_joints
+    from pomp_jax.motion.types import Skeleton
+
+    bandai = Skeleton(("joint_Root", "Hips", "Spine", "Foot_L", "Foot_R"), (-1, 0, 1, 1, 1), np.zeros((5, 3)))
+    assert body_joints(bandai) == [1, 2, 3, 4]
+    cmu = Skeleton(("Hips", "Spine", "Foot"), (-1, 0, 0), np.zeros((3, 3)))
+    assert body_joints(cmu) == [0, 1, 2]
+    # a second scene node beside the body (not under the hips) is left out too
+    two = Skeleton(("scene", "Hips", "prop", "Foot"), (-1, 0, 0, 1), np.zeros((4, 3)))
+    assert body_joints(two) == [1, 3]
+    with pytest.raises(IndexError):
+        body_joints(cmu, root=5)
+
+
+def test_encoder_joints_select_the_same_features_in_dataset_and_generated_windows():
+    from pomp_jax.eval.evaluate import motion_windows
+
+    with pytest.raises(PompInputError, match="joints"):
+        E.FMDEncoderConfig(in_dim=12, heads=(2,), joints=(1, 2, 3))
+    rng = np.random.default_rng(1)
+    fps, f, j = 20.0, 40, 4
+    world = rng.normal(size=(1, f, j, 3))
+    world[..., 1] += 1.0
+    mask = np.ones((1, f), bool)
+    all_w = motion_windows(world, mask, fps, 1, [(2, 3)], 20, 10, 0.2)
+    some = motion_windows(world, mask, fps, 1, [(2, 3)], 20, 10, 0.2, joints=(1, 3))
+    assert all_w.shape == (3, 20, 24) and some.shape == (3, 20, 12)
+    pos, vel = all_w[..., :12].reshape(3, 20, 4, 3), all_w[..., 12:].reshape(3, 20, 4, 3)
+    np.testing.assert_allclose(some[..., :6].reshape(3, 20, 2, 3), pos[:, :, [1, 3]])
+    np.testing.assert_allclose(some[..., 6:].reshape(3, 20, 2, 3), vel[:, :, [1, 3]])
+    x, _ = E.dataset_windows(_FakeDataset(), "train", seconds=1.0, stride_seconds=0.5, joints=(1,))
+    full, _ = E.dataset_windows(_FakeDataset(), "train", seconds=1.0, stride_seconds=0.5)
+    np.testing.assert_array_equal(x, full[..., [3, 4, 5, 9, 10, 11]])
+    with pytest.raises(DatasetError, match="joints"):
+        E.dataset_windows(_FakeDataset(), "train", joints=(2,))

@@ -487,10 +487,12 @@ def foot_metrics(world: np.ndarray, mask: np.ndarray, fps: float, feet: list[int
 
 
 def motion_windows(world: np.ndarray, mask: np.ndarray, fps: float, root: int, pairs, window: int,
-                   stride: int, smoothing_s: float) -> np.ndarray:
-    """FMD encoder windows (N, window, 6 J) of generated world positions (B, F, J, 3): the dataset's
-    root-frame positions / velocities (facing smoothed as in ``features.motion_features``), windows every
-    ``stride`` frames lying wholly inside ``mask``."""
+                   stride: int, smoothing_s: float, joints: tuple[int, ...] | list[int] | None = None
+                   ) -> np.ndarray:
+    """FMD encoder windows (N, window, 6 J') of generated world positions (B, F, J, 3): the dataset's
+    root-frame positions / velocities (facing smoothed as in ``features.motion_features``) of the ``joints``
+    (all when None or empty; the encoder's ``cfg.joints``), windows every ``stride`` frames lying wholly
+    inside ``mask``."""
     from pomp_jax.eval.fmd_encoder import root_frame_features
     from pomp_jax.motion.features import facing_directions
 
@@ -503,10 +505,14 @@ def motion_windows(world: np.ndarray, mask: np.ndarray, fps: float, root: int, p
         gp = w[a:b]
         facing = facing_directions(gp, list(pairs), fps, smoothing_s)
         feats = root_frame_features(gp, np.arctan2(facing[:, 0], facing[:, 2]), fps, root)
+        if joints:
+            n_j = gp.shape[1]
+            cols = np.concatenate([3 * np.asarray(joints)[:, None] + np.arange(3)[None]]).reshape(-1)
+            feats = feats[:, np.concatenate([cols, 3 * n_j + cols])]
         starts = np.arange(0, len(gp) - window + 1, stride)
         out.append(feats[starts[:, None] + np.arange(window)[None]])
     if not out:
-        return np.zeros((0, window, world.shape[2] * 6), np.float32)
+        return np.zeros((0, window, (len(joints) if joints else world.shape[2]) * 6), np.float32)
     return np.concatenate(out).astype(np.float32)
 
 
@@ -520,6 +526,7 @@ class FMDScorer:
     stride: int
     real: np.ndarray
     path: str
+    joints: tuple[int, ...] = ()
 
     def embed(self, windows: np.ndarray) -> np.ndarray:
         from pomp_jax.eval.fmd_encoder import embed_in_batches
@@ -545,13 +552,18 @@ def load_fmd_scorer(path, ds, split: str, stride_seconds: float = 0.25) -> FMDSc
     from pomp_jax.eval.fmd_encoder import dataset_windows, embed_in_batches, load_encoder, window_frames
 
     params, ecfg, _ = load_encoder(path)
-    real, _ = dataset_windows(ds, split, seconds=ecfg.window_seconds, stride_seconds=stride_seconds)
+    n_j = len(ds.skeleton().names)
+    if ecfg.joints and max(ecfg.joints) >= n_j:
+        raise PompInputError(f"encoder reads joints {list(ecfg.joints)}, the dataset's skeleton has {n_j}",
+                             path=path, field="fmd_encoder_config.joints")
+    real, _ = dataset_windows(ds, split, seconds=ecfg.window_seconds, stride_seconds=stride_seconds,
+                              joints=ecfg.joints or None)
     if real.shape[2] != ecfg.in_dim:
         raise PompInputError(f"encoder expects {ecfg.in_dim} features per frame, dataset windows have "
                              f"{real.shape[2]}", path=path)
     feats = np.asarray(embed_in_batches(params, ecfg, jnp.asarray(real)))
     return FMDScorer(params, ecfg, window_frames(ds.fps, ecfg.window_seconds),
-                     max(1, int(round(stride_seconds * ds.fps))), feats, str(path))
+                     max(1, int(round(stride_seconds * ds.fps))), feats, str(path), tuple(ecfg.joints))
 
 
 # ------------------------------------------------------------------------------------------------ evaluate
@@ -655,12 +667,12 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
         smooth = float(ds.manifest["prepare_config"].get("features", {}).get(
             "facing_smoothing_s", FeatureConfig().facing_smoothing_s))
         win = motion_windows(out.positions, mask, batch.fps, root_joint(sk), pairs, scorer.window, scorer.stride,
-                             smooth)
+                             smooth, scorer.joints)
         res["fmd"] = scorer.score(win)
         res["fmd_windows"] = int(len(win))
         res["fmd_encoder"] = scorer.path
         res["fmd_mocap"] = scorer.score(motion_windows(batch.world, mask, batch.fps, root_joint(sk), pairs,
-                                                       scorer.window, scorer.stride, smooth))
+                                                       scorer.window, scorer.stride, smooth, scorer.joints))
         res["_windows"] = win
     res["_rollout"] = out
     res["_mask"] = mask

@@ -43,7 +43,9 @@ class FMDEncoderConfig:
     """in_dim: D, features per frame. heads: classes per label set, e.g. (num_contents, num_styles).
     channels: conv widths; kernel: odd conv kernel (frames); embed_dim: FMD feature size;
     window_seconds: the window length in seconds (1 s as the 100STYLE evaluations' 60 frames at 60 fps);
-    dropout: rate before the heads during training."""
+    dropout: rate before the heads during training; joints: the skeleton's joints whose positions and
+    velocities form the features (``canonical.body_joints``: scene nodes above the root-motion joint, such as
+    Bandai's static ``joint_Root``, are left out), () for every joint (checkpoints written before the field)."""
 
     in_dim: int
     heads: tuple[int, ...]
@@ -52,6 +54,7 @@ class FMDEncoderConfig:
     embed_dim: int = 128
     window_seconds: float = 1.0
     dropout: float = 0.0
+    joints: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.in_dim < 1 or not self.heads or any(h < 2 for h in self.heads) or not self.channels:
@@ -61,6 +64,10 @@ class FMDEncoderConfig:
         if self.kernel < 1 or self.kernel % 2 == 0:
             raise PompInputError(f"kernel={self.kernel}; expected an odd kernel >= 1",
                                  field="FMDEncoderConfig.kernel")
+        if self.joints and self.in_dim != 6 * len(self.joints):
+            raise PompInputError(f"in_dim={self.in_dim} with {len(self.joints)} joints; expected 6 features "
+                                 f"(position, velocity) per joint = {6 * len(self.joints)}",
+                                 field="FMDEncoderConfig.joints")
 
 
 def window_frames(fps: float, seconds: float = 1.0) -> int:
@@ -263,11 +270,13 @@ def embed_in_batches(params: Params, cfg: FMDEncoderConfig, windows: Array, batc
 # ------------------------------------------------------------------------------- data and training
 
 def dataset_windows(ds, split: str | None = "train", *, seconds: float = 1.0, stride_seconds: float = 0.5,
-                    keys: tuple[str, ...] = ("positions", "velocities")) -> tuple[np.ndarray, np.ndarray]:
+                    keys: tuple[str, ...] = ("positions", "velocities"),
+                    joints: tuple[int, ...] | list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Windows and labels from a prepared dataset (``pomp_jax.motion.dataset.PreparedDataset``, or any
     object with ``fps``, ``clip_names(split)`` and ``clip(name, keys)``).
 
-    Each clip's root-frame ``keys`` arrays (F, J, 3) are flattened per frame to (F, D) and cut into windows
+    Each clip's root-frame ``keys`` arrays (F, J, 3), of the ``joints`` only when given, are flattened per
+    frame to (F, D) and cut into windows
     of ``seconds`` every ``stride_seconds``. Returns windows (N, T, D) float32 and labels (N, 2) int32:
     the (content, style) ids of the window's first frame (-1 where unlabelled). Clips shorter than one
     window are skipped.
@@ -278,7 +287,13 @@ def dataset_windows(ds, split: str | None = "train", *, seconds: float = 1.0, st
     xs, ys = [], []
     for name in ds.clip_names(split):
         c = ds.clip(name, list(keys) + ["content", "style"])
-        feats = np.concatenate([np.asarray(c[k], np.float32).reshape(len(c[k]), -1) for k in keys], axis=1)
+        arrays = [np.asarray(c[k], np.float32) for k in keys]
+        if joints is not None:
+            if any(a.ndim != 3 or max(joints, default=-1) >= a.shape[1] for a in arrays):
+                raise DatasetError(f"clip {name!r}: {[a.shape for a in arrays]} arrays, expected (F, J, 3) with "
+                                   f"joints {list(joints)} inside J", field="joints")
+            arrays = [a[:, list(joints)] for a in arrays]
+        feats = np.concatenate([a.reshape(len(a), -1) for a in arrays], axis=1)
         f = feats.shape[0]
         if f < t:
             continue
@@ -366,8 +381,9 @@ def load_encoder(path: str | Path) -> tuple[Params, FMDEncoderConfig, dict]:
         raise PompInputError("not an FMD encoder checkpoint (no fmd_encoder_config in its metadata)",
                              path=path)
     c = dict(meta["fmd_encoder_config"])
-    for k in ("heads", "channels"):
-        c[k] = tuple(c[k])
+    for k in ("heads", "channels", "joints"):
+        if k in c:
+            c[k] = tuple(int(v) for v in c[k])
     cfg = FMDEncoderConfig(**c)
     params, meta = checkpoint.load(path, init(jax.random.PRNGKey(0), cfg))
     return params, cfg, meta
@@ -395,18 +411,25 @@ def add_fmd_encoder_arguments(parser: argparse.ArgumentParser) -> None:
 def cmd_fmd_encoder(args: argparse.Namespace) -> int:
     """Train the FMD encoder on a prepared dataset's train split (content and style heads), report the
     validation accuracy, save the checkpoint."""
+    from pomp_jax.motion.canonical import body_joints
     from pomp_jax.motion.dataset import PreparedDataset
 
     ds = PreparedDataset(args.dataset)
-    x, y = dataset_windows(ds, "train", seconds=args.seconds, stride_seconds=args.stride_seconds)
+    sk = ds.skeleton()
+    joints = tuple(body_joints(sk))
+    left_out = [sk.names[j] for j in range(len(sk.names)) if j not in joints]
+    if left_out:
+        print(f"features of {len(joints)} body joints; left out (above the root-motion joint): {left_out}")
+    x, y = dataset_windows(ds, "train", seconds=args.seconds, stride_seconds=args.stride_seconds, joints=joints)
     try:
-        val = dataset_windows(ds, "val", seconds=args.seconds, stride_seconds=args.stride_seconds)
+        val = dataset_windows(ds, "val", seconds=args.seconds, stride_seconds=args.stride_seconds, joints=joints)
     except DatasetError:
         val = None
     vocab = ds.vocab
     heads = tuple(max(2, len(vocab.get(k, [])), h) for k, h in zip(("content", "style"), num_classes(y)))
     cfg = FMDEncoderConfig(in_dim=x.shape[2], heads=heads, channels=tuple(args.channels),
-                           kernel=args.kernel, embed_dim=args.embed_dim, window_seconds=args.seconds)
+                           kernel=args.kernel, embed_dim=args.embed_dim, window_seconds=args.seconds,
+                           joints=joints)
     print(f"{len(x)} training windows of {x.shape[1]} frames x {x.shape[2]} features; heads {heads}")
     params, hist = train_encoder(x, y, cfg, epochs=args.epochs, batch_size=args.batch_size,
                                  learning_rate=args.lr, weight_decay=args.weight_decay, seed=args.seed,

@@ -154,14 +154,16 @@ def smoke_encoder(ds, path: str | Path, epochs: int = 0, seconds: float = 1.0) -
     import jax
 
     from pomp_jax.eval import fmd_encoder as E
+    from pomp_jax.motion.canonical import body_joints
 
     path = Path(path)
     if path.exists():
         return path
-    x, y = E.dataset_windows(ds, "train", seconds=seconds, stride_seconds=0.25)
+    joints = tuple(body_joints(ds.skeleton()))
+    x, y = E.dataset_windows(ds, "train", seconds=seconds, stride_seconds=0.25, joints=joints)
     heads = tuple(max(2, len(ds.vocab.get(k, [])), h) for k, h in zip(("content", "style"), E.num_classes(y)))
     cfg = E.FMDEncoderConfig(in_dim=x.shape[2], heads=heads, channels=(16,), kernel=3, embed_dim=8,
-                             window_seconds=seconds)
+                             window_seconds=seconds, joints=joints)
     if epochs > 0:
         params, hist = E.train_encoder(x, y, cfg, epochs=epochs, batch_size=64)
     else:

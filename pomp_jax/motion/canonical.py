@@ -8,6 +8,7 @@ Everything here is host-side numpy (float64) on :class:`~pomp_jax.motion.types.C
   axis onto +Z, and shifts the ground so the lowest foot joint over the contact frames is at y = 0.
 - :func:`root_joint` is the joint that carries the root motion (Bandai's ``joint_Root`` is a static dummy;
   the motion is on ``Hips``).
+- :func:`body_joints` is that joint and its descendants (the joints that move with the character).
 - :func:`resample` changes the frame rate (slerp for rotations, linear for translations).
 - :func:`mirror_pairs` / :func:`mirror` reflect a clip across the YZ plane and swap left/right joints.
 """
@@ -25,7 +26,7 @@ from .types import Clip, Skeleton
 
 __all__ = [
     "KNOWN_UNITS", "FOOT_PATTERN", "bone_lengths", "moving_joints", "character_chain_length", "detect_scale",
-    "scale_to_metres", "root_joint", "foot_joint_indices", "canonicalize", "resample", "mirror_pairs",
+    "scale_to_metres", "root_joint", "body_joints", "foot_joint_indices", "canonicalize", "resample", "mirror_pairs",
     "mirror", "ground_height",
 ]
 
@@ -162,6 +163,21 @@ def root_joint(skeleton: Skeleton, translations: np.ndarray | None = None) -> in
         if _HIPS_PATTERN.fullmatch(n.split(":")[-1]):
             return j
     return next(j for j, p in enumerate(skeleton.parents) if p < 0)
+
+
+def body_joints(skeleton: Skeleton, root: int | None = None) -> list[int]:
+    """The joints of the body: the root-motion joint ``root`` (default :func:`root_joint`) and its
+    descendants, in index order. Joints above it are scene nodes that do not move with the character (Bandai's
+    static ``joint_Root`` at the world origin); on skeletons whose root joint carries the motion (CMU,
+    DeepMimic) this is every joint."""
+    r = root_joint(skeleton) if root is None else int(root)
+    parents = list(skeleton.parents)
+    if not 0 <= r < len(parents):
+        raise IndexError(f"root joint {r} outside the skeleton's {len(parents)} joints")
+    inside = [False] * len(parents)
+    for j, p in enumerate(parents):  # parents precede children (topological order)
+        inside[j] = j == r or (p >= 0 and inside[p])
+    return [j for j, keep in enumerate(inside) if keep]
 
 
 def foot_joint_indices(skeleton: Skeleton, feet: Sequence[str | int] | None = None) -> list[int]:
