@@ -4,7 +4,8 @@ Layout (``model.json`` names the files; the names below are the defaults)::
 
     MODEL/model.json        {"format": "pomp-model", "version": 1, "kinematic": "kinematic.npz",
                              "pae": "pae_aligned.npz" | null, "skeleton": "skeleton.bvh",
-                             "sim": {"substeps": 4, "root_bound": 1.0}, "vocab": {"content": [...],
+                             "sim": {"substeps": 4, "root_bound": 1.0, "ground_offset": 0.05},
+                             "vocab": {"content": [...],
                              "style": [...]}, "source": {...}}
     MODEL/kinematic.npz     a `pomp train` checkpoint (POMP kinematic module, normalisation, layout)
     MODEL/pae_aligned.npz   a `pomp train-pae --align` model (aligned-PAE); absent: no phase module
@@ -47,6 +48,7 @@ class Bundle:
     ref_rotations: np.ndarray
     substeps: int = 4
     root_bound: float = 1.0
+    ground_offset: float = 0.0
     vocab: dict = field(default_factory=dict)
     source: dict = field(default_factory=dict)
 
@@ -87,7 +89,9 @@ class Bundle:
         return L.load_models(self.kinematic, self.pae, sim=sim, terrain=terrain, **kw)
 
     def sim(self, fps: float, terrain=None):
-        """The MJX simulator of this character at ``fps`` with ``substeps`` and the residual root bound."""
+        """The MJX simulator of this character at ``fps`` with ``substeps``, the residual root bound and the
+        floor ``ground_offset`` m below the dataset's ground (``replay.stage_ground_offset``; 0 when model.json
+        has none, as folders written before the field)."""
         from pomp_jax.sim.pd import PDConfig
         from pomp_jax.sim.replay import character_mass, root_bounded_pd
         from pomp_jax.sim.scene import build_model
@@ -95,7 +99,8 @@ class Bundle:
 
         ch = self.character()
         pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, self.root_bound)
-        return make_sim(ch, terrain, SimConfig(fps=fps, substeps=self.substeps, pd=pd))
+        return make_sim(ch, terrain, SimConfig(fps=fps, substeps=self.substeps, pd=pd,
+                                               ground_offset=self.ground_offset))
 
 
 def load_bundle(path) -> Bundle:
@@ -132,7 +137,8 @@ def load_bundle(path) -> Bundle:
     sim = spec.get("sim", {})
     return Bundle(path=path, kinematic=kin, pae=pae, skeleton=clip.skeleton.replace(channels=None),
                   ref_rotations=np.asarray(clip.rotations[0], np.float64), substeps=int(sim.get("substeps", 4)),
-                  root_bound=float(sim.get("root_bound", 1.0)), vocab=dict(spec.get("vocab", {})),
+                  root_bound=float(sim.get("root_bound", 1.0)),
+                  ground_offset=_number(sim.get("ground_offset", 0.0), mj, "sim.ground_offset"), vocab=dict(spec.get("vocab", {})),
                   source=dict(spec.get("source", {})))
 
 
@@ -149,8 +155,18 @@ def _copy_inference_only(src, dst) -> None:
     checkpoint.atomic_write_npz(dst, keep)
 
 
+def _number(value, path, field_name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise PompInputError(f"{value!r} is not a number", path=path, field=field_name) from None
+    if not np.isfinite(v):
+        raise PompInputError(f"{value!r}; expected a finite number", path=path, field=field_name)
+    return v
+
+
 def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, *, pae=None, substeps: int = 4,
-                 root_bound: float = 1.0, vocab: dict | None = None, source: dict | None = None) -> Path:
+                 root_bound: float = 1.0, ground_offset: float = 0.0, vocab: dict | None = None, source: dict | None = None) -> Path:
     """Write a model folder: copy the checkpoint files, write skeleton.bvh (one frame) and model.json."""
     from pomp_jax.motion.bvh import write_bvh
     from pomp_jax.motion.types import Clip
@@ -168,7 +184,8 @@ def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, 
               + [("Zrotation", "Yrotation", "Xrotation")] * (j - 1))
     spec = {"format": FORMAT, "version": VERSION, "kinematic": DEFAULTS["kinematic"],
             "pae": DEFAULTS["pae"] if pae is not None else None, "skeleton": DEFAULTS["skeleton"],
-            "sim": {"substeps": int(substeps), "root_bound": float(root_bound)}, "vocab": vocab or {},
+            "sim": {"substeps": int(substeps), "root_bound": float(root_bound),
+                    "ground_offset": round(float(ground_offset), 5)}, "vocab": vocab or {},
             "source": source or {}}
     (out / "model.json").write_text(json.dumps(spec, indent=1) + "\n")
     return out
@@ -180,21 +197,22 @@ def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None,
     DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz. ``extra_source``: more keys for
     model.json's ``source`` record (e.g. the command that trained it, the data's attribution)."""
     from pomp_jax.motion.dataset import PreparedDataset
-    from pomp_jax.sim.replay import choose_reference_clip
+    from pomp_jax.sim.replay import choose_reference_clip, stage_ground_offset
 
     ds = PreparedDataset(dataset)
     kin = Path(kinematic) if kinematic else Path(dataset) / "models" / f"pomp-{config}.npz"
     if not kin.exists():
         raise PompInputError("kinematic checkpoint not found (run `pomp pipeline` or `pomp train`)", path=kin)
     pae_p = Path(pae) if pae else Path(dataset) / "models" / "pae_aligned.npz"
-    sim_cfg = ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
+    sim_stage = ds.manifest.get("stages", {}).get("simulate", {})
+    sim_cfg = sim_stage.get("config", {})
     ref_clip = choose_reference_clip(ds, sim_cfg.get("reference_clip"))
     ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
     source = {"dataset": str(Path(dataset).resolve()), "clips": len(ds.clip_names()), "fps": ds.fps,
               "reference_clip": ref_clip, "note": note, **(extra_source or {})}
     return write_bundle(out, kin, ds.skeleton(), ref, pae=pae_p if pae_p.exists() else None,
                         substeps=int(sim_cfg.get("substeps", 4)), root_bound=float(sim_cfg.get("root_bound", 1.0)),
-                        vocab=ds.vocab, source=source)
+                        ground_offset=stage_ground_offset(sim_stage), vocab=ds.vocab, source=source)
 
 
 def random_kinematic_params(cfg, seed: int = 0) -> dict:

@@ -42,6 +42,7 @@ def test_model_folder_round_trip(tiny):
     b = load_bundle(tiny)
     sk = skeleton_m()
     assert b.skeleton.names == sk.names and b.pae is not None and b.substeps == 8 and b.fps() == FPS
+    assert b.ground_offset == 0.0                     # written without a replay: the dataset's ground is the floor
     np.testing.assert_allclose(b.skeleton.offsets, sk.offsets, atol=1e-6)
     np.testing.assert_allclose(np.abs(b.ref_rotations[:, 0]), 1.0, atol=1e-9)      # identity reference pose
     assert b.label_index("content", "walk") == 1 and b.label_index("content", "run") == 0
@@ -65,6 +66,13 @@ def test_model_folder_errors(tmp_path, tiny):
     (bad / "model.json").write_text('{"format": "something else"}')
     with pytest.raises(PompInputError, match="format"):
         load_bundle(bad)
+    (bad / "model.json").write_text(json.dumps({"format": "pomp-model", "sim": {"ground_offset": "high"}}))
+    for name in ("kinematic.npz", "skeleton.bvh"):
+        (bad / name).write_bytes((tiny / name).read_bytes())
+    with pytest.raises(PompInputError, match="ground_offset"):
+        load_bundle(bad)
+    (bad / "model.json").write_text(json.dumps({"format": "pomp-model", "sim": {"ground_offset": 0.04}}))
+    assert load_bundle(bad).ground_offset == 0.04
     (bad / "model.json").write_text("{not json")
     with pytest.raises(PompInputError, match="not valid JSON"):
         load_bundle(bad)

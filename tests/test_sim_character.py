@@ -96,6 +96,35 @@ def test_pose_qpos_roundtrip_matches_fk(bandai):
     assert dots.min() > 1 - 1e-5
 
 
+def test_height_offset_puts_the_simulator_floor_below_the_dataset_ground(bandai):
+    """PoseMap.height_offset: qpos root height = pose root y + offset and back, in the JAX and numpy twins
+    (the closed loop's version of the per-clip shift ``pomp simulate`` applies)."""
+    from dataclasses import replace
+
+    from pomp_jax.sim.pose import poses_to_qpos_np, qpos_to_poses_np
+    from pomp_jax.sim.replay import stage_ground_offset
+
+    skel, R, P = bandai
+    ch = build_character(skel, ref_rotations=R[0])
+    pm0 = make_pose_map(ch, build_model(ch))
+    pm = replace(pm0, height_offset=0.051)
+    hips = skel.index("Hips")
+    pose = Pose(jnp.asarray(P[40, hips], jnp.float32), jnp.asarray(R[40], jnp.float32))
+    q0, q = np.asarray(pose_to_qpos(pm0, pose)), np.asarray(pose_to_qpos(pm, pose))
+    np.testing.assert_allclose(q[2] - q0[2], 0.051, atol=1e-6)
+    np.testing.assert_allclose(np.delete(q, 2), np.delete(q0, 2), atol=1e-7)
+    np.testing.assert_allclose(np.asarray(qpos_to_pose(pm, jnp.asarray(q)).root_pos), P[40, hips], atol=1e-5)
+    qn = poses_to_qpos_np(pm, P[40:41, hips], R[40:41])
+    np.testing.assert_allclose(qn[0], q, atol=1e-5)
+    root, _ = qpos_to_poses_np(pm, qn)
+    np.testing.assert_allclose(root[0], P[40, hips], atol=1e-9)
+    # the offset a simulate stage replayed with: median of -ground_m over its flat-ground clips
+    stage = {"clips": {"a": {"ground_m": -0.05, "terrain": "flat"}, "b": {"ground_m": -0.052},
+                       "c": {"ground_m": -0.06, "terrain": "flat"}, "d": {"ground_m": 0.3, "terrain": "stairs:2"}}}
+    assert stage_ground_offset(stage) == pytest.approx(0.052)
+    assert stage_ground_offset({}) == 0.0 and stage_ground_offset(None) == 0.0
+
+
 def test_cmu31_character(data_root):
     text = (data_root / "cmu" / "cmu31-120fps" / "131_01.bvh").read_text()
     skel, R, _ = parse_bvh_text(text, scale=0.056444)   # CMU units -> metres (PFNN's factor)

@@ -140,18 +140,23 @@ def dataset_sim(ds, terrain=None, substeps: int | None = None, root_bound: float
     """A ``sim.step.Sim`` for the dataset's character (bone lengths and standing pose of its reference clip,
     the walk ``pomp simulate`` uses), on ``terrain`` (None: flat plane), at the dataset's fps, with the
     simulate stage's substeps and residual root bound (``model.json`` of a packed model holds the same):
-    the simulator the model's training data came from. substeps / root_bound override them."""
+    the simulator the model's training data came from, with its floor as far below the dataset's ground as
+    the replay put it (``replay.stage_ground_offset``). substeps / root_bound override them."""
     from pomp_jax.sim.pd import PDConfig
     from pomp_jax.sim.replay import character_mass, root_bounded_pd, SimulateConfig
     from pomp_jax.sim.scene import build_model
     from pomp_jax.sim.step import SimConfig, make_sim
 
-    stage = ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
+    from pomp_jax.sim.replay import stage_ground_offset
+
+    sim_stage = ds.manifest.get("stages", {}).get("simulate", {})
+    stage = sim_stage.get("config", {})
     substeps = int(stage.get("substeps", SimulateConfig.substeps)) if substeps is None else int(substeps)
     root_bound = float(stage.get("root_bound", SimulateConfig.root_bound)) if root_bound is None else root_bound
     ch = dataset_character(ds)
     pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, root_bound)
-    return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps, pd=pd))
+    return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps, pd=pd,
+                                           ground_offset=stage_ground_offset(sim_stage)))
 
 
 def make_terrain_for(cfg: EvalConfig):

@@ -30,7 +30,14 @@ class Pose(NamedTuple):
 
 @dataclass(frozen=True)
 class PoseMap:
-    """Static index tables between skeleton joints and qpos/qvel (tuples, so it is hashable)."""
+    """Static index tables between skeleton joints and qpos/qvel (tuples, so it is hashable).
+
+    ``height_offset`` (m): how far the simulator's floor lies below the dataset's ground. A prepared
+    dataset puts its lowest foot joints at y = 0 (``canonical.canonicalize``) while the character's foot
+    colliders reach below those joints, so ``pomp simulate`` raises each clip by its ``ground_m`` before
+    tracking it and lowers the simulated poses back (``replay.Targets.ground``); a simulator in the
+    closed loop does the same with one value: qpos root height = pose root y + ``height_offset``, and back.
+    0 for the replay's own maps (it shifts per clip)."""
 
     num_joints: int
     root: int
@@ -41,6 +48,7 @@ class PoseMap:
     ball_qadr: tuple[int, ...]
     ball_dadr: tuple[int, ...]
     ref: tuple[tuple[float, float, float, float], ...]   # (J, 4) reference local rotations
+    height_offset: float = 0.0          # m, simulator floor below the dataset's ground (class doc)
 
     @property
     def ref_array(self) -> np.ndarray:
@@ -82,6 +90,7 @@ def pose_to_qpos(pm: PoseMap, pose: Pose) -> jax.Array:
     qroot = R.quat_mul(jnp.asarray(Q_C2M, rot.dtype), root_world_rotation(pm, rot))
     qpos = jnp.zeros(pm.nq, rot.dtype)
     qpos = qpos.at[0:3].set(jnp.asarray(C2M, rot.dtype) @ jnp.asarray(pose.root_pos, rot.dtype))
+    qpos = qpos.at[2].add(pm.height_offset)
     qpos = qpos.at[3:7].set(qroot)
     if pm.ball:
         ball = np.asarray(pm.ball)
@@ -102,7 +111,7 @@ def qpos_to_pose(pm: PoseMap, qpos: jax.Array) -> Pose:
         ball = np.asarray(pm.ball)
         idx = np.asarray(pm.ball_qadr)[:, None] + np.arange(4)[None]
         rot = rot.at[ball].set(R.quat_normalize(R.quat_mul(ref[ball], qpos[idx])))
-    root_pos = jnp.asarray(C2M.T, qpos.dtype) @ qpos[0:3]
+    root_pos = jnp.asarray(C2M.T, qpos.dtype) @ qpos[0:3].at[2].add(-pm.height_offset)
     return Pose(root_pos, rot)
 
 
@@ -118,6 +127,7 @@ def poses_to_qpos_np(pm: PoseMap, root_pos: np.ndarray, rotations: np.ndarray) -
         qw = R.quat_mul(rot[:, a], qw)
     qpos = np.zeros((F, pm.nq))
     qpos[:, 0:3] = np.asarray(root_pos, np.float64) @ C2M.T
+    qpos[:, 2] += pm.height_offset
     qpos[:, 3:7] = R.quat_mul(Q_C2M, qw)
     if pm.ball:
         ball = np.asarray(pm.ball)
@@ -140,4 +150,6 @@ def qpos_to_poses_np(pm: PoseMap, qpos: np.ndarray) -> tuple[np.ndarray, np.ndar
         ball = np.asarray(pm.ball)
         idx = np.asarray(pm.ball_qadr)[:, None] + np.arange(4)[None]
         rot[:, ball] = R.quat_normalize(R.quat_mul(ref[ball], qpos[:, idx]))
-    return qpos[:, 0:3] @ C2M, rot
+    root = qpos[:, 0:3].copy()
+    root[:, 2] -= pm.height_offset
+    return root @ C2M, rot

@@ -405,6 +405,18 @@ def clearance(model: mujoco.MjModel, qpos: np.ndarray, geoms, terrain: Terrain |
 # The dataset stage
 
 
+def stage_ground_offset(stage: dict | None) -> float:
+    """How far (m) the simulator's floor lay below the dataset's ground when a ``simulate`` stage replayed it
+    (``pose.PoseMap.height_offset``, ``step.SimConfig.ground_offset``): the median over the stage's clips of
+    ``-ground_m``, the shift that put each clip's foot colliders on the floor (flat-ground clips only when
+    there are any; it varies by ~2 mm across Bandai-2's clips). 0.0 for a stage without clip records (no
+    replay: the dataset's ground is the floor)."""
+    clips = [c for c in (stage or {}).get("clips", {}).values() if isinstance(c, dict) and "ground_m" in c]
+    flat = [c for c in clips if c.get("terrain", "flat") == "flat"]
+    vals = [-float(c["ground_m"]) for c in (flat or clips)]
+    return float(np.median(vals)) if vals else 0.0
+
+
 def choose_reference_clip(ds, requested: str | None = None) -> str:
     """``requested``, else the first clip (sorted) labelled like a walk, else the first clip."""
     names = ds.clip_names()

@@ -48,7 +48,10 @@ class SimConfig:
     ``pull_gain_scales``: while a ``Pull`` acts on a body, the PD torque (kp error and set-point velocity
     terms; the joint damping stays) of the first joint up the chain from that body is scaled by the first
     value, the next joint's by the second, ... (paper Sec. 4.2, target tracking: the pulled end effector's
-    PD influence is removed and reduced proportionally on the related limbs; ``pull_dof_scales``)."""
+    PD influence is removed and reduced proportionally on the related limbs; ``pull_dof_scales``).
+    ``ground_offset`` (m): how far the simulator's floor lies below the dataset's ground, the shift ``pomp
+    simulate`` applied to the training data (``pose.PoseMap.height_offset``; ``replay.stage_ground_offset``
+    reads it from a dataset's simulate stage)."""
 
     fps: float = 30.0
     substeps: int = 8
@@ -57,6 +60,7 @@ class SimConfig:
     ls_iterations: int = 10
     max_contact_points: int = -1
     pull_gain_scales: tuple[float, ...] = (0.0, 0.25, 0.5)
+    ground_offset: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,7 +119,7 @@ def make_sim(character: Character, terrain: Terrain | None = None, config: SimCo
                         ls_iterations=config.ls_iterations, max_contact_points=config.max_contact_points)
     mj = build_model(character, terrain, scene)
     config = replace(config, pd=with_root_damping(config.pd, mj))
-    pm = make_pose_map(character, mj)
+    pm = replace(make_pose_map(character, mj), height_offset=float(config.ground_offset))
     kp, kd = model_gains(mj, pm, character.spec.groups, character.skeleton.names, config.pd)
     if config.pd.damping_in_model:
         mj.dof_damping[:] = kd
