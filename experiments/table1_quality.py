@@ -5,7 +5,8 @@ clip's own root path and labels, and measures FMD (1 s windows, the ``pomp fmd-e
 skating, runtime per frame and parameter count. With a style head in the encoder it also counts the styles
 reproduced: every character is rerun with each style label in turn, the encoder's style head classifies the
 generated windows, and a style counts when its most frequent prediction is itself (Bandai-Namco's seven
-styles stand in for 100STYLE).
+styles stand in for 100STYLE). Reference rows: the clips' mocap, and (when the dataset has ``pomp simulate``'s
+slots) the replay of the same clips, the simulator tracking the mocap: what physics alone does to both metrics.
 
     .venv/bin/python experiments/table1_quality.py DATASET [--checkpoints pomp=P pomp-moe=P pfnn=P]
         [--fmd-encoder ENC] [--characters 32] [--frames 300] [--dynamics] [--out JSON] [--figure PNG]
@@ -107,6 +108,9 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{m}: {row}", flush=True)
     first = next(iter(full.values()))
     rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), "foot_skating": first["mocap"]["foot_skating"]}
+    if first.get("replay") is not None:       # the simulator tracking the same clips (pomp simulate's replay)
+        rows["replayed mocap (simulator, same clips)"] = {"fmd": first.get("fmd_replay"),
+                                                          "foot_skating": first["replay"]["foot_skating"]}
     cols = ["fmd", "foot_skating", "runtime_ms", "n_params", "styles"]
     heads = {"fmd": "FMD", "foot_skating": "foot skating (m/s)", "runtime_ms": "runtime (ms/frame)",
              "n_params": "#params", "styles": "#styles"}

@@ -2,7 +2,10 @@
 
 Every character follows a clip's root path and labels (``pomp_jax.eval.evaluate``) over a terrain of
 ``sim.terrain.make_terrain`` (``--terrains``, one seed each); penetration is the share of frames with a foot
-joint more than 1 cm below its standing height over the terrain under it, also the mean depth. The POMP row
+joint more than 1 cm below its standing height over the terrain under it, also the mean depth; collider
+penetration is the share of frames with one of the simulated character's foot colliders, dressed on the pose
+(``evaluate.foot_collider_clearance``), more than 1 cm below the terrain: the same measure for the kinematic and
+the simulated rows (the joint measure compares the simulated body with the mocap's foot joints). The POMP row
 (``--dynamics``) runs the closed loop with C MuJoCo (``pomp_jax.realtime``) on the same terrain; without it, or with
 ``--smoke``, that row is left out. The kinematic models see the terrain only through x's terrain heights.
 
@@ -78,13 +81,19 @@ def main(argv: list[str] | None = None) -> dict:
             r = evaluate(paths[m], ds, cfg)
             per_terrain[kind][label] = {"penetration": r["penetration"],
                                         "penetration_mean_depth_m": r["penetration_mean_depth_m"],
+                                        "collider_penetration": r["collider_penetration"],
+                                        "collider_penetration_mean_depth_m": r["collider_penetration_mean_depth_m"],
                                         "foot_skating": r["foot_skating"], **({"resets": r["resets"]} if dyn else {})}
             details[f"{kind}/{label}"] = jsonable(r)
             print(f"{kind} {label}: penetration {r['penetration']:.1%}", flush=True)
-        per_terrain[kind]["mocap path (flat data)"] = {"penetration": r["mocap"]["penetration"]}
+        per_terrain[kind]["mocap path (flat data)"] = {
+            "penetration": r["mocap"]["penetration"], "collider_penetration": r["mocap"]["collider_penetration"]}
     rows = {f"{lab} ({kind})": v for kind, t in per_terrain.items() for lab, v in t.items()}
-    cols = ["penetration", "penetration_mean_depth_m", "foot_skating", "resets"]
+    cols = ["penetration", "penetration_mean_depth_m", "collider_penetration", "collider_penetration_mean_depth_m",
+            "foot_skating", "resets"]
     heads = {"penetration": "penetration", "penetration_mean_depth_m": "mean depth (m)",
+             "collider_penetration": "collider penetration",
+             "collider_penetration_mean_depth_m": "collider depth (m)",
              "foot_skating": "foot skating (m/s)", "resets": "sim resets"}
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)

@@ -326,3 +326,35 @@ def test_real_mocap_feet_skate_little_and_drifting_feet_skate(data_root):
     assert np.all(real < 0.05), real
     assert np.all(dragged > 0.3), dragged
     assert np.all(dragged <= 0.5 + real + 1e-3)
+
+
+def test_foot_collider_clearance_dresses_poses_in_the_simulated_characters_feet():
+    """The collider penetration of ``evaluate``: the same pose lowered by 3 cm is 3 cm lower; the floor offset
+    raises it; penetration counts the frames with a foot collider more than the tolerance below ground."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from sim_helpers import tiny_skeleton
+
+    from pomp_jax.eval.evaluate import collider_metrics, foot_collider_clearance
+    from pomp_jax.sim.character import build_character
+
+    sk = tiny_skeleton()
+    ch = build_character(sk)
+    rest = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (1, sk.num_joints, 1))
+    root = np.array([[0.0, 0.95, 0.0], [0.0, 0.92, 0.0], [0.5, 0.95, 2.0]])
+    clear = foot_collider_clearance(ch, 0.0, root[None], np.repeat(rest, 3, 0)[None])
+    assert clear.shape == (1, 3, sum(1 for n in ch.colliders if "foot" in n or "toe" in n))
+    np.testing.assert_allclose(clear[0, 1] - clear[0, 0], -0.03, atol=1e-6)
+    np.testing.assert_allclose(clear[0, 2], clear[0, 0], atol=1e-6)          # horizontal moves change nothing
+    raised = foot_collider_clearance(ch, 0.05, root[None], np.repeat(rest, 3, 0)[None])
+    np.testing.assert_allclose(raised - clear, 0.05, atol=1e-6)
+    # rest pose: the lowest foot collider sits near the joints' ground; put it 5 mm under, then 30 mm under
+    base = float(clear[0, 0].min())
+    two = foot_collider_clearance(ch, -base, np.array([[[0, 0.95 - 0.005, 0], [0, 0.95 - 0.03, 0]]]),
+                                  np.repeat(rest, 2, 0)[None])
+    m = collider_metrics(two, np.ones((1, 2), bool), tolerance=0.01)
+    assert m["collider_penetration"] == pytest.approx(0.5)
+    assert m["collider_penetration_mean_depth_m"] == pytest.approx(0.03, abs=1e-5)
+    assert collider_metrics(two, np.array([[True, False]]))["collider_penetration"] == 0.0

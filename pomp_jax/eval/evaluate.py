@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -240,13 +241,16 @@ class PFNNPhase(NamedTuple):
 class Rollout(NamedTuple):
     """Per frame (leading B, F): positions (J, 3) the fed-back (simulated, or kinematic) world joint
     positions; target (J, 3) the kinematic target's; root_pos (2,), root_yaw () the root frame;
-    failed () bool simulator reset."""
+    failed () bool simulator reset; pose_root (3,) / pose_rotations (J, 4) the fed-back Pose (canonical
+    world root position, local rotations) the positions come from."""
 
     positions: Array
     target: Array
     root_pos: Array
     root_yaw: Array
     failed: Array
+    pose_root: Array
+    pose_rotations: Array
 
 
 def _centre_amplitudes(layout, phase: Array) -> Array:
@@ -297,7 +301,7 @@ def pfnn_step(spec: PFNNSpec, models, carry, controls_t):
                          future_dir=L._rot2(yp["traj_dir"].reshape(kk, 2), ryaw),
                          hist_pos=hist_pos, hist_yaw=hist_yaw, hist_idx=hidx)
     ph = _contact_phase_update(spec, ph._replace(amp=amp_sum), state, gp, cfg.fps)
-    return (new, ph), Rollout(gp, gp, rpos, ryaw, jnp.zeros((), bool))
+    return (new, ph), Rollout(gp, gp, rpos, ryaw, jnp.zeros((), bool), target.root_pos, target.rotations)
 
 
 def _contact_phase_update(spec: PFNNSpec, ph: PFNNPhase, state, gp: Array, fps: float) -> PFNNPhase:
@@ -337,7 +341,8 @@ def _loop_rollout(models, keys, start, yaw, controls) -> Rollout:
 
     init = L.batch_init(models, keys, start, yaw)
     _, out = L.batch_rollout(models, init, controls)
-    return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed)
+    return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed,
+                   out.sim_pose.root_pos, out.sim_pose.rotations)
 
 
 def _pfnn_rollout(spec: PFNNSpec, models, keys, start, yaw, controls) -> Rollout:
@@ -362,7 +367,8 @@ def _host_rollout(models, keys, start, yaw, controls) -> Rollout:
 
     host = HostLoop(models, int(keys.shape[0]))
     _, out = host.rollout(host.init(keys, start, yaw), controls)
-    return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed)
+    return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed,
+                   out.sim_pose.root_pos, out.sim_pose.rotations)
 
 
 def make_rollout_fn(gen: Generator, physics: str = "mujoco"):
@@ -399,6 +405,41 @@ def clip_world_positions(clip: dict) -> np.ndarray:
     yaw = np.asarray(clip["root_yaw"], np.float64)
     ground = np.asarray(clip["root_position"], np.float64) * np.array([1.0, 0.0, 1.0])
     return rotate_y(np.asarray(clip["positions"], np.float64), yaw[:, None]) + ground[:, None]
+
+
+def replay_world(ds, batch: ClipBatch) -> np.ndarray | None:
+    """World joint positions (B, F, J, 3) of ``pomp simulate``'s replay of each clip of ``batch`` (the
+    simulator tracking the mocap: the dataset's ``sim_positions`` slot), laid on the mocap's root path and
+    heading and moved / padded as ``batch.world``; None when a clip has no replay. The simulated root is
+    within the replay's tracking error (~2 cm) of the mocap's, so the foot speeds differ from the replay's own
+    by that error's rate of change only. A reference row: what the simulator makes of the real motion."""
+    b, f = batch.mask.shape
+    out = np.zeros_like(batch.world)
+    for i, name in enumerate(batch.names):
+        if "sim_positions" not in ds.array_names(name):
+            return None
+        c = ds.clip(name, ["sim_positions", "root_position", "root_yaw"])
+        w = clip_world_positions({**c, "positions": c["sim_positions"]})
+        rp = np.asarray(c["root_position"], np.float64)[0]
+        w[..., 0] -= rp[0]
+        w[..., 2] -= rp[2]
+        a = np.minimum(np.arange(f), len(w) - 1)
+        out[i] = w[a]
+    return out
+
+
+def clip_rotations(ds, batch: ClipBatch) -> np.ndarray:
+    """Local joint rotations (B, F, J, 4) of the clips of ``batch`` (the dataset's ``local_rotations``),
+    padded as ``batch.world``: with the root joint's world position in ``batch.world`` they are the mocap's
+    Poses."""
+    b, f = batch.mask.shape
+    out = None
+    for i, name in enumerate(batch.names):
+        r = np.asarray(ds.clip(name, ["local_rotations"])["local_rotations"], np.float64)
+        if out is None:
+            out = np.zeros((b, f) + r.shape[1:])
+        out[i] = r[np.minimum(np.arange(f), len(r) - 1)]
+    return out
 
 
 def clip_controls(ds, names: list[str], frames: int | None, cfg: EvalConfig, layout) -> ClipBatch:
@@ -452,6 +493,8 @@ def clip_controls(ds, names: list[str], frames: int | None, cfg: EvalConfig, lay
 
 
 # ------------------------------------------------------------------------------------------------ metrics
+FOOT_COLLIDER = re.compile(r"foot|toe|ankle|heel", re.IGNORECASE)
+
 def _feet_terrain(terrain, feet_xyz: np.ndarray) -> np.ndarray | None:
     """Terrain height (B, F, n_feet) under each foot, or None on flat ground."""
     if terrain is None or terrain.flat:
@@ -489,6 +532,46 @@ def foot_metrics(world: np.ndarray, mask: np.ndarray, fps: float, feet: list[int
     return {"foot_skating": float(np.mean(skate)), "penetration": float(np.mean(pen.ratio)),
             "penetration_mean_depth_m": float(np.mean(pen.mean_depth)),
             "penetration_max_depth_m": float(np.max(pen.max_depth)), "floating": float(np.mean(flo))}
+
+
+def foot_collider_clearance(character, ground_offset: float, root: np.ndarray, rotations: np.ndarray,
+                            terrain=None) -> np.ndarray:
+    """Height (m) of the lowest point of the character's foot colliders above the terrain, per frame and
+    foot collider (..., n_colliders), for poses root (..., 3) / rotations (..., J, 4) in the dataset's frame:
+    each pose placed in the simulator's world as the closed loop places it (``pose.PoseMap.height_offset`` =
+    ``ground_offset``), the colliders' lowest points from C MuJoCo kinematics (``replay.clearance``). The
+    same measure for every model: a kinematic pose is dressed in the simulated character's colliders."""
+    from dataclasses import replace as dc_replace
+
+    from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
+    from pomp_jax.sim.replay import clearance
+    from pomp_jax.sim.scene import build_model
+
+    import mujoco
+
+    model = build_model(character)
+    pm = dc_replace(make_pose_map(character, model), height_offset=float(ground_offset))
+    feet = [n for n in character.colliders if FOOT_COLLIDER.search(n)]
+    if not feet:
+        raise PompInputError(f"no foot collider among {list(character.colliders)}", field="colliders")
+    geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in feet]
+    lead = np.shape(root)[:-1]
+    q = poses_to_qpos_np(pm, np.reshape(root, (-1, 3)), np.reshape(rotations, (-1,) + np.shape(rotations)[-2:]))
+    data = mujoco.MjData(model)
+    out = np.stack([clearance(model, q, [g], terrain, data) for g in geoms], axis=-1)
+    return out.reshape(lead + (len(geoms),))
+
+
+def collider_metrics(clear: np.ndarray, mask: np.ndarray, tolerance: float = 0.01) -> dict[str, float]:
+    """Collider penetration from ``foot_collider_clearance`` (B, F, n): share of the ``mask`` frames with
+    some foot collider more than ``tolerance`` m below the surface (mean over clips), and the mean depth (m)
+    of those samples."""
+    depth = -np.asarray(clear, np.float64)
+    pen = (depth > tolerance) & np.asarray(mask, bool)[..., None]
+    frames = np.any(pen, axis=-1)
+    per_clip = frames.sum(1) / np.maximum(np.asarray(mask, bool).sum(1), 1)
+    return {"collider_penetration": float(np.mean(per_clip)),
+            "collider_penetration_mean_depth_m": float(depth[pen].mean()) if pen.any() else 0.0}
 
 
 def motion_windows(world: np.ndarray, mask: np.ndarray, fps: float, root: int, pairs, window: int,
@@ -661,7 +744,25 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
         res.update({"success_rate": ts["success_rate"], "mpjpe_mm": ts["mpjpe_mm"],
                     "mpjpe_success_mm": ts["mpjpe_success_mm"], "resets": int(np.sum(out.failed & mask))})
     ref = foot_metrics(batch.world, mask, **fm)
+    # foot colliders of the simulated character, dressed on every model's poses (and on the mocap's)
+    from pomp_jax.motion.canonical import root_joint as _root_joint
+    from pomp_jax.sim.replay import stage_ground_offset
+
+    if gen.models.sim is not None:
+        character, offset = gen.models.sim.meta.character, gen.models.sim.meta.pose_map.height_offset
+    else:
+        character = dataset_character(ds)
+        offset = stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
+    res["collider_ground_offset_m"] = float(offset)
+    res.update(collider_metrics(foot_collider_clearance(character, offset, out.pose_root, out.pose_rotations,
+                                                        terrain), mask, cfg.penetration_tolerance))
+    ref.update(collider_metrics(foot_collider_clearance(
+        character, offset, batch.world[:, :, _root_joint(sk)], clip_rotations(ds, batch), terrain),
+        mask, cfg.penetration_tolerance))
     res["mocap"] = ref
+    replayed = replay_world(ds, batch)
+    if replayed is not None:
+        res["replay"] = foot_metrics(replayed, mask, **fm)
     if scorer is None and fmd_encoder is not None:
         scorer = load_fmd_scorer(fmd_encoder, ds, cfg.split, cfg.stride_seconds)
     if scorer is not None:
@@ -678,6 +779,9 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
         res["fmd_encoder"] = scorer.path
         res["fmd_mocap"] = scorer.score(motion_windows(batch.world, mask, batch.fps, root_joint(sk), pairs,
                                                        scorer.window, scorer.stride, smooth, scorer.joints))
+        if replayed is not None:
+            res["fmd_replay"] = scorer.score(motion_windows(replayed, mask, batch.fps, root_joint(sk), pairs,
+                                                            scorer.window, scorer.stride, smooth, scorer.joints))
         res["_windows"] = win
     res["_rollout"] = out
     res["_mask"] = mask
@@ -685,23 +789,26 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
 
 
 # -------------------------------------------------------------------------------------------------- report
-ROW_KEYS = ("fmd", "foot_skating", "penetration", "floating", "root_path_error_m", "success_rate", "mpjpe_mm",
+ROW_KEYS = ("fmd", "foot_skating", "penetration", "collider_penetration", "floating", "root_path_error_m", "success_rate", "mpjpe_mm",
             "runtime_ms", "n_params")
-HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "penetration": "penetration", "floating": "floating",
+HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "penetration": "penetration",
+           "collider_penetration": "collider pen.", "floating": "floating",
            "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
            "runtime_ms": "ms/frame", "n_params": "params"}
 
 
 def result_table(res: dict) -> str:
-    """Markdown table: the model row and the mocap reference row."""
+    """Markdown table: the model row, the mocap reference row and (datasets with ``pomp simulate``'s slots)
+    the replayed mocap's row."""
     from pomp_jax.eval.metrics import format_param_count
     from pomp_jax.eval.report import markdown_table
 
     row = {k: res.get(k) for k in ROW_KEYS}
     row["n_params"] = format_param_count(res["n_params"])
-    mocap = dict(res["mocap"], fmd=res.get("fmd_mocap"))
-    return markdown_table({res["model"]: row, "mocap (same clips)": mocap}, columns=list(ROW_KEYS),
-                          headers=HEADERS)
+    rows = {res["model"]: row, "mocap (same clips)": dict(res["mocap"], fmd=res.get("fmd_mocap"))}
+    if res.get("replay") is not None:
+        rows["replayed mocap (simulator)"] = dict(res["replay"], fmd=res.get("fmd_replay"))
+    return markdown_table(rows, columns=list(ROW_KEYS), headers=HEADERS)
 
 
 def jsonable(res: dict) -> dict:
@@ -756,5 +863,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 __all__ = ["EvalConfig", "Generator", "Rollout", "ClipBatch", "FMDScorer", "load_generator", "dataset_sim",
            "make_terrain_for", "foot_rest_heights", "make_rollout_fn", "pfnn_step", "clip_controls",
-           "clip_world_positions", "foot_metrics", "motion_windows", "load_fmd_scorer", "select_eval_clips",
+           "clip_world_positions", "replay_world", "clip_rotations", "foot_collider_clearance", "collider_metrics",
+           "foot_metrics", "motion_windows", "load_fmd_scorer", "select_eval_clips",
            "run_generation", "evaluate", "result_table", "jsonable", "add_eval_arguments", "cmd_eval"]

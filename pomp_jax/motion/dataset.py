@@ -502,6 +502,15 @@ class PreparedDataset:
     def clip_names(self, split: str | None = None) -> list[str]:
         return sorted(n for n, c in self.manifest["clips"].items() if split in (None, c["split"]))
 
+    def array_names(self, name: str) -> list[str]:
+        """Names of the arrays stored for clip ``name`` (sorted; the file is opened, not read)."""
+        try:
+            rec = self.manifest["clips"][name]
+        except KeyError:
+            raise DatasetError(f"no clip {name!r}", path=self.path / "manifest.json", field="clips") from None
+        with np.load(self.path / rec["file"], allow_pickle=False) as z:
+            return sorted(z.files)
+
     def clip(self, name: str, keys: list[str] | None = None) -> dict[str, np.ndarray]:
         """The arrays of one clip, plus ``content``/``style`` ids per frame (-1 where unlabelled): from the
         clip's labels, unless the clip file stores its own per-frame array (perturbed episodes do)."""
