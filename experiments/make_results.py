@@ -26,24 +26,30 @@ ATTRIBUTION = (
 
 NOTES = {
     "table1": ("FMD values are only comparable within one encoder (ours is trained by `pomp fmd-encoder` on the "
-               "same dataset; the paper's encoder is not published), and foot skating here is in m/s with the "
-               "MANN weighting of docs/metrics.md (the paper gives no unit). With `--dynamics` the POMP and "
-               "POMP-MoE rows run the closed loop with C MuJoCo between the jitted network stages "
-               "(`pomp_jax.realtime`), the characters stepped one after another; PFNN is a kinematic rollout "
-               "of the whole batch in one jitted call. Runtimes are CPU milliseconds per frame for the batch, "
-               "not the paper's RTX 3090 per-character numbers. The models are the CPU-trained small ones of "
-               "docs/model.md (10 epochs, 20-25 minutes for POMP and POMP-MoE), all three trained on the same pairs "
-               "of the fixed character's replays (docs/physics.md). The same three models gave FMD 685 / 771 / 654 "
-               "(PFNN / POMP-MoE / POMP) at commit 15f9c8a, before this version's loop changes (the simulator's "
-               "set point interpolated over the substeps, the push schedule): POMP moved by +77 and POMP-MoE by "
-               "+19 while PFNN, kinematic only, stayed at 685.48, so the FMD gaps between the models are smaller "
-               "than what a loop setting shifts, and this run does not reproduce the paper's FMD ordering (POMP "
-               "ahead of PFNN); the FMD scale below places all three near the FMD of one content class of real "
-               "motion scored against the whole split. The models before those (platform-shoe character, "
-               "old loop defaults) gave FMD 727 / 383 / 539. The POMP "
-               "rows' foot skating below the mocap's reflects feet the simulator keeps planted, not better "
-               "footwork. The FMD encoder was trained on /tmp/default, whose mocap clips (the encoder's only "
-               "input) are the same as /tmp/default2's."),
+               "same dataset, 10 epochs, on the body joints only: docs/metrics.md; the paper's encoder is not "
+               "published), and foot skating here is in m/s with the MANN weighting of docs/metrics.md (the paper "
+               "gives no unit). With `--dynamics` the POMP and POMP-MoE rows run the closed loop with C MuJoCo "
+               "between the jitted network stages (`pomp_jax.realtime`), the characters stepped one after another; "
+               "PFNN is a kinematic rollout of the whole batch in one jitted call. Runtimes are CPU milliseconds "
+               "per frame for the batch, not the paper's RTX 3090 per-character numbers. The models are the "
+               "CPU-trained small ones of docs/model.md (10 epochs, 20-25 minutes for POMP and POMP-MoE), all "
+               "three trained on the same pairs of the fixed character's replays (docs/physics.md). The replayed "
+               "mocap row is `pomp simulate`'s replay of the same clips (the simulator tracking the real motion): "
+               "the floor for a simulated row. Two fixes of this version moved every number: the FMD encoder "
+               "no longer reads Bandai's static `joint_Root` (a scene node the generated characters carry along, "
+               "~1,200 input standard deviations from the data; it had put every model at 654-790), and the "
+               "closed loop's simulator floor now lies 5.1 cm below the dataset's ground as in the replay "
+               "(docs/physics.md; before, the simulated body stood 4.3 cm above its targets, its feet too high "
+               "for the skating weight to see them: POMP's skating was 0.006, below the mocap's 0.175). With "
+               "both, FMD: POMP 80 < PFNN 139 < POMP-MoE 525 (with the encoder fix alone: POMP 132, PFNN 139, "
+               "POMP-MoE 190; encoders of other seeds gave POMP 161 / 165 against PFNN 155 / 164 on those "
+               "rollouts, a tie). POMP-MoE falls in the corrected loop (tracking success 75 %: 4 of the 16 "
+               "characters end up on the ground, mean hip height 0.64 m), which is its FMD; POMP (Ortho-MoE, "
+               "same size, same data) keeps all 16 up. Foot skating does not follow the paper: POMP 0.865 m/s "
+               "is barely below PFNN's 0.929 and above POMP-MoE's 0.594 (lying feet do not skate), five times "
+               "the mocap's 0.175 and over twice the replay's 0.365: the simulated feet follow kinematic targets "
+               "that jitter from frame to frame (the 5-step sampler draws fresh noise every frame), and they "
+               "are planted (slower than 0.2 m/s) in about 1 % of frames against the mocap's 20-27 %."),
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain. The kinematic models were trained on flat-ground data, so the terrain heights in x "
                "are outside their training distribution and their feet go through the bumps and boxes (the "
@@ -106,11 +112,15 @@ def _provenance(r: dict) -> list[str]:
     return lines
 
 
+REFERENCE_ROWS = ("mocap", "replayed mocap")     # reference rows, not models: left out of the orderings
+
+
 def _ordering(r: dict) -> list[str]:
     """Which model is best on each metric, read from the rows (lower is better)."""
-    rows = {k: v for k, v in r.get("rows", {}).items() if not k.startswith("mocap")}
+    rows = {k: v for k, v in r.get("rows", {}).items() if not k.startswith(REFERENCE_ROWS)}
     out = []
-    for key, label in (("fmd", "FMD"), ("foot_skating", "foot skating"), ("penetration", "penetration")):
+    for key, label in (("fmd", "FMD"), ("foot_skating", "foot skating"), ("penetration", "penetration"),
+                       ("collider_penetration", "collider penetration")):
         vals = {k: v[key] for k, v in rows.items() if isinstance(v.get(key), (int, float))}
         if len(vals) >= 2:
             order = sorted(vals, key=vals.get)

@@ -536,30 +536,53 @@ def foot_metrics(world: np.ndarray, mask: np.ndarray, fps: float, feet: list[int
 
 def foot_collider_clearance(character, ground_offset: float, root: np.ndarray, rotations: np.ndarray,
                             terrain=None) -> np.ndarray:
-    """Height (m) of the lowest point of the character's foot colliders above the terrain, per frame and
-    foot collider (..., n_colliders), for poses root (..., 3) / rotations (..., J, 4) in the dataset's frame:
-    each pose placed in the simulator's world as the closed loop places it (``pose.PoseMap.height_offset`` =
-    ``ground_offset``), the colliders' lowest points from C MuJoCo kinematics (``replay.clearance``). The
-    same measure for every model: a kinematic pose is dressed in the simulated character's colliders."""
+    """Height (m) of the lowest point of each of the character's foot colliders above the terrain, per frame
+    (..., n_colliders), for poses root (..., 3) / rotations (..., J, 4) in the dataset's frame: each pose
+    placed in the simulator's world as the closed loop places it (``pose.PoseMap.height_offset`` =
+    ``ground_offset``), C MuJoCo kinematics, and for a box collider the lowest of its 8 corners against the
+    terrain under that corner (a box beside a step is measured where it is, not at its centre); capsules and
+    spheres against the terrain under their centre. The same measure for every model: a kinematic pose is
+    dressed in the simulated character's colliders."""
     from dataclasses import replace as dc_replace
 
-    from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
-    from pomp_jax.sim.replay import clearance
-    from pomp_jax.sim.scene import build_model
-
+    import jax.numpy as jnp
     import mujoco
+
+    from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
+    from pomp_jax.sim.scene import build_model
+    from pomp_jax.sim.terrain import height_at
 
     model = build_model(character)
     pm = dc_replace(make_pose_map(character, model), height_offset=float(ground_offset))
     feet = [n for n in character.colliders if FOOT_COLLIDER.search(n)]
     if not feet:
         raise PompInputError(f"no foot collider among {list(character.colliders)}", field="colliders")
-    geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in feet]
+    geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in feet])
     lead = np.shape(root)[:-1]
     q = poses_to_qpos_np(pm, np.reshape(root, (-1, 3)), np.reshape(rotations, (-1,) + np.shape(rotations)[-2:]))
-    data = mujoco.MjData(model)
-    out = np.stack([clearance(model, q, [g], terrain, data) for g in geoms], axis=-1)
-    return out.reshape(lead + (len(geoms),))
+    size, typ = model.geom_size[geoms], model.geom_type[geoms]
+    signs = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], np.float64)   # (8, 3)
+    # points per collider: 8 box corners, or the centre with the lowest-point drop of a capsule / sphere
+    pts = np.empty((len(q), len(geoms), 8, 3))
+    drop = np.zeros(len(geoms))
+    cap, sph = typ == mujoco.mjtGeom.mjGEOM_CAPSULE, typ == mujoco.mjtGeom.mjGEOM_SPHERE
+    d = mujoco.MjData(model)
+    for i, qi in enumerate(q):
+        d.qpos[:] = qi
+        mujoco.mj_kinematics(model, d)
+        xm = d.geom_xmat[geoms].reshape(-1, 3, 3)
+        for k, g in enumerate(geoms):
+            if typ[k] == mujoco.mjtGeom.mjGEOM_BOX:
+                pts[i, k] = d.geom_xpos[g] + (signs * size[k]) @ xm[k].T
+            else:
+                pts[i, k] = d.geom_xpos[g]
+                drop[k] = size[k, 0] + (abs(xm[k][2, 2]) * size[k, 1] if cap[k] else 0.0)
+    drop = np.where(cap | sph, drop, 0.0)
+    z = pts[..., 2] - drop[None, :, None]                                  # MuJoCo z = canonical y
+    if terrain is not None and not terrain.flat:                          # MuJoCo (x, y) = canonical (z, x)
+        xz = pts[..., [1, 0]].reshape(-1, 2)
+        z = z - np.asarray(height_at(terrain, jnp.asarray(xz, jnp.float32)), np.float64).reshape(z.shape)
+    return z.min(axis=-1).reshape(lead + (len(geoms),))
 
 
 def collider_metrics(clear: np.ndarray, mask: np.ndarray, tolerance: float = 0.01) -> dict[str, float]:
