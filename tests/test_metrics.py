@@ -358,3 +358,32 @@ def test_foot_collider_clearance_dresses_poses_in_the_simulated_characters_feet(
     assert m["collider_penetration"] == pytest.approx(0.5)
     assert m["collider_penetration_mean_depth_m"] == pytest.approx(0.03, abs=1e-5)
     assert collider_metrics(two, np.array([[True, False]]))["collider_penetration"] == 0.0
+
+
+def test_foot_collider_clearance_on_a_step_reads_the_terrain_under_each_corner():
+    """A foot box straddling a step's edge is measured at its corners: raised onto the step it clears it; a box
+    wholly before the step is measured against the floor, not against the step ahead of its centre."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from sim_helpers import tiny_skeleton
+
+    from pomp_jax.eval.evaluate import foot_collider_clearance
+    from pomp_jax.sim.character import build_character
+    from pomp_jax.sim.terrain import TerrainConfig, make_terrain
+
+    sk = tiny_skeleton()
+    ch = build_character(sk)
+    rest = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (1, 1, sk.num_joints, 1))
+    flat = foot_collider_clearance(ch, 0.0, np.array([[[0.0, 0.95, 0.0]]]), rest)[0, 0]
+    stairs = make_terrain(0, TerrainConfig(kind="stairs", stair_start=1.0, stair_height=0.12, stair_depth=2.0))
+    # well before the step (feet end ~0.2 m ahead of the root): as on flat ground
+    before = foot_collider_clearance(ch, 0.0, np.array([[[0.0, 0.95, 0.3]]]), rest, stairs)[0, 0]
+    np.testing.assert_allclose(before, flat, atol=1e-6)
+    # root at the edge: the toes reach over it, their front corners stand 12 cm into the step
+    edge = foot_collider_clearance(ch, 0.0, np.array([[[0.0, 0.95, 0.95]]]), rest, stairs)[0, 0]
+    assert edge.min() < flat.min() - 0.1
+    # the whole body lifted onto the step, well past its edge: clear of it as on flat ground
+    on = foot_collider_clearance(ch, 0.0, np.array([[[0.0, 1.07, 1.8]]]), rest, stairs)[0, 0]
+    np.testing.assert_allclose(on, flat, atol=1e-6)
