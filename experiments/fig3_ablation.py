@@ -7,7 +7,8 @@ heightfield that is flat for frames 0-39; from frame 40 a box (``--box-height`` 
 (the simulator's heightfield data and the kinematic terrain input are both swapped; same shapes, so the
 compiled rollout is reused; segments of 40 frames). Variants: ``w/o DM`` (kinematic only), ``w/o PEM``
 (dynamics, predicted phase fed back), ``POMP`` (both; needs the aligned PAE, DATASET/models/pae_aligned.npz).
-Per variant: root forward position and height, foot penetration into the terrain after frame 40, simulator
+Per variant: root forward position and height, foot penetration into the terrain after frame 40 (foot joints,
+and the simulated character's foot colliders dressed on the pose: ``evaluate.foot_collider_clearance``), simulator
 resets, whether the root got past the box, and the root speeds of the simulated and the target pose
 (``fig4_pem_velocity.py`` plots those).
 
@@ -63,7 +64,9 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
 
     from pomp_jax import loop as L
     from pomp_jax.controls import joystick_controls
-    from pomp_jax.eval.evaluate import EvalConfig, foot_metrics, foot_rest_heights, load_generator
+    from pomp_jax.eval.evaluate import (EvalConfig, collider_metrics, dataset_character, foot_collider_clearance,
+                                        foot_metrics, foot_rest_heights, load_generator)
+    from pomp_jax.sim.replay import stage_ground_offset
     from pomp_jax.motion.features import foot_joints
 
     dyn, pem = VARIANTS[variant]
@@ -106,15 +109,19 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
                 host.models = m1
             seg = jax.tree_util.tree_map(lambda a: jnp.asarray(a[None, k * SEGMENT:(k + 1) * SEGMENT]), c)
             state, out = host.rollout(state, seg)
-            outs.append((out.sim_positions, out.target_positions, out.failed))
+            outs.append((out.sim_positions, out.target_positions, out.failed, out.sim_pose.root_pos,
+                         out.sim_pose.rotations))
         mj.hfield_data[:] = box
     for k in range(0 if outs else frames // SEGMENT):
         seg = jax.tree_util.tree_map(lambda a: jnp.asarray(a[None, k * SEGMENT:(k + 1) * SEGMENT]), c)
         state, out = L.batch_rollout_jit(m0 if k == 0 else m1, state, seg)
-        outs.append(jax.tree_util.tree_map(np.asarray, (out.sim_positions, out.target_positions, out.failed)))
+        outs.append(jax.tree_util.tree_map(np.asarray, (out.sim_positions, out.target_positions, out.failed,
+                                                        out.sim_pose.root_pos, out.sim_pose.rotations)))
     sim = np.concatenate([o[0] for o in outs], axis=1)[0]
     tgt = np.concatenate([o[1] for o in outs], axis=1)[0]
     failed = np.concatenate([o[2] for o in outs], axis=1)[0]
+    pose_root = np.concatenate([np.asarray(o[3]) for o in outs], axis=1)
+    pose_rot = np.concatenate([np.asarray(o[4]) for o in outs], axis=1)
     root = m1.config.root
     speed = lambda p: np.concatenate([[0.0], np.linalg.norm(np.diff(p[:, root, [0, 2]], axis=0), axis=-1) * fps])
     sk = ds.skeleton()
@@ -123,12 +130,20 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
     after = np.zeros((1, frames), bool)
     after[0, SEGMENT:] = True
     fm = foot_metrics(sim[None], after, fps, feet, rest, heel, terrain=t1)
+    if m1.sim is not None:
+        character, offset = m1.sim.meta.character, m1.sim.meta.pose_map.height_offset
+    else:
+        character = dataset_character(ds)
+        offset = stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
+    fm.update(collider_metrics(foot_collider_clearance(character, offset, pose_root, pose_rot, t1), after))
     return {"variant": variant, "dynamics": dyn, "phase_module": pem, "frames": frames, "obstacle_frame": SEGMENT,
             "obstacle_z": [dist, dist + args.box_depth], "box_height": args.box_height,
             "root_z": sim[:, root, 2].tolist(), "root_y": sim[:, root, 1].tolist(),
             "sim_speed": speed(sim).tolist(), "target_speed": speed(tgt).tolist(),
             "resets": int(failed.sum()), "crossed": bool(sim[-1, root, 2] > dist + args.box_depth),
-            "penetration_after_40": fm["penetration"], "foot_skating_after_40": fm["foot_skating"]}
+            "penetration_after_40": fm["penetration"], "foot_skating_after_40": fm["foot_skating"],
+            "collider_penetration_after_40": fm["collider_penetration"],
+            "collider_depth_after_40_m": fm["collider_penetration_mean_depth_m"]}
 
 
 def add_scenario_arguments(ap: argparse.ArgumentParser) -> None:
@@ -190,7 +205,7 @@ def main(argv: list[str] | None = None) -> dict:
         runs.append(r)
         print(f"{v}: " + (r["skipped"] if "skipped" in r else
                           f"crossed {r['crossed']}, resets {r['resets']}, penetration after frame 40 "
-                          f"{r['penetration_after_40']:.1%}"), flush=True)
+                          f"{r['penetration_after_40']:.1%}, collider {r['collider_penetration_after_40']:.1%}"), flush=True)
     res = {"experiment": NAME, **run_record(args, argv, "fig3_ablation.py"), "dataset": str(ds.path),
            "checkpoint": str(paths["pomp"]), "runs": runs, "figure": str(fig)}
     figure(runs, fig)

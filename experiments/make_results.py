@@ -248,7 +248,8 @@ def section(r: dict) -> list[str]:
             if "skipped" in run:
                 rows[run["variant"]] = {"note": "skipped: " + run["skipped"]}
                 continue
-            keys = (("crossed", "resets", "penetration_after_40", "foot_skating_after_40") if name == "fig3"
+            keys = (("crossed", "resets", "penetration_after_40", "collider_penetration_after_40",
+                     "foot_skating_after_40") if name == "fig3"
                     else ("gap_40_110", "gap_all", "resets"))
             rows[run["variant"]] = {k: run.get(k) for k in keys}
         out += [markdown_table(rows, row_header="Variant").rstrip(), ""]
