@@ -71,11 +71,11 @@ NOTES = {
              "foot frames below the surface after frame 40, at the box edges). Before this version's loop "
              "changes all three got past. One seed, one box."),
     "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. In "
-             "this run the gap is larger with the phase encoding module than without it (0.256 against 0.188 "
-             "m/s over frames 40-110; 0.48 against 0.21 over the whole run), the reverse of the paper; before "
-             "this version's loop changes it was 0.155 against 0.178 (the paper's direction), and before that "
-             "0.19 against 0.04. One seed: with this model the sign of the effect changes with loop settings, "
-             "so the figure does not show that the PEM narrows the gap."),
+             "this run the gap is the same with and without the phase encoding module (0.222 against 0.221 m/s "
+             "over frames 40-110; 0.211 against 0.198 over the whole run), so the figure does not show the "
+             "paper's narrowing. The sign of the effect has followed the loop's settings with this model: "
+             "0.256 against 0.188 with the simulator standing 5 cm high (the previous version), 0.155 against "
+             "0.178 before the set point was interpolated, 0.19 against 0.04 before that. One seed."),
 }
 NOTES["table3"] = (
     "Tracking of the offline replay (`pomp simulate`: C MuJoCo, the PD of paper eq. (1) with the residual root "

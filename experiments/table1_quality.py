@@ -81,6 +81,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--models", default=",".join(MODELS))
     ap.add_argument("--dynamics", action="store_true", help="POMP rows with the dynamic module (MJX compile)")
     ap.add_argument("--no-styles", action="store_true", help="skip the style count")
+    ap.add_argument("--more-fmd-encoders", nargs="*", default=[], metavar="ENC",
+                    help="more FMD encoders (e.g. other seeds of `pomp fmd-encoder`) scoring the same windows: "
+                         "the rows add their mean and range over all encoders")
     args = ap.parse_args(argv)
     models = args.models.split(",")
     if args.smoke:
@@ -91,34 +94,52 @@ def main(argv: list[str] | None = None) -> dict:
     out, fig = output_paths(args, NAME)
     base = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, seed=args.seed)
     scorer = load_fmd_scorer(enc, ds, args.split) if enc is not None else None
-    rows, full = {}, {}
+    more = [load_fmd_scorer(Path(e), ds, args.split) for e in args.more_fmd_encoders] if scorer is not None else []
+    for sc in more:
+        if sc.joints != scorer.joints or sc.window != scorer.window or sc.stride != scorer.stride:
+            raise SystemExit(f"{sc.path}: joints / window / stride differ from {scorer.path}'s; the encoders must "
+                             "read the same windows")
+
+    def spread(windows) -> dict:
+        vals = [scorer.score(windows)] + [sc.score(windows) for sc in more]
+        return {"fmd_mean": float(np.mean(vals)), "fmd_range": f"{min(vals):.0f}-{max(vals):.0f}",
+                "fmd_per_encoder": [float(v) for v in vals]} if more and windows is not None else {}
+
+    rows, full, results = {}, {}, {}
     for m in models:
         cfg = replace(base, use_dynamics=args.dynamics and m != "pfnn")
         names = select_eval_clips(ds, cfg.split, cfg.characters)
         gen = load_generator(paths[m], ds, cfg, terrain=make_terrain_for(cfg), foot_rest=foot_rest_heights(ds, names))
         r = evaluate(paths[m], ds, cfg, scorer=scorer, generator=gen)
-        row = {"fmd": r.get("fmd"), "foot_skating": r["foot_skating"], "runtime_ms": r["runtime_ms"],
-               "n_params": format_param_count(r["n_params"])}
+        row = {"fmd": r.get("fmd"), **spread(r.get("_windows")), "foot_skating": r["foot_skating"],
+               "runtime_ms": r["runtime_ms"], "n_params": format_param_count(r["n_params"])}
         if scorer is not None and not args.no_styles and len(ds.vocab.get("style", [])) >= 2:
             sc = style_count(paths[m], ds, cfg, scorer, gen)
             row["styles"] = sc["styles"]
             r["style_count"] = sc
         rows[MODEL_NAMES.get(m, m)] = row
         full[m] = jsonable(r)
+        results[m] = r
         print(f"{m}: {row}", flush=True)
     first = next(iter(full.values()))
-    rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), "foot_skating": first["mocap"]["foot_skating"]}
+    last = list(full)[-1]
+    wins = {k: results[last].get(k) for k in ("_windows_mocap", "_windows_replay")}
+    rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), **spread(wins["_windows_mocap"]),
+                                  "foot_skating": first["mocap"]["foot_skating"]}
     if first.get("replay") is not None:       # the simulator tracking the same clips (pomp simulate's replay)
         rows["replayed mocap (simulator, same clips)"] = {"fmd": first.get("fmd_replay"),
+                                                          **spread(wins["_windows_replay"]),
                                                           "foot_skating": first["replay"]["foot_skating"]}
-    cols = ["fmd", "foot_skating", "runtime_ms", "n_params", "styles"]
-    heads = {"fmd": "FMD", "foot_skating": "foot skating (m/s)", "runtime_ms": "runtime (ms/frame)",
+    cols = ["fmd"] + (["fmd_mean", "fmd_range"] if more else []) + ["foot_skating", "runtime_ms", "n_params",
+                                                                     "styles"]
+    heads = {"fmd": "FMD", "fmd_mean": f"FMD, mean of {1 + len(more)} encoders", "fmd_range": "FMD range", "foot_skating": "foot skating (m/s)", "runtime_ms": "runtime (ms/frame)",
              "n_params": "#params", "styles": "#styles"}
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)
     print(markdown_table(PAPER["table1"], columns=cols, headers=heads, row_header="Paper"))
     res = {"experiment": NAME, **run_record(args, argv, "table1_quality.py"), "dataset": str(ds.path),
            "split": args.split, "dynamics": bool(args.dynamics), "fmd_encoder": None if enc is None else str(enc),
+           "more_fmd_encoders": [str(e) for e in args.more_fmd_encoders],
            "rows": rows, "paper": PAPER["table1"], "details": full, "table": table, "figure": str(fig)}
     figure({k: v for k, v in rows.items()}, fig)
     write_json(res, out, echo=False)

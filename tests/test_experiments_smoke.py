@@ -35,12 +35,15 @@ def work(tmp_path_factory):
 
 
 def test_table1_and_table2_smoke(work):
-    t1 = _script("table1_quality").main(["--smoke", "--work", str(work), "--models", "pfnn,pomp"])
+    # the smoke encoder twice: the mean over "both encoders" must be the one encoder's FMD
+    t1 = _script("table1_quality").main(["--smoke", "--work", str(work), "--models", "pfnn,pomp",
+                                         "--more-fmd-encoders", str(work / "models" / "fmd_encoder.npz")])
     saved = json.loads((work / "table1.json").read_text())
     assert saved["smoke"] is True and set(saved["rows"]) == {"PFNN", "POMP", "mocap (same clips)"}
     for m in ("PFNN", "POMP"):
         row = t1["rows"][m]
         assert row["fmd"] >= 0 and row["foot_skating"] >= 0 and row["runtime_ms"] > 0 and row["styles"].endswith("/2")
+        assert row["fmd_mean"] == pytest.approx(row["fmd"], rel=1e-5) and len(row["fmd_per_encoder"]) == 2
     assert saved["details"]["pomp"]["n_params"] > 0 and "--smoke" in saved["command"]
     assert (work / "table1.png").stat().st_size > 0 and "| PFNN |" in saved["table"]
 

@@ -723,7 +723,8 @@ def run_generation(gen: Generator, batch: ClipBatch, cfg: EvalConfig) -> tuple[R
 def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_encoder=None, pae_path=None,
              scorer: FMDScorer | None = None, generator: Generator | None = None, log=print) -> dict:
     """Everything ``pomp eval`` reports, as a dict (module doc); entries starting with "_" are arrays
-    (``_windows``: the generated FMD windows, ``_rollout``: the Rollout) left out by ``jsonable``.
+    (``_windows``: the generated FMD windows, ``_windows_mocap`` / ``_windows_replay`` those of the reference
+    rows, ``_rollout``: the Rollout) left out by ``jsonable``.
     ``generator``: a loaded model to reuse (same terrain, dynamics and phase settings as ``cfg``), so that
     repeated evaluations (e.g. one per style label) share its compilation."""
     from pomp_jax.motion.dataset import PreparedDataset
@@ -800,11 +801,13 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
         res["fmd"] = scorer.score(win)
         res["fmd_windows"] = int(len(win))
         res["fmd_encoder"] = scorer.path
-        res["fmd_mocap"] = scorer.score(motion_windows(batch.world, mask, batch.fps, root_joint(sk), pairs,
-                                                       scorer.window, scorer.stride, smooth, scorer.joints))
+        res["_windows_mocap"] = motion_windows(batch.world, mask, batch.fps, root_joint(sk), pairs,
+                                               scorer.window, scorer.stride, smooth, scorer.joints)
+        res["fmd_mocap"] = scorer.score(res["_windows_mocap"])
         if replayed is not None:
-            res["fmd_replay"] = scorer.score(motion_windows(replayed, mask, batch.fps, root_joint(sk), pairs,
-                                                            scorer.window, scorer.stride, smooth, scorer.joints))
+            res["_windows_replay"] = motion_windows(replayed, mask, batch.fps, root_joint(sk), pairs,
+                                                    scorer.window, scorer.stride, smooth, scorer.joints)
+            res["fmd_replay"] = scorer.score(res["_windows_replay"])
         res["_windows"] = win
     res["_rollout"] = out
     res["_mask"] = mask
