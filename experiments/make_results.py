@@ -41,9 +41,11 @@ NOTES = {
                "closed loop's simulator floor now lies 5.1 cm below the dataset's ground as in the replay "
                "(docs/physics.md; before, the simulated body stood 4.3 cm above its targets, its feet too high "
                "for the skating weight to see them: POMP's skating was 0.006, below the mocap's 0.175). With "
-               "both, FMD: POMP 80 < PFNN 139 < POMP-MoE 525 (with the encoder fix alone: POMP 132, PFNN 139, "
-               "POMP-MoE 190; encoders of other seeds gave POMP 161 / 165 against PFNN 155 / 164 on those "
-               "rollouts, a tie). POMP-MoE falls in the corrected loop (tracking success 75 %: 4 of the 16 "
+               "both, FMD: POMP 80 < PFNN 139 < POMP-MoE 525, and over three encoders (`pomp fmd-encoder` seeds "
+               "0-2 scoring the same windows: the mean and range columns) POMP 80-101, PFNN 139-164, POMP-MoE "
+               "498-554: the ranges do not overlap. With the encoder fix alone (the simulated body still raised) "
+               "it was POMP 132, PFNN 139, POMP-MoE 190 on seed 0, and seeds 1-2 gave POMP 161 / 165 against "
+               "PFNN 155 / 164, a tie. POMP-MoE falls in the corrected loop (tracking success 75 %: 4 of the 16 "
                "characters end up on the ground, mean hip height 0.64 m), which is its FMD; POMP (Ortho-MoE, "
                "same size, same data) keeps all 16 up. Foot skating does not follow the paper: POMP 0.865 m/s "
                "is barely below PFNN's 0.929 and above POMP-MoE's 0.594 (lying feet do not skate), five times "
@@ -267,6 +269,78 @@ def section(r: dict) -> list[str]:
     return out
 
 
+WHY = (
+    "Why, as far as this project has measured: the models are the small CPU-trained ones (0.12-0.39 M "
+    "parameters, 10 epochs in 20-25 minutes, docs/model.md) against the paper's 22 M trained on a GPU; "
+    "the training data is flat ground only (every Bandai clip fits the flat terrain patch), so on bumps and "
+    "boxes the kinematic module sees terrain inputs it never learnt; its targets jitter from frame to frame "
+    "(accel RMS 45-121 m/s^2 against the mocap's 9.7), which the simulated feet follow, so they skate; and "
+    "POMP-MoE, the same size and data as POMP, falls in this loop. Two measurement faults were found and fixed "
+    "in this version, and every table above is after both: the FMD encoder read Bandai's static `joint_Root` "
+    "(docs/metrics.md), and the closed loop's simulator floor was 5.1 cm higher than the replay's, so the "
+    "simulated body stood above its targets and its feet escaped the skating and penetration measures "
+    "(docs/physics.md). No number here was tuned on the test split.")
+
+
+def summary(runs: dict) -> list[str]:
+    """'Where this implementation stands': the paper's aims read off the results (real runs only)."""
+    real = {k: v for k, v in runs.items() if not v.get("smoke") and not any(
+        r.get("smoke") for r in v.get("runs", []) if isinstance(r, dict))}
+    out = []
+    t1 = real.get("table1")
+    if t1:
+        rows = {k: v for k, v in t1["rows"].items() if not k.startswith(REFERENCE_ROWS)}
+        for key, label in (("fmd", "FMD"), ("foot_skating", "foot skating")):
+            vals = {k: v[key] for k, v in rows.items() if isinstance(v.get(key), (int, float))}
+            if "POMP" in vals and len(vals) > 1:
+                best = min(vals, key=vals.get) == "POMP"
+                order = " < ".join(f"{k} {vals[k]:.3g}" for k in sorted(vals, key=vals.get))
+                out.append(f"- Table 1, {label}: {order}: POMP ahead of both baselines: "
+                           f"**{'yes' if best else 'no'}**.")
+    t2 = real.get("table2")
+    if t2:
+        pomp = {k: v for k, v in t2["rows"].items() if k.startswith("POMP (")}
+        kin = [v["collider_penetration"] for k, v in t2["rows"].items()
+               if not k.startswith(("POMP (",) + REFERENCE_ROWS) and isinstance(v.get("collider_penetration"), float)]
+        if pomp:
+            vals = ", ".join(f"{k} {100 * v.get('collider_penetration', float('nan')):.1f} %" for k, v in pomp.items())
+            none = all(v.get("collider_penetration", 1) == 0 for v in pomp.values())
+            fewer = kin and max(v.get("collider_penetration", 1) for v in pomp.values()) < min(kin)
+            out.append(f"- Table 2, no foot penetration with the dynamic module: foot colliders more than 1 cm "
+                       f"below the surface in {vals} of frames"
+                       + (f" (kinematic rows {100 * min(kin):.0f}-{100 * max(kin):.0f} %)" if kin else "")
+                       + f": **{'yes' if none else 'no'}**" + (" (fewer than every kinematic row, not none)"
+                                                               if fewer and not none else "") + ".")
+    t3 = real.get("table3")
+    if t3:
+        done = [(r["split"], g) for r in t3["runs"] for g in r["summary"]
+                if g["content"] == "walk+run" and g["bound"] == 1.0]
+        if done:
+            ok = all(g["clip_success"] >= 1.0 for _, g in done)
+            out.append("- Table 3, 100 % tracking success: " + ", ".join(
+                f"{sp} {100 * g['clip_success']:.0f} % / {g['mpjpe_mm']:.1f} mm" for sp, g in done)
+                + f": **{'yes' if ok else 'no'}**.")
+    f4 = real.get("fig4")
+    if f4:
+        gaps = {r["variant"]: r.get("gap_40_110") for r in f4.get("runs", []) if r.get("gap_40_110") is not None}
+        if "POMP" in gaps and "w/o PEM" in gaps:
+            out.append(f"- Fig. 4, the phase encoding module narrows the simulated-target velocity gap: "
+                       f"{gaps['POMP']:.3f} with it, {gaps['w/o PEM']:.3f} m/s without (frames 40-110): "
+                       f"**{'yes' if gaps['POMP'] < 0.9 * gaps['w/o PEM'] else 'no'}**.")
+    f3 = real.get("fig3")
+    if f3:
+        c = {r["variant"]: r.get("crossed") for r in f3.get("runs", [])}
+        if c:
+            want = {"w/o DM": True, "w/o PEM": False, "POMP": True}
+            same = all(c.get(k) == v for k, v in want.items() if k in c)
+            out.append(f"- Fig. 3, w/o PEM stops at the obstacle, POMP crosses it (w/o DM walks through it): "
+                       f"**{'yes' if same else 'no'}**.")
+    if not out:
+        return []
+    return ["## Where this implementation stands", "", "The paper's claims, read off the runs below "
+            "(CPU-sized models on Bandai-Namco 2, not the paper's setting):", ""] + out + ["", WHY, ""]
+
+
 def main(argv: list[str] | None = None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results", nargs="*", help=f"JSON files (default {RESULTS}/*.json)")
@@ -286,6 +360,7 @@ def main(argv: list[str] | None = None) -> str:
              ATTRIBUTION, ""]
     if not runs:
         lines += ["No results yet: run the experiments (see experiments/*.py --help).", ""]
+    lines += summary(runs)
     for name in ORDER + tuple(sorted(set(runs) - set(ORDER))):
         if name in runs:
             lines += section(runs[name])
