@@ -321,9 +321,12 @@ def _write_demo_video(opts: DemoOptions, bundle, models, terrain, arrays: dict, 
         else:                               # kinematic only: the C model of the same character, for drawing
             from pomp_jax.sim.scene import build_model
 
+            from dataclasses import replace
+
             ch = bundle.character()
             mj = build_model(ch, terrain)
-            pm = make_pose_map(ch, mj)
+            # drawn on the simulator's floor as the dynamic loop places it (model.json sim.ground_offset)
+            pm = replace(make_pose_map(ch, mj), height_offset=bundle.ground_offset)
         qpos = np.stack([poses_to_qpos_np(pm, arrays["root_pos"][i], arrays["rotations"][i])
                          for i in range(arrays["root_pos"].shape[0])])
     kind = opts.video if opts.video != "auto" else ("mp4" if mp4_available() else "gif")
