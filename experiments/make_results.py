@@ -51,7 +51,10 @@ NOTES = {
                "is barely below PFNN's 0.929 and above POMP-MoE's 0.594 (lying feet do not skate), five times "
                "the mocap's 0.175 and over twice the replay's 0.365: the simulated feet follow kinematic targets "
                "that jitter from frame to frame (the 5-step sampler draws fresh noise every frame), and they "
-               "are planted (slower than 0.2 m/s) in about 1 % of frames against the mocap's 20-27 %."),
+               "are planted (slower than 0.2 m/s) in about 1 % of frames against the mocap's 20-27 %. The residual "
+               "root force (1 body weight, the replay's) is part of it: on the val split (16 clips, a one-off "
+               "run of `evaluate` with `dataset_sim(..., root_bound=0.5)`) skating drops from 0.74 to 0.43 m/s, "
+               "but half the characters fall (success 94 -> 50 %, FMD 134 -> 251)."),
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain; collider penetration: share of frames with one of the simulated character's foot "
                "colliders, dressed on the pose, more than 1 cm below the terrain (corner by corner; the same "
