@@ -1,8 +1,11 @@
 """Fig. 4: root speed of the simulated and the target pose with and without the phase encoding module (PEM),
 in the obstacle scenario of ``fig3_ablation.py`` (a box appears in front of the walking character at frame
-40). Reports the mean absolute speed gap |v_sim - v_target| (m/s) over frames 40-110 and over all frames.
+40). Reports the mean absolute speed gap |v_sim - v_target| (m/s) over frames 40-110 and over all frames; with
+``--seeds S ...`` every variant is run once per seed (the sampler's noise) and the JSON adds the per-seed gaps
+and their mean (the figure shows the first seed).
 
     .venv/bin/python experiments/fig4_pem_velocity.py DATASET [--checkpoints pomp=P] [--pae P] [--frames 200]
+        [--seeds 0 1 2]
     .venv/bin/python experiments/fig4_pem_velocity.py --smoke   # kinematic only: sim = target, gap 0
 """
 
@@ -54,6 +57,7 @@ def main(argv: list[str] | None = None) -> dict:
     add_real_arguments(ap, fmd=False)
     add_common_arguments(ap, NAME)
     add_scenario_arguments(ap)
+    ap.add_argument("--seeds", type=int, nargs="*", default=None, help="run every variant once per seed")
     args = ap.parse_args(argv)
     variants = ["POMP", "w/o PEM"]
     if args.smoke:
@@ -63,15 +67,26 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         ds, paths, _ = dataset_and_checkpoints(args, ("pomp",))
     out, fig = output_paths(args, NAME)
-    runs = []
-    for v in variants:
-        r = run_variant(paths["pomp"], ds, v, args, args.pae)
-        if "skipped" not in r:
-            r.update(speed_gap(r))
-            print(f"{v}: speed gap frames 40-110 {r['gap_40_110']}, all {r['gap_all']:.4f} m/s", flush=True)
-        runs.append(r)
+    seeds = args.seeds or [args.seed]
+    runs, per_seed = [], {}
+    for seed in seeds:
+        args.seed = seed
+        per_seed[seed] = {}
+        for v in variants:
+            r = run_variant(paths["pomp"], ds, v, args, args.pae)
+            if "skipped" not in r:
+                r.update(speed_gap(r))
+                per_seed[seed][v] = {"gap_40_110": r["gap_40_110"], "gap_all": r["gap_all"]}
+                print(f"seed {seed} {v}: speed gap frames 40-110 {r['gap_40_110']}, all {r['gap_all']:.4f} m/s",
+                      flush=True)
+            if seed == seeds[0]:
+                runs.append(r)
+    mean = {v: {k: float(np.mean([per_seed[sd][v][k] for sd in seeds if per_seed[sd].get(v, {}).get(k) is not None]))
+                for k in ("gap_40_110", "gap_all")}
+            for v in variants if all(v in per_seed[sd] for sd in seeds)}
     res = {"experiment": NAME, **run_record(args, argv, "fig4_pem_velocity.py"), "dataset": str(ds.path),
-           "checkpoint": str(paths["pomp"]), "runs": runs, "figure": str(fig)}
+           "checkpoint": str(paths["pomp"]), "runs": runs, "seeds": seeds,
+           "per_seed": {str(k): v for k, v in per_seed.items()}, "mean": mean, "figure": str(fig)}
     figure(runs, fig)
     write_json(res, out, echo=False)
     print(f"wrote {out} and {fig}")

@@ -266,6 +266,12 @@ def section(r: dict) -> list[str]:
                     else ("gap_40_110", "gap_all", "resets"))
             rows[run["variant"]] = {k: run.get(k) for k in keys}
         out += [markdown_table(rows, row_header="Variant").rstrip(), ""]
+        if name == "fig4" and len(r.get("seeds", [])) > 1:
+            per = {f"seed {sd}": {f"{v}, gap 40-110": g["gap_40_110"] for v, g in gaps.items()}
+                   for sd, gaps in r["per_seed"].items()}
+            per["mean"] = {f"{v}, gap 40-110": g["gap_40_110"] for v, g in r["mean"].items()}
+            out += [f"Over seeds {', '.join(str(x) for x in r['seeds'])} (the table above is seed {r['seeds'][0]}):",
+                    "", markdown_table(per, row_header="Seed").rstrip(), ""]
         if r.get("figure"):
             out += [f"Figure: `{r['figure']}`", ""]
     out += [NOTES.get(name, ""), ""] + _provenance(r) + [""]
@@ -326,9 +332,13 @@ def summary(runs: dict) -> list[str]:
     f4 = real.get("fig4")
     if f4:
         gaps = {r["variant"]: r.get("gap_40_110") for r in f4.get("runs", []) if r.get("gap_40_110") is not None}
+        if f4.get("mean"):                          # several seeds: their mean
+            gaps = {v: g["gap_40_110"] for v, g in f4["mean"].items()}
         if "POMP" in gaps and "w/o PEM" in gaps:
+            seeds = f4.get("seeds") or []
             out.append(f"- Fig. 4, the phase encoding module narrows the simulated-target velocity gap: "
-                       f"{gaps['POMP']:.3f} with it, {gaps['w/o PEM']:.3f} m/s without (frames 40-110): "
+                       f"{gaps['POMP']:.3f} with it, {gaps['w/o PEM']:.3f} m/s without (frames 40-110"
+                       + (f", mean of {len(seeds)} seeds" if len(seeds) > 1 else "") + "): "
                        f"**{'yes' if gaps['POMP'] < 0.9 * gaps['w/o PEM'] else 'no'}**.")
     f3 = real.get("fig3")
     if f3:

@@ -57,9 +57,10 @@ def test_fig3_fig4_and_results_page(work):
     (run,) = f3["runs"]
     assert run["variant"] == "w/o DM" and run["frames"] == 80 and len(run["root_z"]) == 80
     assert run["obstacle_frame"] == 40 and run["resets"] == 0 and 0 <= run["penetration_after_40"] <= 1
-    f4 = _script("fig4_pem_velocity").main(["--smoke", "--work", str(work)])
+    f4 = _script("fig4_pem_velocity").main(["--smoke", "--work", str(work), "--seeds", "0", "1"])
     (r4,) = f4["runs"]
     assert r4["gap_all"] == 0.0            # kinematic only: the simulated pose is the target pose
+    assert f4["seeds"] == [0, 1] and set(f4["per_seed"]) == {"0", "1"} and f4["mean"]["w/o DM"]["gap_all"] == 0.0
 
     t3 = _script("table3_tracking").main(["--smoke", "--work", str(work / "t3"), "--split", "test", "--all-of",
                                           "walk", "--per-content", "0", "--bounds", "1",
@@ -67,6 +68,7 @@ def test_fig3_fig4_and_results_page(work):
     assert t3["experiment"] == "table3" and t3["smoke"]
     files = [str(work / f"{n}.json") for n in ("table1", "table2", "table3", "fig3", "fig4")]
     text = _script("make_results").main(files + ["--out", str(work / "results.md")])
+    assert "Over seeds 0, 1" in text
     assert text.count("**SMOKE RUN**") == 5 and "| PFNN | 10.25 |" in text and "Measured ordering" in text and "Bandai-Namco" in text
     assert "table1_quality.py --smoke" in text and "Not run yet" not in text
     assert "| test, walk, bound 1 |" in text and "| POMP test | 100 % | 29.8 |" in text
