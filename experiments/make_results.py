@@ -85,12 +85,13 @@ NOTES = {
              "collider more than 1 cm below the surface, at the box edges; 18.8 % by the foot joints, which "
              "read the simulated foot against the mocap's). The same outcome as with the previous version's "
              "raised simulator body. One seed, one box."),
-    "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. In "
-             "this run the gap is the same with and without the phase encoding module (0.222 against 0.221 m/s "
-             "over frames 40-110; 0.211 against 0.198 over the whole run), so the figure does not show the "
-             "paper's narrowing. The sign of the effect has followed the loop's settings with this model: "
-             "0.256 against 0.188 with the simulator standing 5 cm high (the previous version), 0.155 against "
-             "0.178 before the set point was interpolated, 0.19 against 0.04 before that. One seed."),
+    "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. On "
+             "seed 0 (the table and the figure) the gap is the same with and without the phase encoding module "
+             "(0.222 against 0.221 m/s over frames 40-110); over seeds 0-2 (the sampler's noise) it is smaller "
+             "with it on two of three (0.160 against 0.231, 0.178 against 0.205), 0.187 against 0.219 m/s on "
+             "average: the paper's direction, by 15 %, not the paper's clear separation. With the previous "
+             "version's raised simulator body seed 0 gave 0.256 against 0.188, and the sign has followed the "
+             "loop's settings with this model before (0.155 against 0.178, 0.19 against 0.04)."),
 }
 NOTES["table3"] = (
     "Tracking of the offline replay (`pomp simulate`: C MuJoCo, the PD of paper eq. (1) with the residual root "
@@ -338,7 +339,7 @@ def summary(runs: dict) -> list[str]:
             seeds = f4.get("seeds") or []
             out.append(f"- Fig. 4, the phase encoding module narrows the simulated-target velocity gap: "
                        f"{gaps['POMP']:.3f} with it, {gaps['w/o PEM']:.3f} m/s without (frames 40-110"
-                       + (f", mean of {len(seeds)} seeds" if len(seeds) > 1 else "") + "): "
+                       + (f", mean of {len(seeds)} seeds; narrower on {sum(g.get('POMP', {}).get('gap_40_110', 1) < g.get('w/o PEM', {}).get('gap_40_110', 0) for g in f4['per_seed'].values())} of them" if len(seeds) > 1 else "") + "): "
                        f"**{'yes' if gaps['POMP'] < 0.9 * gaps['w/o PEM'] else 'no'}**.")
     f3 = real.get("fig3")
     if f3:
