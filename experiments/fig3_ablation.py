@@ -64,7 +64,7 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
 
     from pomp_jax import loop as L
     from pomp_jax.controls import joystick_controls
-    from pomp_jax.eval.evaluate import (EvalConfig, collider_metrics, dataset_character, foot_collider_clearance,
+    from pomp_jax.eval.evaluate import (FOOT_COLLIDER, EvalConfig, collider_metrics, dataset_character, foot_collider_clearance,
                                         foot_metrics, foot_rest_heights, load_generator)
     from pomp_jax.sim.replay import stage_ground_offset
     from pomp_jax.motion.features import foot_joints
@@ -135,7 +135,10 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
     else:
         character = dataset_character(ds)
         offset = stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
-    fm.update(collider_metrics(foot_collider_clearance(character, offset, pose_root, pose_rot, t1), after))
+    if any(FOOT_COLLIDER.search(n) for n in character.colliders):
+        fm.update(collider_metrics(foot_collider_clearance(character, offset, pose_root, pose_rot, t1), after))
+    else:                                   # no foot collider on this character: not measured
+        fm.update(collider_penetration=None, collider_penetration_mean_depth_m=None)
     return {"variant": variant, "dynamics": dyn, "phase_module": pem, "frames": frames, "obstacle_frame": SEGMENT,
             "obstacle_z": [dist, dist + args.box_depth], "box_height": args.box_height,
             "root_z": sim[:, root, 2].tolist(), "root_y": sim[:, root, 1].tolist(),
@@ -205,7 +208,9 @@ def main(argv: list[str] | None = None) -> dict:
         runs.append(r)
         print(f"{v}: " + (r["skipped"] if "skipped" in r else
                           f"crossed {r['crossed']}, resets {r['resets']}, penetration after frame 40 "
-                          f"{r['penetration_after_40']:.1%}, collider {r['collider_penetration_after_40']:.1%}"), flush=True)
+                          f"{r['penetration_after_40']:.1%}, collider "
+                          + ("n/a" if r["collider_penetration_after_40"] is None
+                             else f"{r['collider_penetration_after_40']:.1%}")), flush=True)
     res = {"experiment": NAME, **run_record(args, argv, "fig3_ablation.py"), "dataset": str(ds.path),
            "checkpoint": str(paths["pomp"]), "runs": runs, "figure": str(fig)}
     figure(runs, fig)

@@ -81,13 +81,13 @@ def main(argv: list[str] | None = None) -> dict:
             r = evaluate(paths[m], ds, cfg)
             per_terrain[kind][label] = {"penetration": r["penetration"],
                                         "penetration_mean_depth_m": r["penetration_mean_depth_m"],
-                                        "collider_penetration": r["collider_penetration"],
-                                        "collider_penetration_mean_depth_m": r["collider_penetration_mean_depth_m"],
+                                        "collider_penetration": r.get("collider_penetration"),
+                                        "collider_penetration_mean_depth_m": r.get("collider_penetration_mean_depth_m"),
                                         "foot_skating": r["foot_skating"], **({"resets": r["resets"]} if dyn else {})}
             details[f"{kind}/{label}"] = jsonable(r)
             print(f"{kind} {label}: penetration {r['penetration']:.1%}", flush=True)
         per_terrain[kind]["mocap path (flat data)"] = {
-            "penetration": r["mocap"]["penetration"], "collider_penetration": r["mocap"]["collider_penetration"]}
+            "penetration": r["mocap"]["penetration"], "collider_penetration": r["mocap"].get("collider_penetration")}
     rows = {f"{lab} ({kind})": v for kind, t in per_terrain.items() for lab, v in t.items()}
     cols = ["penetration", "penetration_mean_depth_m", "collider_penetration", "collider_penetration_mean_depth_m",
             "foot_skating", "resets"]

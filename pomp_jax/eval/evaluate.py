@@ -778,11 +778,15 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
         character = dataset_character(ds)
         offset = stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
     res["collider_ground_offset_m"] = float(offset)
-    res.update(collider_metrics(foot_collider_clearance(character, offset, out.pose_root, out.pose_rotations,
-                                                        terrain), mask, cfg.penetration_tolerance))
-    ref.update(collider_metrics(foot_collider_clearance(
-        character, offset, batch.world[:, :, _root_joint(sk)], clip_rotations(ds, batch), terrain),
-        mask, cfg.penetration_tolerance))
+    if any(FOOT_COLLIDER.search(n) for n in character.colliders):
+        res.update(collider_metrics(foot_collider_clearance(character, offset, out.pose_root, out.pose_rotations,
+                                                            terrain), mask, cfg.penetration_tolerance))
+        ref.update(collider_metrics(foot_collider_clearance(
+            character, offset, batch.world[:, :, _root_joint(sk)], clip_rotations(ds, batch), terrain),
+            mask, cfg.penetration_tolerance))
+    else:                      # a character without foot colliders: the collider measure does not apply
+        log(f"no foot collider among {list(character.colliders)}: collider penetration not measured")
+        res.update(collider_penetration=None, collider_penetration_mean_depth_m=None)
     res["mocap"] = ref
     replayed = replay_world(ds, batch)
     if replayed is not None:
