@@ -64,9 +64,8 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
 
     from pomp_jax import loop as L
     from pomp_jax.controls import joystick_controls
-    from pomp_jax.eval.evaluate import (FOOT_COLLIDER, EvalConfig, collider_metrics, dataset_character, foot_collider_clearance,
-                                        foot_metrics, foot_rest_heights, load_generator)
-    from pomp_jax.sim.replay import stage_ground_offset
+    from pomp_jax.eval.evaluate import (EvalConfig, collider_penetration, foot_metrics, foot_rest_heights,
+                                        load_generator)
     from pomp_jax.motion.features import foot_joints
 
     dyn, pem = VARIANTS[variant]
@@ -130,15 +129,7 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
     after = np.zeros((1, frames), bool)
     after[0, SEGMENT:] = True
     fm = foot_metrics(sim[None], after, fps, feet, rest, heel, terrain=t1)
-    if m1.sim is not None:
-        character, offset = m1.sim.meta.character, m1.sim.meta.pose_map.height_offset
-    else:
-        character = dataset_character(ds)
-        offset = stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
-    if any(FOOT_COLLIDER.search(n) for n in character.colliders):
-        fm.update(collider_metrics(foot_collider_clearance(character, offset, pose_root, pose_rot, t1), after))
-    else:                                   # no foot collider on this character: not measured
-        fm.update(collider_penetration=None, collider_penetration_mean_depth_m=None)
+    fm.update(collider_penetration(m1, ds, pose_root, pose_rot, after, t1))
     return {"variant": variant, "dynamics": dyn, "phase_module": pem, "frames": frames, "obstacle_frame": SEGMENT,
             "obstacle_z": [dist, dist + args.box_depth], "box_height": args.box_height,
             "root_z": sim[:, root, 2].tolist(), "root_y": sim[:, root, 1].tolist(),

@@ -72,6 +72,7 @@ def figure(rows: dict, path: Path) -> None:
 def main(argv: list[str] | None = None) -> dict:
     from pomp_jax.eval.evaluate import EvalConfig, evaluate, jsonable, load_fmd_scorer, load_generator, \
         foot_rest_heights, make_terrain_for, select_eval_clips
+    from pomp_jax.errors import PompInputError
     from pomp_jax.eval.metrics import format_param_count
     from pomp_jax.eval.report import markdown_table
 
@@ -97,15 +98,20 @@ def main(argv: list[str] | None = None) -> dict:
     more = [load_fmd_scorer(Path(e), ds, args.split) for e in args.more_fmd_encoders] if scorer is not None else []
     for sc in more:
         if sc.joints != scorer.joints or sc.window != scorer.window or sc.stride != scorer.stride:
-            raise SystemExit(f"{sc.path}: joints / window / stride differ from {scorer.path}'s; the encoders must "
-                             "read the same windows")
+            raise PompInputError(f"joints / window / stride differ from {scorer.path}'s; the encoders must read "
+                                 "the same windows", path=sc.path)
 
     def spread(windows) -> dict:
+        """FMD mean, range and per-encoder values over all encoders ({} with one encoder or no windows)."""
+        if not more or windows is None:
+            return {}
         vals = [scorer.score(windows)] + [sc.score(windows) for sc in more]
+        if any(v is None for v in vals):
+            return {}
         return {"fmd_mean": float(np.mean(vals)), "fmd_range": f"{min(vals):.0f}-{max(vals):.0f}",
-                "fmd_per_encoder": [float(v) for v in vals]} if more and windows is not None else {}
+                "fmd_per_encoder": [float(v) for v in vals]}
 
-    rows, full, results = {}, {}, {}
+    rows, results = {}, {}
     for m in models:
         cfg = replace(base, use_dynamics=args.dynamics and m != "pfnn")
         names = select_eval_clips(ds, cfg.split, cfg.characters)
@@ -118,21 +124,20 @@ def main(argv: list[str] | None = None) -> dict:
             row["styles"] = sc["styles"]
             r["style_count"] = sc
         rows[MODEL_NAMES.get(m, m)] = row
-        full[m] = jsonable(r)
         results[m] = r
         print(f"{m}: {row}", flush=True)
-    first = next(iter(full.values()))
-    last = list(full)[-1]
-    wins = {k: results[last].get(k) for k in ("_windows_mocap", "_windows_replay")}
-    rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), **spread(wins["_windows_mocap"]),
+    first = next(iter(results.values()))     # the reference rows are the same clips for every model
+    rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), **spread(first.get("_windows_mocap")),
                                   "foot_skating": first["mocap"]["foot_skating"]}
     if first.get("replay") is not None:       # the simulator tracking the same clips (pomp simulate's replay)
         rows["replayed mocap (simulator, same clips)"] = {"fmd": first.get("fmd_replay"),
-                                                          **spread(wins["_windows_replay"]),
+                                                          **spread(first.get("_windows_replay")),
                                                           "foot_skating": first["replay"]["foot_skating"]}
+    full = {m: jsonable(r) for m, r in results.items()}
     cols = ["fmd"] + (["fmd_mean", "fmd_range"] if more else []) + ["foot_skating", "runtime_ms", "n_params",
                                                                      "styles"]
-    heads = {"fmd": "FMD", "fmd_mean": f"FMD, mean of {1 + len(more)} encoders", "fmd_range": "FMD range", "foot_skating": "foot skating (m/s)", "runtime_ms": "runtime (ms/frame)",
+    heads = {"fmd": "FMD", "fmd_mean": f"FMD, mean of {1 + len(more)} encoders", "fmd_range": "FMD range",
+             "foot_skating": "foot skating (m/s)", "runtime_ms": "runtime (ms/frame)",
              "n_params": "#params", "styles": "#styles"}
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)

@@ -112,8 +112,9 @@ class LoopConfig:
     facing (``features.across_pairs``). trajectory_spacing_s: seconds between trajectory samples (1/6).
     use_dynamics / use_phase_module: ablation switches (module doc). future_targets: "decode" | "hold".
     anchor: "tracked" | "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the model
-    config's sample_steps). Simulator set-point conditioning (module doc, step 5): lift_targets (start on and lift targets out of the terrain), track_velocity "root" | "all" |
-    "none" (what the PD damps toward: the set point's velocity or rest), ramp_seconds (0: no start ramp),
+    config's sample_steps). Simulator set-point conditioning (module doc, step 5): lift_targets (start on
+    and lift targets out of the terrain), track_velocity "root" | "all" | "none" (what the PD damps toward:
+    the set point's velocity or rest), ramp_seconds (0: no start ramp),
     interpolate_targets (the set point moves from the previous frame's target over the substeps, as
     ``pomp simulate`` tracks the mocap). ``realtime.HostLoop`` reads the same four fields by default.
     Push schedule (both loops): from the first frame of a non-zero push until ``push_recover_s`` after its last

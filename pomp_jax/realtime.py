@@ -16,9 +16,9 @@ apart from the physics engine (Unity's PhysX there).
    ``interpolate_targets``), exactly as the MJX loop conditions it (``tests/test_realtime.py`` checks the two
    loops agree with them on): the set point moves from the previous frame's target to this one over the
    substeps (as ``pomp simulate`` tracks the mocap; a target held for the whole frame leads the body by up to
-   a frame and saturates the root residual); around a push the residual root limits follow the push schedule
-   (``LoopConfig.push_residual_scale``, ``push_recover_s``); the root residual damps toward the target's horizontal and yaw
-   velocity (finite difference of consecutive targets, as
+   a frame and saturates the root residual); around a push the residual root limits follow the push
+   schedule (``LoopConfig.push_residual_scale``, ``push_recover_s``); the root residual damps toward the
+   target's horizontal and yaw velocity (finite difference of consecutive targets, as
    ``pomp simulate`` tracks the mocap; damping toward rest, with its kd of ~2,400 N s/m, held a walking
    character in place; the joints and the root height keep damping toward rest, because the finite
    differences of a generator's frame-to-frame jitter turned into kicks that threw the character 4 m up);

@@ -148,16 +148,13 @@ def dataset_sim(ds, terrain=None, substeps: int | None = None, root_bound: float
     from pomp_jax.sim.scene import build_model
     from pomp_jax.sim.step import SimConfig, make_sim
 
-    from pomp_jax.sim.replay import stage_ground_offset
-
-    sim_stage = ds.manifest.get("stages", {}).get("simulate", {})
-    stage = sim_stage.get("config", {})
+    stage = ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
     substeps = int(stage.get("substeps", SimulateConfig.substeps)) if substeps is None else int(substeps)
     root_bound = float(stage.get("root_bound", SimulateConfig.root_bound)) if root_bound is None else root_bound
     ch = dataset_character(ds)
     pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, root_bound)
     return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps, pd=pd,
-                                           ground_offset=stage_ground_offset(sim_stage)))
+                                           ground_offset=dataset_ground_offset(ds)))
 
 
 def make_terrain_for(cfg: EvalConfig):
@@ -495,6 +492,7 @@ def clip_controls(ds, names: list[str], frames: int | None, cfg: EvalConfig, lay
 # ------------------------------------------------------------------------------------------------ metrics
 FOOT_COLLIDER = re.compile(r"foot|toe|ankle|heel", re.IGNORECASE)
 
+
 def _feet_terrain(terrain, feet_xyz: np.ndarray) -> np.ndarray | None:
     """Terrain height (B, F, n_feet) under each foot, or None on flat ground."""
     if terrain is None or terrain.flat:
@@ -562,27 +560,52 @@ def foot_collider_clearance(character, ground_offset: float, root: np.ndarray, r
     q = poses_to_qpos_np(pm, np.reshape(root, (-1, 3)), np.reshape(rotations, (-1,) + np.shape(rotations)[-2:]))
     size, typ = model.geom_size[geoms], model.geom_type[geoms]
     signs = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], np.float64)   # (8, 3)
-    # points per collider: 8 box corners, or the centre with the lowest-point drop of a capsule / sphere
+    box = typ == mujoco.mjtGeom.mjGEOM_BOX
+    cap = typ == mujoco.mjtGeom.mjGEOM_CAPSULE
+    # points per collider and frame: a box's 8 corners; a capsule / sphere's centre lowered to its lowest point
     pts = np.empty((len(q), len(geoms), 8, 3))
-    drop = np.zeros(len(geoms))
-    cap, sph = typ == mujoco.mjtGeom.mjGEOM_CAPSULE, typ == mujoco.mjtGeom.mjGEOM_SPHERE
     d = mujoco.MjData(model)
     for i, qi in enumerate(q):
         d.qpos[:] = qi
         mujoco.mj_kinematics(model, d)
         xm = d.geom_xmat[geoms].reshape(-1, 3, 3)
         for k, g in enumerate(geoms):
-            if typ[k] == mujoco.mjtGeom.mjGEOM_BOX:
+            if box[k]:
                 pts[i, k] = d.geom_xpos[g] + (signs * size[k]) @ xm[k].T
             else:
                 pts[i, k] = d.geom_xpos[g]
-                drop[k] = size[k, 0] + (abs(xm[k][2, 2]) * size[k, 1] if cap[k] else 0.0)
-    drop = np.where(cap | sph, drop, 0.0)
-    z = pts[..., 2] - drop[None, :, None]                                  # MuJoCo z = canonical y
+                pts[i, k, :, 2] -= size[k, 0] + (abs(xm[k, 2, 2]) * size[k, 1] if cap[k] else 0.0)
+    z = pts[..., 2]                                                        # MuJoCo z = canonical y
     if terrain is not None and not terrain.flat:                          # MuJoCo (x, y) = canonical (z, x)
         xz = pts[..., [1, 0]].reshape(-1, 2)
         z = z - np.asarray(height_at(terrain, jnp.asarray(xz, jnp.float32)), np.float64).reshape(z.shape)
     return z.min(axis=-1).reshape(lead + (len(geoms),))
+
+
+def dataset_ground_offset(ds) -> float:
+    """The simulator floor's depth below the dataset's ground that ``pomp simulate`` replayed ``ds`` with
+    (``replay.stage_ground_offset`` of its simulate stage; 0 without one)."""
+    from pomp_jax.sim.replay import stage_ground_offset
+
+    return stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
+
+
+def collider_penetration(models, ds, root: np.ndarray, rotations: np.ndarray, mask: np.ndarray, terrain=None,
+                         tolerance: float = 0.01, log=print) -> dict:
+    """``collider_metrics`` of poses root (B, F, 3) / rotations (B, F, J, 4) dressed in the simulated
+    character's foot colliders: the loop's simulator's character and floor (``models.sim``), else the
+    dataset's character (``dataset_character``) on the replay's floor (``dataset_ground_offset``). A character
+    without foot colliders gets None values (logged). Adds ``collider_ground_offset_m``."""
+    if models.sim is not None:
+        character, offset = models.sim.meta.character, models.sim.meta.pose_map.height_offset
+    else:
+        character, offset = dataset_character(ds), dataset_ground_offset(ds)
+    out = {"collider_ground_offset_m": float(offset)}
+    if not any(FOOT_COLLIDER.search(n) for n in character.colliders):
+        log(f"no foot collider among {list(character.colliders)}: collider penetration not measured")
+        return {**out, "collider_penetration": None, "collider_penetration_mean_depth_m": None}
+    clear = foot_collider_clearance(character, offset, root, rotations, terrain)
+    return {**out, **collider_metrics(clear, mask, tolerance)}
 
 
 def collider_metrics(clear: np.ndarray, mask: np.ndarray, tolerance: float = 0.01) -> dict[str, float]:
@@ -618,7 +641,7 @@ def motion_windows(world: np.ndarray, mask: np.ndarray, fps: float, root: int, p
         feats = root_frame_features(gp, np.arctan2(facing[:, 0], facing[:, 2]), fps, root)
         if joints:
             n_j = gp.shape[1]
-            cols = np.concatenate([3 * np.asarray(joints)[:, None] + np.arange(3)[None]]).reshape(-1)
+            cols = (3 * np.asarray(joints)[:, None] + np.arange(3)).reshape(-1)
             feats = feats[:, np.concatenate([cols, 3 * n_j + cols])]
         starts = np.arange(0, len(gp) - window + 1, stride)
         out.append(feats[starts[:, None] + np.arange(window)[None]])
@@ -769,24 +792,14 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
                     "mpjpe_success_mm": ts["mpjpe_success_mm"], "resets": int(np.sum(out.failed & mask))})
     ref = foot_metrics(batch.world, mask, **fm)
     # foot colliders of the simulated character, dressed on every model's poses (and on the mocap's)
-    from pomp_jax.motion.canonical import root_joint as _root_joint
-    from pomp_jax.sim.replay import stage_ground_offset
+    from pomp_jax.motion.canonical import root_joint
 
-    if gen.models.sim is not None:
-        character, offset = gen.models.sim.meta.character, gen.models.sim.meta.pose_map.height_offset
-    else:
-        character = dataset_character(ds)
-        offset = stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
-    res["collider_ground_offset_m"] = float(offset)
-    if any(FOOT_COLLIDER.search(n) for n in character.colliders):
-        res.update(collider_metrics(foot_collider_clearance(character, offset, out.pose_root, out.pose_rotations,
-                                                            terrain), mask, cfg.penetration_tolerance))
-        ref.update(collider_metrics(foot_collider_clearance(
-            character, offset, batch.world[:, :, _root_joint(sk)], clip_rotations(ds, batch), terrain),
-            mask, cfg.penetration_tolerance))
-    else:                      # a character without foot colliders: the collider measure does not apply
-        log(f"no foot collider among {list(character.colliders)}: collider penetration not measured")
-        res.update(collider_penetration=None, collider_penetration_mean_depth_m=None)
+    col = dict(mask=mask, terrain=terrain, tolerance=cfg.penetration_tolerance)
+    res.update(collider_penetration(gen.models, ds, out.pose_root, out.pose_rotations, log=log, **col))
+    mocap_col = collider_penetration(gen.models, ds, batch.world[:, :, root_joint(sk)], clip_rotations(ds, batch),
+                                     log=lambda *_: None, **col)
+    mocap_col.pop("collider_ground_offset_m")
+    ref.update(mocap_col)
     res["mocap"] = ref
     replayed = replay_world(ds, batch)
     if replayed is not None:
@@ -794,7 +807,6 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
     if scorer is None and fmd_encoder is not None:
         scorer = load_fmd_scorer(fmd_encoder, ds, cfg.split, cfg.stride_seconds)
     if scorer is not None:
-        from pomp_jax.motion.canonical import root_joint
         from pomp_jax.motion.features import across_pairs, left_right_pairs
 
         pairs = across_pairs(sk, batch.world[0], left_right_pairs(list(sk.names)))
@@ -894,5 +906,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
 __all__ = ["EvalConfig", "Generator", "Rollout", "ClipBatch", "FMDScorer", "load_generator", "dataset_sim",
            "make_terrain_for", "foot_rest_heights", "make_rollout_fn", "pfnn_step", "clip_controls",
            "clip_world_positions", "replay_world", "clip_rotations", "foot_collider_clearance", "collider_metrics",
+           "collider_penetration", "dataset_ground_offset",
            "foot_metrics", "motion_windows", "load_fmd_scorer", "select_eval_clips",
            "run_generation", "evaluate", "result_table", "jsonable", "add_eval_arguments", "cmd_eval"]
