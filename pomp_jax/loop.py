@@ -51,7 +51,8 @@ quantities of frame i-1:
    target frames come from the PAE decoder applied to the kinematic module's predicted phase parameters of
    the centre sample (``future_targets="decode"``, paper section 3.4: "reconstruct L_i and compute Q_i =
    D_p(L_i)"), or are the current target velocity held (``"hold"``). The window is normalised with the
-   PAE's statistics and ``phase_variables`` gives p_i (2 C S).
+   PAE's statistics (columns the PAE never saw move, and the joints above the root, to exactly 0:
+   ``mask_static_window``) and ``phase_variables`` gives p_i (2 C S).
    Without the phase module (``use_phase_module=False``) p_i is the kinematic module's own predicted phase
    output: the S_f = L/2 + 1 predicted samples (pe_x, pe_y) are used as they are for tau >= 0, and the past
    samples tau < 0 are extrapolated from the centre sample's (a, f, s): s(tau) = s - f tau,
@@ -87,6 +88,7 @@ from pomp_jax.motion.skeleton import forward_kinematics  # noqa: E402
 from pomp_jax.motion.types import Skeleton  # noqa: E402
 from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode  # noqa: E402
 from pomp_jax.phase.window import InferenceWindowConfig, inference_window, phase_variables  # noqa: E402
+from pomp_jax.phase.window import STD_FLOOR as PAE_STD_FLOOR  # noqa: E402
 from pomp_jax.sim.clearance import TRACK_VELOCITY, blend_poses, on_ground  # noqa: E402
 from pomp_jax.sim.faults import FaultConfig, guarded_step  # noqa: E402
 from pomp_jax.sim.contacts import impulses_in_root_frame  # noqa: E402
@@ -321,16 +323,41 @@ def mask_static_inputs(norm: dict, layout: MotionLayout, skeleton: Skeleton, roo
     """
     x_std = np.array(norm["x_std"], np.float32)
     x_std[x_std <= std_floor * (1.0 + 1e-4)] = np.inf
+    for key in ("positions", "velocities"):
+        sl = layout.x_slices[key]
+        for a in _ancestors(skeleton, root):
+            x_std[sl.start + 3 * a: sl.start + 3 * a + 3] = np.inf
+    return dict(norm, x_std=x_std)
+
+
+def _ancestors(skeleton: Skeleton, root: int) -> list[int]:
+    """Joints above ``root`` (its parent first)."""
     parents = np.asarray(skeleton.parents)
     anc, j = [], int(parents[root])
     while j >= 0:
         anc.append(j)
         j = int(parents[j])
-    for key in ("positions", "velocities"):
-        sl = layout.x_slices[key]
-        for a in anc:
-            x_std[sl.start + 3 * a: sl.start + 3 * a + 3] = np.inf
-    return dict(norm, x_std=x_std)
+    return anc
+
+
+def mask_static_window(pae_stats: dict, skeleton: Skeleton, root: int,
+                       std_floor: float = PAE_STD_FLOOR) -> dict:
+    """The PAE's statistics with ``input_std`` (3J,): the std the inference window is normalised by, +inf
+    (normalised to exactly 0, the training value) for the velocity columns the PAE never saw move:
+
+    - columns whose training std sits at the floor (``phase.window.velocity_stats``' 1e-5);
+    - the joints ABOVE the root joint (static parents such as Bandai's ``joint_Root``): static where the
+      capture put them in the data, carried along with the root in the loop. Unmasked, such a joint's ~1.4 m/s
+      arrived divided by the 1e-5 floor, ~10^5 standard deviations, and the phase of the simulated pose had
+      about 40 % of the data's amplitude (docs/phase.md).
+
+    ``std`` itself is kept for denormalising the PAE decoder's output (``_future_targets``)."""
+    std = np.asarray(pae_stats["std"], np.float32)
+    inp = std.copy()
+    inp[std <= std_floor * (1.0 + 1e-4)] = np.inf
+    for a in _ancestors(skeleton, root):
+        inp[3 * a: 3 * a + 3] = np.inf
+    return dict(pae_stats, input_std=inp)
 
 
 def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: dict, layout: MotionLayout, *,
@@ -402,6 +429,8 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
         pairs = default_pairs(skeleton, rest)
     if input_std_floor is not None:
         norm = mask_static_inputs(norm, layout, skeleton, int(root), input_std_floor)
+    if pae_stats is not None:
+        pae_stats = mask_static_window(pae_stats, skeleton, int(root))
     cfg = LoopConfig(layout=layout, kinematic=kinematic_cfg, fps=float(fps), root=int(root), pairs=tuple(pairs),
                      pae=pae_cfg, window=window, use_dynamics=use_dynamics, use_phase_module=use_phase_module,
                      **config_fields)
@@ -734,7 +763,7 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
         target_now = yp["velocities"].reshape(j, 3)
         window = inference_window(cfg.window, _ring_ordered(sim_vel, sim_idx), target_now,
                                   _future_targets(models, yp["phase_out"], target_now))
-        wn = (window - models.pae_stats["mean"]) / models.pae_stats["std"]
+        wn = (window - models.pae_stats["mean"]) / models.pae_stats["input_std"]   # static columns -> 0
         phase = phase_variables(models.pae, cfg.pae, wn)["input"]
     else:
         phase = _phase_from_prediction(cfg, yp["phase_out"])

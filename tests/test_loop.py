@@ -227,6 +227,36 @@ def test_make_models_checks():
     assert m.config.pairs and m.config.history_frames == 15       # 3 past samples 5 frames apart at 30 fps
 
 
+def test_phase_window_masks_static_columns_and_joints_above_the_root():
+    """The inference window is normalised by ``input_std``: +inf (-> exactly 0, the training value) where the
+    PAE's training std sat at the floor and for the joints above the root (Bandai's static ``joint_Root``,
+    carried along with the root in the loop, had arrived as ~10^5 standard deviations)."""
+    sk = skeleton_m()
+    j3 = 3 * sk.num_joints
+    std = np.linspace(0.5, 2.0, j3).astype(np.float32)
+    std[7] = 1e-5                                            # a column that never moved in training
+    stats = {"mean": np.full(j3, 0.1, np.float32), "std": std}
+    out = L.mask_static_window(stats, sk, root=1)            # joint 0 lies above joint 1
+    inp = out["input_std"]
+    expect = np.zeros(j3, bool)
+    expect[0:3] = True
+    expect[7] = True
+    np.testing.assert_array_equal(np.isinf(inp), expect)
+    np.testing.assert_array_equal(inp[~expect], std[~expect])
+    np.testing.assert_array_equal(out["std"], std)           # the decoder's denormalisation is unchanged
+    rng = np.random.default_rng(0)
+    window = rng.normal(size=(9, j3)).astype(np.float32)
+    moved = window.copy()
+    moved[:, 0:3] += 1.4                                     # the static parent walking along with the root
+    moved[:, 7] += 0.3
+    a, b = (window - out["mean"]) / inp, (moved - out["mean"]) / inp
+    np.testing.assert_array_equal(a, b)
+    assert (a[:, expect] == 0).all() and np.isfinite(a).all()
+    # make_models applies it: the synthetic skeleton's root has no parent and no floor column here
+    models = tiny_models(None, use_dynamics=False)
+    assert np.isfinite(np.asarray(models.pae_stats["input_std"])).all()
+
+
 def test_initial_pose_faces_yaw_above_the_start_whatever_the_reference_pose():
     """A reference pose taken from a clip keeps that clip's heading and position; the start pose turns the
     heading out and stands right above root_xz."""

@@ -18,7 +18,8 @@ import numpy as np
 from pomp_jax.errors import PompInputError, ShapeError, check_shape
 from pomp_jax.phase.pae import PAEConfig, Params, pae_encode, phase_encoding
 
-_STD_FLOOR = 1e-5
+STD_FLOOR = 1e-5          # std floor of the velocity statistics (constant features normalise to 0)
+_STD_FLOOR = STD_FLOOR
 
 
 def half_frames(fps: float, seconds: float) -> int:
