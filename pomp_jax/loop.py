@@ -47,12 +47,12 @@ quantities of frame i-1:
    velocities (backward difference of world positions times fps, as the data pipeline) in that frame.
 7. **Phase** (``use_phase_module``): the aligned-PAE inference window of the simulated character
    (``phase.window.inference_window``): the last H + 1 simulated velocities (a ring buffer in the state),
-   K artificial frames from the residual acceleration, and H - K predicted target frames i+K+1 .. i+H. The
-   target frames come from the PAE decoder applied to the kinematic module's predicted phase parameters of
-   the centre sample (``future_targets="decode"``, paper section 3.4: "reconstruct L_i and compute Q_i =
-   D_p(L_i)"), or are the current target velocity held (``"hold"``). The window is normalised with the
-   PAE's statistics (columns the PAE never saw move, and the joints above the root, to exactly 0:
-   ``mask_static_window``) and ``phase_variables`` gives p_i (2 C S).
+   K artificial frames from the residual acceleration (faded out over them by default, ``mode="fade"``), and
+   H - K predicted target frames i+K+1 .. i+H. The target frames come from the PAE decoder applied to the
+   kinematic module's predicted phase parameters of the centre sample (``future_targets="decode"``, paper
+   section 3.4: "reconstruct L_i and compute Q_i = D_p(L_i)"), or are the current target velocity held
+   (``"hold"``). The window is normalised with the PAE's statistics (columns the PAE never saw move, and the
+   joints above the root, to exactly 0: ``mask_static_window``) and ``phase_variables`` gives p_i (2 C S).
    Without the phase module (``use_phase_module=False``) p_i is the kinematic module's own predicted phase
    output: the S_f = L/2 + 1 predicted samples (pe_x, pe_y) are used as they are for tau >= 0, and the past
    samples tau < 0 are extrapolated from the centre sample's (a, f, s): s(tau) = s - f tau,
@@ -370,7 +370,7 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
 
     skeleton: metres; default the sim character's. sim: from ``sim.step.make_sim`` (required with
     ``use_dynamics``). norm: the kinematic checkpoint's normalisation. window: default
-    ``InferenceWindowConfig(fps, pae_cfg.window_seconds)``. ``config_fields``: other ``LoopConfig`` fields
+    ``InferenceWindowConfig(fps, pae_cfg.window_seconds, mode="fade")``. ``config_fields``: other ``LoopConfig`` fields
     (anchor, future_targets, blend, trajectory_spacing_s, root, pairs, kinematic_steps, faults).
     ``input_std_floor``: the checkpoint's std floor (``PairsConfig.std_floor``); see ``mask_static_inputs``
     (None: no masking). character: the ``sim.character.Character`` whose reference (standing) pose the
@@ -417,7 +417,10 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
         for k in ("mean", "std"):
             check_shape(f"pae_stats[{k!r}]", np.asarray(pae_stats[k]), (3 * j,))
         if window is None:
-            window = InferenceWindowConfig(fps=fps, window_seconds=pae_cfg.window_seconds)
+            # "fade": the residual correction ramps out over the K artificial frames, so the window joins the
+            # target frames without a step (docs/phase.md: on the val and train splits it scored a better FMD
+            # and path error than "hold" at equal tracking success)
+            window = InferenceWindowConfig(fps=fps, window_seconds=pae_cfg.window_seconds, mode="fade")
     if layout.trajectory_samples < 3:
         raise PompInputError("the loop needs at least 3 trajectory samples", field="layout")
     if character is not None and character.skeleton.num_joints != j:
