@@ -255,6 +255,7 @@ def test_phase_window_masks_static_columns_and_joints_above_the_root():
     # make_models applies it: the synthetic skeleton's root has no parent and no floor column here
     models = tiny_models(None, use_dynamics=False)
     assert np.isfinite(np.asarray(models.pae_stats["input_std"])).all()
+    assert models.config.window.mode == "fade"              # the loop's default (docs/phase.md)
 
 
 def test_initial_pose_faces_yaw_above_the_start_whatever_the_reference_pose():
