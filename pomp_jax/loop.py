@@ -53,6 +53,7 @@ quantities of frame i-1:
    section 3.4: "reconstruct L_i and compute Q_i = D_p(L_i)"), or are the current target velocity held
    (``"hold"``). The window is normalised with the PAE's statistics (columns the PAE never saw move, and the
    joints above the root, to exactly 0: ``mask_static_window``) and ``phase_variables`` gives p_i (2 C S).
+   With ``phase_blend`` < 1 it is blended toward the predicted phase below.
    Without the phase module (``use_phase_module=False``) p_i is the kinematic module's own predicted phase
    output: the S_f = L/2 + 1 predicted samples (pe_x, pe_y) are used as they are for tau >= 0, and the past
    samples tau < 0 are extrapolated from the centre sample's (a, f, s): s(tau) = s - f tau,
@@ -123,6 +124,9 @@ class LoopConfig:
     the residual root limits are ``push_residual_scale`` times the simulator's (``perturb.residual_scale``; the
     perturbed training episodes' protocol: full bound until the bump, ``free_root_bound`` 0.3 of it after),
     so small pushes are absorbed and large ones knock the character down; 1.0 turns it off.
+    phase_blend w in [0, 1]: with the phase module, p_i = w (PEM phase) + (1 - w) (the kinematic module's own
+    predicted phase, as without the module); 1 (default): the PEM alone, as the paper (docs/phase.md measures
+    0.5 and 0.75: better FMD and tracking, more foot skating).
     """
 
     layout: MotionLayout
@@ -148,6 +152,7 @@ class LoopConfig:
     interpolate_targets: bool = True
     push_residual_scale: float = 0.3
     push_recover_s: float = 1.0
+    phase_blend: float = 1.0
 
     def __post_init__(self) -> None:
         if self.anchor not in _ANCHORS:
@@ -165,6 +170,8 @@ class LoopConfig:
         if self.track_velocity not in TRACK_VELOCITY:
             raise PompInputError(f"track_velocity={self.track_velocity!r}; expected one of {TRACK_VELOCITY}",
                                  field="track_velocity")
+        if not 0.0 <= self.phase_blend <= 1.0:
+            raise PompInputError(f"phase_blend={self.phase_blend}; expected in [0, 1]", field="phase_blend")
         if not 0.0 <= self.push_residual_scale <= 1.0:
             raise PompInputError(f"push_residual_scale={self.push_residual_scale}; expected in [0, 1]",
                                  field="push_residual_scale")
@@ -768,6 +775,8 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
                                   _future_targets(models, yp["phase_out"], target_now))
         wn = (window - models.pae_stats["mean"]) / models.pae_stats["input_std"]   # static columns -> 0
         phase = phase_variables(models.pae, cfg.pae, wn)["input"]
+        if cfg.phase_blend < 1.0:     # toward the kinematic module's own predicted phase (DeepPhase's update)
+            phase = cfg.phase_blend * phase + (1.0 - cfg.phase_blend) * _phase_from_prediction(cfg, yp["phase_out"])
     else:
         phase = _phase_from_prediction(cfg, yp["phase_out"])
 

@@ -210,6 +210,23 @@ def test_ablations_kinematic_only_without_phase_module():
         np.testing.assert_allclose(np.asarray(u), np.asarray(v), atol=1e-5)
 
 
+def test_phase_blend_moves_the_phase_toward_the_predicted_one():
+    """``phase_blend`` w: p_i = w PEM + (1 - w) predicted. w = 0 with the module on gives exactly the rollout of
+    the module off (the phase is fed back, so every later frame agrees too); w = 1 (default) differs."""
+    with pytest.raises(PompInputError, match="phase_blend"):
+        L.LoopConfig(layout=MotionLayout(num_joints=3), kinematic=None, fps=FPS, root=0, pairs=(), phase_blend=1.5)
+    c_a, _ = _controls()
+    controls = jax.tree_util.tree_map(jnp.asarray, c_a)
+    phases = {}
+    for name, kw in (("off", dict(use_phase_module=False)), ("w0", dict(phase_blend=0.0)), ("w1", {})):
+        models = tiny_models(None, use_dynamics=False, **kw)
+        init = L.init_state(models, jax.random.PRNGKey(5))
+        _, out = L.rollout_jit(models, init, controls)
+        phases[name] = np.asarray(out.phase)
+    np.testing.assert_allclose(phases["w0"], phases["off"], rtol=1e-5, atol=1e-6)
+    assert np.abs(phases["w1"] - phases["off"]).max() > 1e-3
+
+
 def test_make_models_checks():
     sk = skeleton_m()
     with pytest.raises(PompInputError, match="needs a Sim"):
