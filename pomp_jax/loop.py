@@ -377,8 +377,9 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
 
     skeleton: metres; default the sim character's. sim: from ``sim.step.make_sim`` (required with
     ``use_dynamics``). norm: the kinematic checkpoint's normalisation. window: default
-    ``InferenceWindowConfig(fps, pae_cfg.window_seconds, mode="fade")``. ``config_fields``: other ``LoopConfig`` fields
-    (anchor, future_targets, blend, trajectory_spacing_s, root, pairs, kinematic_steps, faults).
+    ``InferenceWindowConfig(fps, pae_cfg.window_seconds, mode="fade")``. ``config_fields``: other
+    ``LoopConfig`` fields (anchor, future_targets, blend, trajectory_spacing_s, root, pairs, kinematic_steps,
+    faults, phase_blend).
     ``input_std_floor``: the checkpoint's std floor (``PairsConfig.std_floor``); see ``mask_static_inputs``
     (None: no masking). character: the ``sim.character.Character`` whose reference (standing) pose the
     characters start in when there is no sim (default: the skeleton's rest pose, which need not be a standing
