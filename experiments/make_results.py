@@ -52,7 +52,10 @@ NOTES = {
                "kinematic module was trained on the phase of the mocap's own windows (`pomp phase --mode exact`, "
                "13 windows per frame); in the loop it gets one window of simulated past and predicted future, "
                "whose phase changes 0.59-0.63 per frame on val and train against the data's 0.44-0.46 (docs/phase.md), "
-               "which is left in the targets (foot second difference 3.8 cm/frame^2 against the mocap's 0.9)."),
+               "which is left in the targets (val: foot second difference 3.8 cm/frame^2 against the mocap's 0.9). "
+               "Blending the loop's phase halfway toward the model's own prediction (`LoopConfig.phase_blend` "
+               "0.5) smooths it to the data's 0.42 and improves FMD on val (127 -> 109) but costs skating "
+               "(0.375 -> 0.590), so the default stays the paper's PEM alone."),
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain; collider penetration: share of frames with one of the simulated character's foot "
                "colliders, dressed on the pose, more than 1 cm below the terrain (corner by corner; the same "
