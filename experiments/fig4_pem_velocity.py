@@ -81,8 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
                       flush=True)
             if seed == seeds[0]:
                 runs.append(r)
-    mean = {v: {k: float(np.mean([per_seed[sd][v][k] for sd in seeds if per_seed[sd].get(v, {}).get(k) is not None]))
-                for k in ("gap_40_110", "gap_all")}
+    mean = {v: {k: float(np.mean([per_seed[sd][v][k] for sd in seeds])) for k in ("gap_40_110", "gap_all")}
             for v in variants if all(v in per_seed[sd] for sd in seeds)}
     res = {"experiment": NAME, **run_record(args, argv, "fig4_pem_velocity.py"), "dataset": str(ds.path),
            "checkpoint": str(paths["pomp"]), "runs": runs, "seeds": seeds,

@@ -328,13 +328,17 @@ def mask_static_inputs(norm: dict, layout: MotionLayout, skeleton: Skeleton, roo
       character walks away from), the loop carries them along with the root (identity rotations), so their
       root-frame values mean different things in training and in the loop.
     """
-    x_std = np.array(norm["x_std"], np.float32)
-    x_std[x_std <= std_floor * (1.0 + 1e-4)] = np.inf
-    for key in ("positions", "velocities"):
-        sl = layout.x_slices[key]
-        for a in _ancestors(skeleton, root):
-            x_std[sl.start + 3 * a: sl.start + 3 * a + 3] = np.inf
-    return dict(norm, x_std=x_std)
+    cols = [layout.x_slices[key].start + 3 * a + k for key in ("positions", "velocities")
+            for a in _ancestors(skeleton, root) for k in range(3)]
+    return dict(norm, x_std=_static_to_inf(norm["x_std"], std_floor, cols))
+
+
+def _static_to_inf(std, std_floor: float, columns: list[int]) -> np.ndarray:
+    """A float32 copy of ``std`` with +inf where it sits at ``std_floor`` and at ``columns``."""
+    out = np.array(std, np.float32)
+    out[out <= std_floor * (1.0 + 1e-4)] = np.inf
+    out[np.asarray(columns, np.int64)] = np.inf
+    return out
 
 
 def _ancestors(skeleton: Skeleton, root: int) -> list[int]:
@@ -359,12 +363,8 @@ def mask_static_window(pae_stats: dict, skeleton: Skeleton, root: int,
       about 40 % of the data's amplitude (docs/phase.md).
 
     ``std`` itself is kept for denormalising the PAE decoder's output (``_future_targets``)."""
-    std = np.asarray(pae_stats["std"], np.float32)
-    inp = std.copy()
-    inp[std <= std_floor * (1.0 + 1e-4)] = np.inf
-    for a in _ancestors(skeleton, root):
-        inp[3 * a: 3 * a + 3] = np.inf
-    return dict(pae_stats, input_std=inp)
+    cols = [3 * a + k for a in _ancestors(skeleton, root) for k in range(3)]
+    return dict(pae_stats, input_std=_static_to_inf(pae_stats["std"], std_floor, cols))
 
 
 def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: dict, layout: MotionLayout, *,

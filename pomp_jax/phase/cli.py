@@ -30,12 +30,12 @@ import numpy as np
 
 from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.phase.pae import PAEConfig, Params
+from pomp_jax.phase.window import STD_FLOOR
 from pomp_jax.training import BatchSource
 
 MODEL_DIR = "models"
 STAGE1_FILE = "pae.npz"
 ALIGNED_FILE = "pae_aligned.npz"
-_STD_FLOOR = 1e-5
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -125,7 +125,7 @@ def model_stats(ds) -> dict[str, np.ndarray]:
     """Velocity normalisation {mean, std} (3J,) over the training split, from the dataset's stats.npz
     (the same numbers ``window.velocity_stats`` computes; std floored at 1e-5)."""
     mean, std = ds.stats()["velocities"]
-    return {"mean": np.asarray(mean, np.float32), "std": np.maximum(np.asarray(std, np.float32), _STD_FLOOR)}
+    return {"mean": np.asarray(mean, np.float32), "std": np.maximum(np.asarray(std, np.float32), STD_FLOOR)}
 
 
 def _flat(v: np.ndarray) -> np.ndarray:

@@ -19,7 +19,6 @@ from pomp_jax.errors import PompInputError, ShapeError, check_shape
 from pomp_jax.phase.pae import PAEConfig, Params, pae_encode, phase_encoding
 
 STD_FLOOR = 1e-5          # std floor of the velocity statistics (constant features normalise to 0)
-_STD_FLOOR = STD_FLOOR
 
 
 def half_frames(fps: float, seconds: float) -> int:
@@ -79,7 +78,7 @@ def velocity_stats(joint_velocities: jax.Array | Sequence[jax.Array]) -> dict[st
                          field="joint_velocities")
     x = np.concatenate(rows)
     return {"mean": x.mean(0).astype(np.float32),
-            "std": np.maximum(x.std(0), _STD_FLOOR).astype(np.float32)}
+            "std": np.maximum(x.std(0), STD_FLOOR).astype(np.float32)}
 
 
 def normalise(windows: jax.Array, stats: dict) -> jax.Array:
