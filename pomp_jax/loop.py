@@ -87,7 +87,7 @@ from pomp_jax.motion import rotations as R  # noqa: E402
 from pomp_jax.motion.layout import MotionLayout, assemble, split  # noqa: E402
 from pomp_jax.motion.skeleton import forward_kinematics  # noqa: E402
 from pomp_jax.motion.types import Skeleton  # noqa: E402
-from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode  # noqa: E402
+from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode, phase_encoding  # noqa: E402
 from pomp_jax.phase.window import InferenceWindowConfig, inference_window, phase_variables  # noqa: E402
 from pomp_jax.phase.window import STD_FLOOR as PAE_STD_FLOOR  # noqa: E402
 from pomp_jax.sim.clearance import TRACK_VELOCITY, blend_poses, on_ground  # noqa: E402
@@ -127,6 +127,11 @@ class LoopConfig:
     phase_blend w in [0, 1]: with the phase module, p_i = w (PEM phase) + (1 - w) (the kinematic module's own
     predicted phase, as without the module); 1 (default): the PEM alone, as the paper (docs/phase.md measures
     0.5 and 0.75: better FMD and tracking, more foot skating).
+    phase_smoothing beta in [0, 1): with the phase module, a phase-locked filter on the PEM's centre-window
+    parameters (module doc, step 7): each channel's shift is advanced by its frequency over the frame and
+    moved (1 - beta) of the way to the PEM's; amplitude and frequency are low-passed with the same gain.
+    0: the PEM alone, as the paper; 0.75 (default, chosen on the val split and checked on train, docs/phase.md):
+    the loop's phase then changes from frame to frame about as much as the training data's.
     """
 
     layout: MotionLayout
@@ -153,6 +158,7 @@ class LoopConfig:
     push_residual_scale: float = 0.3
     push_recover_s: float = 1.0
     phase_blend: float = 1.0
+    phase_smoothing: float = 0.75
 
     def __post_init__(self) -> None:
         if self.anchor not in _ANCHORS:
@@ -172,6 +178,9 @@ class LoopConfig:
                                  field="track_velocity")
         if not 0.0 <= self.phase_blend <= 1.0:
             raise PompInputError(f"phase_blend={self.phase_blend}; expected in [0, 1]", field="phase_blend")
+        if not 0.0 <= self.phase_smoothing < 1.0:
+            raise PompInputError(f"phase_smoothing={self.phase_smoothing}; expected in [0, 1)",
+                                 field="phase_smoothing")
         if not 0.0 <= self.push_residual_scale <= 1.0:
             raise PompInputError(f"push_residual_scale={self.push_residual_scale}; expected in [0, 1]",
                                  field="push_residual_scale")
@@ -240,7 +249,8 @@ class LoopState(NamedTuple):
     world_positions (J, 3) its world joint positions; phase (2 C S) p_{i-1}; impulses (N_b, 3) N s;
     future_pos, future_dir (L/2, 2) world predicted future trajectory; hist_pos (N_h, 2), hist_yaw (N_h,)
     ring buffer of past root frames, hist_idx its next write slot; sim_vel (H + 1, J, 3) ring buffer of
-    fed-back root-frame velocities, sim_idx its next write slot; pushes / pull: this character's
+    fed-back root-frame velocities, sim_idx its next write slot; phase_params (C, 3) the phase module's
+    centre-window (a, f Hz, s cycles) of i-1 (``phase_smoothing``; zeros before the first frame); pushes / pull: this character's
     perturbations (or None).
     """
 
@@ -262,6 +272,7 @@ class LoopState(NamedTuple):
     hist_idx: jax.Array
     sim_vel: jax.Array
     sim_idx: jax.Array
+    phase_params: jax.Array
     pushes: Pushes | None = None
     pull: Pull | None = None
 
@@ -611,7 +622,8 @@ def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) 
         future_pos=jnp.broadcast_to(rpos, (k, 2)), future_dir=jnp.broadcast_to(_heading(ryaw), (k, 2)),
         hist_pos=jnp.broadcast_to(rpos, (cfg.history_frames, 2)),
         hist_yaw=jnp.broadcast_to(ryaw, (cfg.history_frames,)), hist_idx=jnp.zeros((), jnp.int32),
-        sim_vel=jnp.zeros((h + 1, j, 3)), sim_idx=jnp.zeros((), jnp.int32), pushes=pushes, pull=pull)
+        sim_vel=jnp.zeros((h + 1, j, 3)), sim_idx=jnp.zeros((), jnp.int32),
+        phase_params=jnp.zeros((lay.phase_channels, 3)), pushes=pushes, pull=pull)
 
 
 _init_state_jit = jax.jit(_init_state)
@@ -676,6 +688,28 @@ def _phase_from_prediction(cfg: LoopConfig, phase_out: jax.Array) -> jax.Array:
     s = s0[None] - f[None] * tau[:, None]                                              # (half, C)
     past = jnp.stack([a * jnp.cos(TWO_PI * s), a * jnp.sin(TWO_PI * s)], axis=-1)      # (half, C, 2)
     return jnp.concatenate([past, fut[:, :, :2]]).reshape(-1)
+
+
+def phase_from_params(params: jax.Array, offsets: jax.Array) -> jax.Array:
+    """p (2 C S) from the centre window's per-channel (a, f Hz, s cycles) (C, 3) at sample offsets (S,) s:
+    s(tau) = s - f tau, pe = (a cos 2 pi s, a sin 2 pi s) (``phase.window.phase_variables``)."""
+    a, f, s = params[:, 0], params[:, 1], params[:, 2]
+    shifts = s[None] - f[None] * offsets[:, None]                                   # (S, C)
+    return phase_encoding(jnp.broadcast_to(a, shifts.shape), shifts).reshape(-1)
+
+
+def smooth_phase(pem: jax.Array, prev: jax.Array, first: jax.Array, beta: float, fps: float) -> jax.Array:
+    """Phase-locked filter of the PEM's (a, f, s) (C, 3) (``phase_smoothing``): the previous frame's shift is
+    advanced by its frequency over 1 / fps (the window one frame later has s - f / fps), then moved
+    (1 - beta) of the wrapped way to the PEM's; a and f are low-passed with the same gain. ``first``: the
+    PEM's parameters as they are (no previous frame)."""
+    k = 1.0 - beta
+    s_pred = prev[:, 2] - prev[:, 1] / fps
+    err = jnp.mod(pem[:, 2] - s_pred + 0.5, 1.0) - 0.5
+    s = jnp.mod(s_pred + k * err + 0.5, 1.0) - 0.5
+    af = prev[:, :2] + k * (pem[:, :2] - prev[:, :2])
+    out = jnp.concatenate([af, s[:, None]], axis=-1)
+    return jnp.where(first, pem, out)
 
 
 def _safe_atan2(y: jax.Array, x: jax.Array) -> jax.Array:
@@ -768,14 +802,20 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
     velocities = _rot3((gp - state.world_positions) * cfg.fps, -ryaw)
 
     # phase p_i
-    sim_vel, sim_idx = state.sim_vel, state.sim_idx
+    sim_vel, sim_idx, phase_params = state.sim_vel, state.sim_idx, state.phase_params
     if cfg.use_phase_module:
         sim_vel, sim_idx = _ring_write(sim_vel, sim_idx, velocities)
         target_now = yp["velocities"].reshape(j, 3)
         window = inference_window(cfg.window, _ring_ordered(sim_vel, sim_idx), target_now,
                                   _future_targets(models, yp["phase_out"], target_now))
         wn = (window - models.pae_stats["mean"]) / models.pae_stats["input_std"]   # static columns -> 0
-        phase = phase_variables(models.pae, cfg.pae, wn)["input"]
+        pv = phase_variables(models.pae, cfg.pae, wn)
+        phase_params = jnp.stack([pv["a"], pv["f"], pv["s"][(cfg.pae.trajectory_samples - 1) // 2]], axis=-1)
+        phase = pv["input"]
+        if cfg.phase_smoothing > 0.0:
+            phase_params = smooth_phase(phase_params, state.phase_params, state.frame == 0,
+                                        cfg.phase_smoothing, cfg.fps)
+            phase = phase_from_params(phase_params, jnp.asarray(cfg.pae.sample_offsets(), jnp.float32))
         if cfg.phase_blend < 1.0:     # toward the kinematic module's own predicted phase (DeepPhase's update)
             phase = cfg.phase_blend * phase + (1.0 - cfg.phase_blend) * _phase_from_prediction(cfg, yp["phase_out"])
     else:
@@ -791,7 +831,8 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
     new = state._replace(key=ks.key, frame=state.frame + 1, sim=sim_state, root_pos=rpos, root_yaw=ryaw,
                          root_vel=d, positions=positions, velocities=velocities, world_positions=gp,
                          phase=phase, impulses=impulses, future_pos=fut_pos, future_dir=fut_dir,
-                         hist_pos=hist_pos, hist_yaw=hist_yaw, hist_idx=hidx, sim_vel=sim_vel, sim_idx=sim_idx)
+                         hist_pos=hist_pos, hist_yaw=hist_yaw, hist_idx=hidx, sim_vel=sim_vel, sim_idx=sim_idx,
+                         phase_params=phase_params)
     out = StepOutputs(x=ks.x, y=ks.y, target=ks.target, sim_pose=fed, target_positions=target_gp, sim_positions=gp,
                       root_pos=rpos, root_yaw=ryaw, root_vel=d, phase=phase, impulses=impulses, failed=failed)
     return new, out

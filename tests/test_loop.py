@@ -25,6 +25,7 @@ from pomp_jax.motion import rotations as R
 from pomp_jax.motion.layout import MotionLayout, split
 from pomp_jax.motion.synthetic import synthetic_skeleton
 from pomp_jax.phase.pae import PAEConfig, pae_init
+from pomp_jax.phase.window import phase_variables
 from pomp_jax.sim.character import build_character
 from pomp_jax.sim.pd import PDConfig
 from pomp_jax.sim.perturb import Pushes
@@ -225,6 +226,46 @@ def test_phase_blend_moves_the_phase_toward_the_predicted_one():
         phases[name] = np.asarray(out.phase)
     np.testing.assert_allclose(phases["w0"], phases["off"], rtol=1e-5, atol=1e-6)
     assert np.abs(phases["w1"] - phases["off"]).max() > 1e-3
+
+
+def test_phase_filter_locks_onto_a_steady_phase_and_damps_jitter():
+    """``smooth_phase``: a PEM phase that advances exactly by its frequency passes unchanged (the filter's
+    prediction is exact), across the +-1/2 cycle wrap; i.i.d. jitter on the shift is damped; the first frame
+    is the PEM's own. ``phase_from_params`` rebuilds ``phase_variables``' p from (a, f, s)."""
+    with pytest.raises(PompInputError, match="phase_smoothing"):
+        L.LoopConfig(layout=MotionLayout(num_joints=3), kinematic=None, fps=FPS, root=0, pairs=(), phase_smoothing=1.0)
+    c, n = 3, 120
+    a = np.array([0.5, 1.0, 2.0], np.float32)
+    f = np.array([1.1, 2.3, 0.7], np.float32)
+    t = np.arange(n, dtype=np.float32) / FPS
+    s_true = np.mod(0.45 - f[None] * t[:, None] + 0.5, 1.0) - 0.5                  # crosses the wrap
+    rng = np.random.default_rng(0)
+    for jitter in (0.0, 0.05):
+        s_pem = np.mod(s_true + jitter * rng.standard_normal(s_true.shape) + 0.5, 1.0) - 0.5
+        prev = np.zeros((c, 3), np.float32)
+        got = []
+        for i in range(n):
+            pem = np.stack([a, f, s_pem[i]], -1).astype(np.float32)
+            prev = np.asarray(L.smooth_phase(jnp.asarray(pem), jnp.asarray(prev), jnp.asarray(i == 0), 0.75, FPS))
+            got.append(prev)
+        got = np.stack(got)
+        if jitter == 0.0:
+            err = np.mod(got[..., 2] - s_true + 0.5, 1.0) - 0.5
+            assert np.abs(err).max() < 1e-4
+            np.testing.assert_allclose(got[..., :2], np.broadcast_to(np.stack([a, f], -1), got[..., :2].shape),
+                                       rtol=1e-5)
+        else:
+            np.testing.assert_allclose(got[0, :, 2], s_pem[0], atol=1e-6)
+            raw = np.mod(s_pem - s_true + 0.5, 1.0) - 0.5
+            err = np.mod(got[..., 2] - s_true + 0.5, 1.0) - 0.5
+            assert np.sqrt((err[10:] ** 2).mean()) < 0.6 * np.sqrt((raw[10:] ** 2).mean())
+    # p from (a, f, s) is what phase_variables gives from the same window
+    pcfg = PAEConfig(fps=FPS, window_seconds=1.0, latent_channels=2, trajectory_samples=7)
+    params = pae_init(jax.random.PRNGKey(2), pcfg, 6)
+    pv = phase_variables(params, pcfg, jax.random.normal(jax.random.PRNGKey(3), (31, 6)))
+    centre = (pcfg.trajectory_samples - 1) // 2
+    p = L.phase_from_params(jnp.stack([pv["a"], pv["f"], pv["s"][centre]], -1), pcfg.sample_offsets())
+    np.testing.assert_allclose(np.asarray(p), np.asarray(pv["input"]), atol=1e-5)
 
 
 def test_make_models_checks():
