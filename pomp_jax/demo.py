@@ -51,6 +51,7 @@ class DemoOptions:
     walk_speed: float = 1.3
     run_speed: float = 3.0
     run_from: float = 0.5
+    style: str | None = "normal"
     bump_frame: int | None = None
     bump_impulse: float = 60.0
     bump_seconds: float = 0.1
@@ -129,6 +130,12 @@ def demo_controls(opts: DemoOptions, layout, fps: float, bundle, offsets: np.nda
         if i is not None and i < layout.n_gait:
             gait[sl, i] = 1.0
     style = np.zeros((f, layout.n_style), np.float32)
+    if opts.style is not None and layout.n_style:    # training never saw an all-zero style one-hot
+        j = bundle.label_index("style", opts.style)
+        if j is None or j >= layout.n_style:
+            raise PompInputError(f"style {opts.style!r} is not in the model's style vocabulary "
+                                 f"{bundle.vocab.get('style', [])}", field="style")
+        style[:, j] = 1.0
     path = np.asarray(opts.path, np.float64)
     return stack_controls([path_controls(path + o, speeds, fps, gait, style) for o in offsets])
 
@@ -378,6 +385,9 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--walk-speed", type=float, default=d.walk_speed)
     p.add_argument("--run-speed", type=float, default=d.run_speed)
     p.add_argument("--run-from", type=float, default=d.run_from, help="fraction of the frames after which to run")
+    p.add_argument("--style", default=d.style,
+                   help=f"style label (a word of the model's style vocabulary; default {d.style!r}, ignored by a "
+                        "model without styles)")
     p.add_argument("--bump-frame", type=int, default=None, help="frame of the push (default 35%% of the frames)")
     p.add_argument("--bump-impulse", type=float, default=d.bump_impulse,
                    help=f"lateral push on the root body, N s over 0.1 s (default {d.bump_impulse:g})")
@@ -404,7 +414,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 def options_from_args(args: argparse.Namespace) -> DemoOptions:
     return DemoOptions(model=args.model, out=args.out, frames=args.frames, seed=args.seed, path=tuple(args.path),
                        terrain=args.terrain, characters=args.characters, walk_speed=args.walk_speed,
-                       run_speed=args.run_speed, run_from=args.run_from, bump_frame=args.bump_frame,
+                       run_speed=args.run_speed, run_from=args.run_from, style=args.style, bump_frame=args.bump_frame,
                        bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
                        physics=args.physics,
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,

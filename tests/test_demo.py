@@ -116,6 +116,21 @@ def test_path_controls_walk_then_run(tiny):
     assert ter is not None and ter.half_x >= 11.0
 
 
+def test_demo_controls_carry_a_style_label():
+    """The shipped model was trained with a style one-hot on every frame: the demo sets "normal" (as
+    ``experiments/scenarios.py``), never the all-zero vector; an unknown style is refused by name."""
+    b = load_bundle(DEFAULT_MODEL)
+    lay = b.models(None, use_dynamics=False).config.layout
+    offsets = np.zeros((1, 2))
+    c = demo_controls(DemoOptions(frames=20), lay, b.fps(), b, offsets)
+    j = b.vocab["style"].index("normal")
+    assert (c.style[0, :, j] == 1).all() and c.style.sum() == 20
+    c = demo_controls(DemoOptions(frames=20, style="active"), lay, b.fps(), b, offsets)
+    assert (c.style[0, :, b.vocab["style"].index("active")] == 1).all()
+    with pytest.raises(PompInputError, match="style 'sleepy'"):
+        demo_controls(DemoOptions(frames=20, style="sleepy"), lay, b.fps(), b, offsets)
+
+
 def test_demo_end_to_end_kinematic_only(tiny, tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(["demo", "--model", str(tiny), "--frames", "10", "--chunk", "4", "--characters", "2",
