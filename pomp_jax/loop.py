@@ -53,7 +53,10 @@ quantities of frame i-1:
    section 3.4: "reconstruct L_i and compute Q_i = D_p(L_i)"), or are the current target velocity held
    (``"hold"``). The window is normalised with the PAE's statistics (columns the PAE never saw move, and the
    joints above the root, to exactly 0: ``mask_static_window``) and ``phase_variables`` gives p_i (2 C S).
-   With ``phase_blend`` < 1 it is blended toward the predicted phase below.
+   With ``phase_smoothing`` > 0 (default 0.75) the centre window's per-channel (a, f, s) first pass a
+   phase-locked filter (``smooth_phase``: the previous frame's shift advanced by its frequency, moved part of
+   the way to the PEM's; state ``LoopState.phase_params``) and p_i is parameterised from the filtered values
+   (``phase_from_params``). With ``phase_blend`` < 1 it is blended toward the predicted phase below.
    Without the phase module (``use_phase_module=False``) p_i is the kinematic module's own predicted phase
    output: the S_f = L/2 + 1 predicted samples (pe_x, pe_y) are used as they are for tau >= 0, and the past
    samples tau < 0 are extrapolated from the centre sample's (a, f, s): s(tau) = s - f tau,
