@@ -222,6 +222,44 @@ def fmd_scale_section(r: dict) -> list[str]:
     return out + _provenance(r) + [""]
 
 
+SEEDS_NOTE = (
+    "Each model above is one training run. This table reruns Table 1 (same command, same encoders and clips) "
+    "with POMP and POMP-MoE retrained by the shipped model's command with another `--seed` (10 epochs each, "
+    "`docs/model.md`); seed 0 is the table above. The loop and its choices are the same for every row.")
+
+
+def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
+    """Table 1's learned rows over training seeds: seed 0 from ``table1``, the others from
+    ``experiments/results/seeds/table1_seed<k>.json`` (same script, other checkpoints)."""
+    from pomp_jax.eval.report import markdown_table
+
+    if table1 is None or not seed_runs:
+        return []
+    rows = {}
+    for r in [table1] + seed_runs:
+        for model, d in r.get("details", {}).items():
+            if model == "pfnn" or not isinstance(d, dict) or "fmd" not in d:
+                continue
+            seed = d.get("training_seed")
+            if seed is None:                                 # older JSON: read the checkpoint's own meta
+                try:
+                    from pomp_jax.checkpoint import load_meta
+
+                    seed = load_meta(d["checkpoint"])["train_config"]["seed"]
+                except (OSError, KeyError, ValueError):
+                    seed = None
+            rows[f"{model}, training seed {'?' if seed is None else seed}"] = {
+                "FMD": round(d["fmd"], 1), "foot skating (m/s)": round(d["foot_skating"], 3),
+                "success": f"{100 * d['success_rate']:.1f} %" if d.get("success_rate") is not None else "-",
+                "MPJPE (mm)": round(d["mpjpe_mm"], 1) if d.get("mpjpe_mm") is not None else "-",
+                "root path error (m)": round(d["root_path_error_m"], 2)}
+    out = ["### Table 1 over training seeds", "", SEEDS_NOTE, "",
+           markdown_table(rows, row_header="model, seed").rstrip(), ""]
+    for x in seed_runs:
+        out += [f"- `{x['command']}`" + (f" ({x['date']})" if x.get("date") else "")]
+    return out + [""]
+
+
 def table3_section(runs: list[dict]) -> list[str]:
     """Table 3 from one ``table3_tracking.py`` JSON per split (train / val / test), beside the paper's."""
     from pomp_jax.eval.report import markdown_table
@@ -388,9 +426,13 @@ def main(argv: list[str] | None = None) -> str:
     if not runs:
         lines += ["No results yet: run the experiments (see experiments/*.py --help).", ""]
     lines += summary(runs)
+    seed_runs = [] if args.results else [json.loads(f.read_text())            # only with the default results
+                                         for f in sorted((RESULTS / "seeds").glob("table1_seed*.json"))]
     for name in ORDER + tuple(sorted(set(runs) - set(ORDER))):
         if name in runs:
             lines += section(runs[name])
+            if name == "table1":
+                lines += seeds_section(runs[name], seed_runs)
     missing = [TITLES[n] for n in REQUIRED if n not in runs]
     if missing:
         lines += ["## Not run yet", ""] + [f"- {m}" for m in missing] + [""]

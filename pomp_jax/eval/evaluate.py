@@ -776,6 +776,7 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
     res: dict = {"model": gen.kind, "checkpoint": str(checkpoint_path), "dataset": str(ds.path),
                  "config": asdict(cfg), "clips": len(names), "frames": int(batch.mask.shape[1]),
                  "metric_frames": int(mask.sum()), "fps": batch.fps, "n_params": gen.n_params,
+                 "training_seed": (gen.meta.get("train_config") or {}).get("seed"),
                  "use_dynamics": bool(gen.models.config.use_dynamics),
                  "use_phase_module": bool(gen.models.config.use_phase_module),
                  "pairs": gen.meta.get("pairs"), "pfnn_phase": gen.pfnn_phase, "load_s": load_s, **timing}
