@@ -50,9 +50,9 @@ NOTES = {
                "version POMP 0.458 < POMP-MoE 0.487; before the fix POMP 0.865): 2.4x the mocap's 0.175 and "
                "1.2x the replay's 0.365. Tracking success: POMP 15 of 16 (93.8 %, MPJPE 41 mm, root path "
                "error 0.60 m; 87.5 % last version), POMP-MoE 16 of 16 (30 mm, 0.79 m). Styles reproduced: POMP "
-               "2/2, POMP-MoE 1/2. One training seed per model (a second seed of POMP is in docs/results.md's "
-               "seed note when measured). These are 0.39 M-parameter models trained for 10 CPU epochs, not the "
-               "paper's 22 M."),
+               "2/2, POMP-MoE 1/2. A second training seed of both models is below (\"Table 1 over training seeds\"): "
+               "POMP ahead on FMD again and on skating too. These are 0.39 M-parameter models trained for 10 CPU "
+               "epochs, not the paper's 22 M."),
     "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
                "the terrain; collider penetration: share of frames with one of the simulated character's foot "
                "colliders, dressed on the pose, more than 1 cm below the terrain (corner by corner; the same "
@@ -225,7 +225,13 @@ def fmd_scale_section(r: dict) -> list[str]:
 SEEDS_NOTE = (
     "Each model above is one training run. This table reruns Table 1 (same command, same encoders and clips) "
     "with POMP and POMP-MoE retrained by the shipped model's command with another `--seed` (10 epochs each, "
-    "`docs/model.md`); seed 0 is the table above. The loop and its choices are the same for every row.")
+    "`docs/model.md`; validation MSE 0.1588 and 0.1774 against seed 0's 0.1578 and 0.179); seed 0 is the table "
+    "above. The loop and its choices are the same for every row. Reading: POMP's FMD is below POMP-MoE's on "
+    "both seeds (70.6 against 87.3, 92.0 against 106.5) and on each of the three encoders in both runs; foot "
+    "skating is a tie on seed 0 (0.427 against 0.425) and POMP's on seed 1 (0.372 against 0.452), so over the "
+    "two seeds POMP leads on both measures (means 81 / 0.399 against 97 / 0.439). The spread between two seeds "
+    "of one model (about 20 in FMD) is as large as the gap between the models (15-17), so two seeds show a "
+    "consistent direction, not a settled margin.")
 
 
 def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
@@ -248,11 +254,21 @@ def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
                     seed = load_meta(d["checkpoint"])["train_config"]["seed"]
                 except (OSError, KeyError, ValueError):
                     seed = None
-            rows[f"{model}, training seed {'?' if seed is None else seed}"] = {
+            name = {"pomp": "POMP", "pomp-moe": "POMP-MoE"}.get(model, model)
+            rows[f"{name}, training seed {'?' if seed is None else seed}"] = {
                 "FMD": round(d["fmd"], 1), "foot skating (m/s)": round(d["foot_skating"], 3),
                 "success": f"{100 * d['success_rate']:.1f} %" if d.get("success_rate") is not None else "-",
                 "MPJPE (mm)": round(d["mpjpe_mm"], 1) if d.get("mpjpe_mm") is not None else "-",
                 "root path error (m)": round(d["root_path_error_m"], 2)}
+    for model in sorted({k.split(",")[0] for k in rows}):
+        mine = [v for k, v in rows.items() if k.split(",")[0] == model]
+        if len(mine) > 1:
+            rows[f"{model}, mean of {len(mine)} seeds"] = {
+                "FMD": round(sum(v["FMD"] for v in mine) / len(mine), 1),
+                "foot skating (m/s)": round(sum(v["foot skating (m/s)"] for v in mine) / len(mine), 3),
+                "success": "-", "MPJPE (mm)": "-",
+                "root path error (m)": round(sum(v["root path error (m)"] for v in mine) / len(mine), 2)}
+    rows = dict(sorted(rows.items(), key=lambda kv: kv[0].split(",")[0]))
     out = ["### Table 1 over training seeds", "", SEEDS_NOTE, "",
            markdown_table(rows, row_header="model, seed").rstrip(), ""]
     for x in seed_runs:
