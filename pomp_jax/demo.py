@@ -392,6 +392,9 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bump-impulse", type=float, default=d.bump_impulse,
                    help=f"lateral push on the root body, N s over 0.1 s (default {d.bump_impulse:g})")
     p.add_argument("--kinematic-only", action="store_true", help="ablation: no simulator (no push, no MJX compile)")
+    p.add_argument("--phase-smoothing", type=float, default=None,
+                   help="the loop's phase filter beta in [0, 1) (default: the loop's, 0.75; 0: the paper's "
+                        "unfiltered phase encoding module)")
     p.add_argument("--physics", choices=PHYSICS, default=d.physics,
                    help="mujoco: C MuJoCo between the loop's jitted network stages (real time, compiles in "
                         "seconds; default); mjx: the whole loop as one jitted lax.scan with MJX (minutes to compile "
@@ -419,7 +422,8 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
                        physics=args.physics,
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,
                        video_fps=args.video_fps, stills=args.stills,
-                       compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()))
+                       compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()),
+                       loop_fields={} if args.phase_smoothing is None else {"phase_smoothing": args.phase_smoothing})
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -131,6 +131,19 @@ def test_demo_controls_carry_a_style_label():
         demo_controls(DemoOptions(frames=20, style="sleepy"), lay, b.fps(), b, offsets)
 
 
+def test_demo_cli_passes_the_phase_filter_and_style():
+    import argparse
+
+    from pomp_jax.demo import add_demo_arguments, options_from_args
+
+    p = argparse.ArgumentParser()
+    add_demo_arguments(p)
+    opts = options_from_args(p.parse_args(["--phase-smoothing", "0", "--style", "active", "--no-compile-cache"]))
+    assert opts.loop_fields == {"phase_smoothing": 0.0} and opts.style == "active"
+    opts = options_from_args(p.parse_args(["--no-compile-cache"]))
+    assert opts.loop_fields == {} and opts.style == "normal"
+
+
 def test_demo_end_to_end_kinematic_only(tiny, tmp_path, capsys):
     out = tmp_path / "out"
     rc = main(["demo", "--model", str(tiny), "--frames", "10", "--chunk", "4", "--characters", "2",

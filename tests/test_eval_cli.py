@@ -14,6 +14,7 @@ import pytest
 
 from conftest import persistent_xla_cache  # noqa: E402
 
+from pomp_jax.errors import PompInputError
 from pomp_jax.eval import evaluate as EV
 from pomp_jax.eval.smoke import smoke_dataset, smoke_encoder, smoke_models
 
@@ -152,6 +153,21 @@ def test_cli_pomp_with_dynamics_on_the_host_loop(smoke, tmp_path, capsys):
     assert res["use_dynamics"] is True and res["clips"] == 2
     assert np.isfinite(res["foot_skating"]) and np.isfinite(res["runtime_ms"])
     assert any("mpjpe" in k or "tracking" in k for k in res), sorted(res)
+
+
+def test_eval_config_sets_the_loops_phase_filter(smoke):
+    """``EvalConfig.phase_smoothing`` (``pomp eval --phase-smoothing``) reaches the loop; None keeps the loop's
+    default; out of [0, 1) is refused by name."""
+    from pomp_jax import loop as L
+    from pomp_jax.eval.evaluate import EvalConfig, load_generator
+
+    ds, paths, _ = smoke
+    with pytest.raises(PompInputError, match="phase_smoothing"):
+        EvalConfig(phase_smoothing=1.0)
+    default = L.LoopConfig.__dataclass_fields__["phase_smoothing"].default
+    for value, expect in ((None, default), (0.0, 0.0), (0.5, 0.5)):
+        gen = load_generator(paths["pomp"], ds, EvalConfig(use_dynamics=False, phase_smoothing=value))
+        assert gen.models.config.phase_smoothing == expect
 
 
 def test_kinematic_only_generators_start_in_the_dataset_characters_standing_pose(smoke):

@@ -52,7 +52,9 @@ class EvalConfig:
     """What ``pomp eval`` runs. frames: rollout length per character (clips shorter are masked after their
     end; None: the longest evaluated clip, capped at 600). characters: clips evaluated (None: all of the
     split). horizon_s: look-ahead of the controls. warmup_s: frames excluded from the metrics at the start.
-    terrain: a ``sim.terrain`` kind ("flat" = no terrain). repeats: timed rollouts for the runtime."""
+    terrain: a ``sim.terrain`` kind ("flat" = no terrain). repeats: timed rollouts for the runtime.
+    phase_smoothing: the loop's ``LoopConfig.phase_smoothing`` for POMP / POMP-MoE (None: the loop's default;
+    0: the paper's unfiltered phase encoding module)."""
 
     split: str = "test"
     frames: int | None = None
@@ -71,6 +73,7 @@ class EvalConfig:
     floating_tolerance: float = 0.05
     style: int | None = None            # force every character's style label (style reproduction)
     physics: str = "mujoco"             # with use_dynamics: "mujoco" (realtime.HostLoop) or "mjx" (jitted scan)
+    phase_smoothing: float | None = None
 
     def __post_init__(self) -> None:
         if self.frames is not None and self.frames < 2:
@@ -81,6 +84,9 @@ class EvalConfig:
             raise PompInputError(f"physics={self.physics!r}; expected 'mujoco' or 'mjx'", field="physics")
         if self.horizon_s < 0 or self.warmup_s < 0 or self.repeats < 1:
             raise PompInputError("horizon_s and warmup_s must be >= 0, repeats >= 1", field="horizon_s")
+        if self.phase_smoothing is not None and not 0.0 <= self.phase_smoothing < 1.0:
+            raise PompInputError(f"phase_smoothing={self.phase_smoothing}; expected in [0, 1)",
+                                 field="phase_smoothing")
 
 
 # ------------------------------------------------------------------------------------------- generator
@@ -205,6 +211,8 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
             cand = default_model_path(ds.path, True)
             pae_path = cand if cand.exists() else None
         kw = {} if cfg.use_dynamics else {"skeleton": sk, "character": dataset_character(ds)}
+        if cfg.phase_smoothing is not None:
+            kw["phase_smoothing"] = float(cfg.phase_smoothing)
         models = L.load_models(checkpoint_path, pae_path, sim=sim if cfg.use_dynamics else None, terrain=terrain,
                                fps=float(ds.fps), use_dynamics=cfg.use_dynamics,
                                use_phase_module=cfg.use_phase_module and pae_path is not None, **kw)
@@ -871,6 +879,9 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --dynamics: C MuJoCo between the jitted network stages (default; compiles in "
                         "seconds) or the all-MJX jitted loop (minutes of compile on a CPU)")
     p.add_argument("--no-phase-module", action="store_true", help="feed the predicted phase back (ablation)")
+    p.add_argument("--phase-smoothing", type=float, default=None,
+                   help="the loop's phase filter beta in [0, 1) (default: the loop's, 0.75; 0: the paper's "
+                        "unfiltered phase encoding module)")
     p.add_argument("--pae", default=None, help="aligned-PAE model (default DATASET/models/pae_aligned.npz)")
     p.add_argument("--fmd-encoder", default=None,
                    help="pomp fmd-encoder checkpoint (default DATASET/models/fmd_encoder.npz if present)")
@@ -885,7 +896,8 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, use_dynamics=args.dynamics,
                      use_phase_module=not args.no_phase_module, seed=args.seed, warmup_s=args.warmup, physics=args.physics,
-                     terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats)
+                     terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats,
+                     phase_smoothing=args.phase_smoothing)
     enc = args.fmd_encoder
     if enc is None:
         cand = Path(args.dataset) / "models" / "fmd_encoder.npz"
