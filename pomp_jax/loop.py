@@ -90,8 +90,9 @@ from pomp_jax.motion import rotations as R  # noqa: E402
 from pomp_jax.motion.layout import MotionLayout, assemble, split  # noqa: E402
 from pomp_jax.motion.skeleton import forward_kinematics  # noqa: E402
 from pomp_jax.motion.types import Skeleton  # noqa: E402
-from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode, phase_encoding  # noqa: E402
-from pomp_jax.phase.window import InferenceWindowConfig, inference_window, phase_variables  # noqa: E402
+from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode  # noqa: E402
+from pomp_jax.phase.window import (InferenceWindowConfig, inference_window, phase_variables,  # noqa: E402
+                                   shifted_phase, wrap_cycles)
 from pomp_jax.phase.window import STD_FLOOR as PAE_STD_FLOOR  # noqa: E402
 from pomp_jax.sim.clearance import TRACK_VELOCITY, blend_poses, on_ground  # noqa: E402
 from pomp_jax.sim.faults import FaultConfig, guarded_step  # noqa: E402
@@ -253,7 +254,8 @@ class LoopState(NamedTuple):
     future_pos, future_dir (L/2, 2) world predicted future trajectory; hist_pos (N_h, 2), hist_yaw (N_h,)
     ring buffer of past root frames, hist_idx its next write slot; sim_vel (H + 1, J, 3) ring buffer of
     fed-back root-frame velocities, sim_idx its next write slot; phase_params (C, 3) the phase module's
-    centre-window (a, f Hz, s cycles) of i-1 (``phase_smoothing``; zeros before the first frame); pushes / pull: this character's
+    centre-window (a, f Hz, s cycles) of i-1 after the filter (``phase_smoothing``; zeros before the first frame
+    and while the filter is off); pushes / pull: this character's
     perturbations (or None).
     """
 
@@ -688,17 +690,14 @@ def _phase_from_prediction(cfg: LoopConfig, phase_out: jax.Array) -> jax.Array:
     s0 = _safe_atan2(pe_y, pe_x) / TWO_PI
     half = s_n // 2
     tau = -jnp.arange(half, 0, -1, dtype=jnp.float32) * cfg.trajectory_spacing_s        # past samples, s
-    s = s0[None] - f[None] * tau[:, None]                                              # (half, C)
-    past = jnp.stack([a * jnp.cos(TWO_PI * s), a * jnp.sin(TWO_PI * s)], axis=-1)      # (half, C, 2)
+    past = shifted_phase(a, f, s0, tau)[1]                                             # (half, C, 2)
     return jnp.concatenate([past, fut[:, :, :2]]).reshape(-1)
 
 
 def phase_from_params(params: jax.Array, offsets: jax.Array) -> jax.Array:
-    """p (2 C S) from the centre window's per-channel (a, f Hz, s cycles) (C, 3) at sample offsets (S,) s:
-    s(tau) = s - f tau, pe = (a cos 2 pi s, a sin 2 pi s) (``phase.window.phase_variables``)."""
-    a, f, s = params[:, 0], params[:, 1], params[:, 2]
-    shifts = s[None] - f[None] * offsets[:, None]                                   # (S, C)
-    return phase_encoding(jnp.broadcast_to(a, shifts.shape), shifts).reshape(-1)
+    """p (2 C S) from the centre window's per-channel (a, f Hz, s cycles) (C, 3) at sample offsets (S,) s,
+    parameterised as ``phase.window.phase_variables`` does (``shifted_phase``)."""
+    return shifted_phase(params[:, 0], params[:, 1], params[:, 2], offsets)[1].reshape(-1)
 
 
 def smooth_phase(pem: jax.Array, prev: jax.Array, first: jax.Array, beta: float, fps: float) -> jax.Array:
@@ -708,8 +707,7 @@ def smooth_phase(pem: jax.Array, prev: jax.Array, first: jax.Array, beta: float,
     PEM's parameters as they are (no previous frame)."""
     k = 1.0 - beta
     s_pred = prev[:, 2] - prev[:, 1] / fps
-    err = jnp.mod(pem[:, 2] - s_pred + 0.5, 1.0) - 0.5
-    s = jnp.mod(s_pred + k * err + 0.5, 1.0) - 0.5
+    s = wrap_cycles(s_pred + k * wrap_cycles(pem[:, 2] - s_pred))
     af = prev[:, :2] + k * (pem[:, :2] - prev[:, :2])
     out = jnp.concatenate([af, s[:, None]], axis=-1)
     return jnp.where(first, pem, out)
@@ -813,11 +811,10 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
                                   _future_targets(models, yp["phase_out"], target_now))
         wn = (window - models.pae_stats["mean"]) / models.pae_stats["input_std"]   # static columns -> 0
         pv = phase_variables(models.pae, cfg.pae, wn)
-        phase_params = jnp.stack([pv["a"], pv["f"], pv["s"][(cfg.pae.trajectory_samples - 1) // 2]], axis=-1)
         phase = pv["input"]
         if cfg.phase_smoothing > 0.0:
-            phase_params = smooth_phase(phase_params, state.phase_params, state.frame == 0,
-                                        cfg.phase_smoothing, cfg.fps)
+            pem = jnp.stack([pv["a"], pv["f"], pv["s"][(cfg.pae.trajectory_samples - 1) // 2]], axis=-1)
+            phase_params = smooth_phase(pem, state.phase_params, state.frame == 0, cfg.phase_smoothing, cfg.fps)
             phase = phase_from_params(phase_params, jnp.asarray(cfg.pae.sample_offsets(), jnp.float32))
         if cfg.phase_blend < 1.0:     # toward the kinematic module's own predicted phase (DeepPhase's update)
             phase = cfg.phase_blend * phase + (1.0 - cfg.phase_blend) * _phase_from_prediction(cfg, yp["phase_out"])

@@ -87,8 +87,9 @@ def test_host_loop_matches_the_mjx_loop(setup):
     assert clearance(meta.mj_model, tq, meta.collider_geoms).max() < -0.03
     # float64 C MuJoCo vs float32 MJX: joint positions within 2 mm after one frame; the closed loop with a
     # random network then amplifies the difference (the open-loop MJX/C test in test_sim_step allows 2.5 cm
-    # over 100 frames): within 2 cm over the first 10 frames (measured 1.5 with the loop's faded inference
-    # window, 0.9 with the held one) and 7 cm over all 20 (measured 4.8 with the held one), a 30 N s push included
+    # over 100 frames): within 2 cm over the first 10 frames (measured 1.4 with the loop's defaults, faded
+    # inference window and phase filter; 1.5 without the filter, 0.9 with the held window) and 7 cm over all 20
+    # (measured 3.1 with the defaults, 4.8 with the held window), a 30 N s push included
     err = np.abs(np.asarray(h.sim_positions) - np.asarray(m.sim_positions)).max(axis=(2, 3))     # (B, F)
     assert err[:, 0].max() < 0.002, err
     assert err[:, :10].max() < 0.02, err
