@@ -231,7 +231,10 @@ SEEDS_NOTE = (
     "skating is a tie on seed 0 (0.427 against 0.425) and POMP's on seed 1 (0.372 against 0.452), so over the "
     "two seeds POMP leads on both measures (means 81 / 0.399 against 97 / 0.439). The spread between two seeds "
     "of one model (about 20 in FMD) is as large as the gap between the models (15-17), so two seeds show a "
-    "consistent direction, not a settled margin.")
+    "consistent direction, not a settled margin. The closed loop also amplifies float rounding: in a one-off "
+    "rerun of Table 1 with a mathematically identical reordering of the loop's phase arithmetic (the shift "
+    "wrapped before cos / sin; not shipped) POMP's skating read 0.440 instead of 0.427 and its FMD 70.5 "
+    "instead of 70.6, POMP-MoE's 0.425 / 87.2, PFNN's 0.903 / 140.9: differences of that size are noise.")
 
 
 def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
@@ -247,13 +250,6 @@ def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
             if model == "pfnn" or not isinstance(d, dict) or "fmd" not in d:
                 continue
             seed = d.get("training_seed")
-            if seed is None:                                 # older JSON: read the checkpoint's own meta
-                try:
-                    from pomp_jax.checkpoint import load_meta
-
-                    seed = load_meta(d["checkpoint"])["train_config"]["seed"]
-                except (OSError, KeyError, ValueError):
-                    seed = None
             name = {"pomp": "POMP", "pomp-moe": "POMP-MoE"}.get(model, model)
             rows[f"{name}, training seed {'?' if seed is None else seed}"] = {
                 "FMD": round(d["fmd"], 1), "foot skating (m/s)": round(d["foot_skating"], 3),

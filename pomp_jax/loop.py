@@ -90,9 +90,8 @@ from pomp_jax.motion import rotations as R  # noqa: E402
 from pomp_jax.motion.layout import MotionLayout, assemble, split  # noqa: E402
 from pomp_jax.motion.skeleton import forward_kinematics  # noqa: E402
 from pomp_jax.motion.types import Skeleton  # noqa: E402
-from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode  # noqa: E402
-from pomp_jax.phase.window import (InferenceWindowConfig, inference_window, phase_variables,  # noqa: E402
-                                   shifted_phase, wrap_cycles)
+from pomp_jax.phase.pae import TWO_PI, PAEConfig, pae_decode, phase_encoding  # noqa: E402
+from pomp_jax.phase.window import InferenceWindowConfig, inference_window, phase_variables, wrap_cycles  # noqa: E402
 from pomp_jax.phase.window import STD_FLOOR as PAE_STD_FLOOR  # noqa: E402
 from pomp_jax.sim.clearance import TRACK_VELOCITY, blend_poses, on_ground  # noqa: E402
 from pomp_jax.sim.faults import FaultConfig, guarded_step  # noqa: E402
@@ -690,14 +689,18 @@ def _phase_from_prediction(cfg: LoopConfig, phase_out: jax.Array) -> jax.Array:
     s0 = _safe_atan2(pe_y, pe_x) / TWO_PI
     half = s_n // 2
     tau = -jnp.arange(half, 0, -1, dtype=jnp.float32) * cfg.trajectory_spacing_s        # past samples, s
-    past = shifted_phase(a, f, s0, tau)[1]                                             # (half, C, 2)
+    s = s0[None] - f[None] * tau[:, None]                                              # (half, C)
+    past = jnp.stack([a * jnp.cos(TWO_PI * s), a * jnp.sin(TWO_PI * s)], axis=-1)      # (half, C, 2)
     return jnp.concatenate([past, fut[:, :, :2]]).reshape(-1)
 
 
 def phase_from_params(params: jax.Array, offsets: jax.Array) -> jax.Array:
-    """p (2 C S) from the centre window's per-channel (a, f Hz, s cycles) (C, 3) at sample offsets (S,) s,
-    parameterised as ``phase.window.phase_variables`` does (``shifted_phase``)."""
-    return shifted_phase(params[:, 0], params[:, 1], params[:, 2], offsets)[1].reshape(-1)
+    """p (2 C S) from the centre window's per-channel (a, f Hz, s cycles) (C, 3) at sample offsets (S,) s:
+    s(tau) = s - f tau, pe = (a cos 2 pi s, a sin 2 pi s) (``phase.window.phase_variables``; the shift is not
+    wrapped first, as the results were measured: the closed loop amplifies float rounding)."""
+    a, f, s = params[:, 0], params[:, 1], params[:, 2]
+    shifts = s[None] - f[None] * offsets[:, None]                                   # (S, C)
+    return phase_encoding(jnp.broadcast_to(a, shifts.shape), shifts).reshape(-1)
 
 
 def smooth_phase(pem: jax.Array, prev: jax.Array, first: jax.Array, beta: float, fps: float) -> jax.Array:

@@ -171,15 +171,6 @@ def wrap_cycles(s: jax.Array) -> jax.Array:
     return jnp.mod(s + 0.5, 1.0) - 0.5
 
 
-def shifted_phase(a: jax.Array, f: jax.Array, s: jax.Array, offsets: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """The parameterised phase of a window with per-channel amplitude a, frequency f (Hz) and shift s (cycles),
-    each (..., C), at sample offsets tau (S,) seconds from its centre: the window centred at tau has shift
-    s(tau) = s - f tau. Returns s(tau) wrapped to [-1/2, 1/2) (..., S, C) and
-    pe = (a cos 2 pi s(tau), a sin 2 pi s(tau)) (..., S, C, 2)."""
-    s_tau = wrap_cycles(s[..., None, :] - f[..., None, :] * offsets[:, None])
-    return s_tau, phase_encoding(a[..., None, :], s_tau)
-
-
 def phase_variables(params: Params, cfg: PAEConfig, window_or_batch: jax.Array) -> dict[str, jax.Array]:
     """Phase variables of the POMP motion representation from one window per character.
 
@@ -200,7 +191,8 @@ def phase_variables(params: Params, cfg: PAEConfig, window_or_batch: jax.Array) 
     enc = pae_encode(params, cfg, x[None] if single else x)
     tau = cfg.sample_offsets()                                             # (S,)
     a, f, b = enc["a"], enc["f"], enc["b"]
-    s, pe = shifted_phase(a, f, enc["s"], tau)                             # (B, S, C), (B, S, C, 2)
+    s = wrap_cycles(enc["s"][:, None, :] - f[:, None, :] * tau[None, :, None])   # (B, S, C)
+    pe = phase_encoding(a[:, None, :], s)                                  # (B, S, C, 2)
     S = cfg.trajectory_samples
     first_future = (S - 1) // 2
     n_future = S - first_future
