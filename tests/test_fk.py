@@ -3,7 +3,7 @@
 The reference parses the BVH text itself (its own tokenizer), turns each joint's Euler channels into rotation
 matrices with ``scipy.spatial.transform.Rotation`` in the channel order the file gives, and composes 4x4
 transforms in float64 numpy. The code under test is ``pomp_jax.motion.bvh.read_bvh`` (or a clip built here
-from scipy quaternions) followed by the JAX FK in float32.
+from scipy quaternions) followed by the FK (float64 NumPy for clips; JAX float32 under jit).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pomp_jax.errors import ShapeError
-from pomp_jax.motion.skeleton import end_site_positions, fk_clip, fk_clip_full, forward_kinematics
+from pomp_jax.motion.skeleton import ancestors, end_site_positions, fk_clip, fk_clip_full, forward_kinematics
 from pomp_jax.motion.types import Clip, Skeleton
 
 # Length unit of each source, in metres (the FK tolerance is 0.1 mm after this scaling).
@@ -282,10 +282,27 @@ def test_fk_shape_errors_are_named():
         forward_kinematics(bad, np.zeros((4,)) + np.array([[1.0, 0, 0, 0]] * 2), np.zeros((2, 3)))
 
 
-def test_fk_clip_chunking_matches_single_call():
+@pytest.mark.parametrize("lead", [(), (700,), (3, 5)])
+def test_fk_numpy_and_jax_agree(lead):
+    """The one FK: NumPy inputs give float64 NumPy, JAX inputs (jitted) give JAX; both agree to 1e-5."""
     sk = _toy_skeleton()
-    q, t = _random_pose(2, (700,), sk.num_joints)
-    clip = Clip(sk, np.asarray(q), np.asarray(t), 30.0)
-    whole = np.asarray(jax.jit(lambda a, b: forward_kinematics(sk, a, b))(q, t)[1])
-    np.testing.assert_allclose(fk_clip(clip, chunk=256), whole, atol=1e-5)
-    np.testing.assert_allclose(fk_clip(clip), whole, atol=1e-5)
+    q, t = _random_pose(2, lead, sk.num_joints)
+    nr, npos = forward_kinematics(sk, q, t)
+    assert isinstance(npos, np.ndarray) and npos.dtype == np.float64 and nr.dtype == np.float64
+    jr, jpos = jax.jit(lambda a, b: forward_kinematics(sk, a, b))(q, t)
+    assert isinstance(jpos, jax.Array)
+    np.testing.assert_allclose(npos, np.asarray(jpos), atol=1e-5)
+    np.testing.assert_allclose(nr, np.asarray(jr), atol=1e-5)
+    es_n = end_site_positions(sk, nr, npos)
+    assert isinstance(es_n, np.ndarray)
+    np.testing.assert_allclose(es_n, np.asarray(end_site_positions(sk, jr, jpos)), atol=1e-5)
+    if len(lead) == 1:
+        clip = Clip(sk, np.asarray(q), np.asarray(t), 30.0)
+        np.testing.assert_allclose(fk_clip(clip), npos, atol=1e-12)
+
+
+def test_ancestors_nearest_first():
+    parents = (-1, 0, 1, 0, 3, 4)
+    assert ancestors(parents, 5) == [4, 3, 0]
+    assert ancestors(parents, 2) == [1, 0]
+    assert ancestors(parents, 0) == []

@@ -36,10 +36,10 @@ import numpy as np
 
 from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.motion.layout import MotionLayout
+from pomp_jax.motion.rotations import TWO_PI
 
 DEFAULT_COLLIDERS = 15
 DEFAULT_PHASE_CHANNELS = 5
-TWO_PI = 2.0 * np.pi
 
 _BASE_KEYS = ["positions", "velocities", "rot6d", "root_velocity", "traj_positions", "traj_directions",
               "terrain_heights", "window_valid", "contacts"]

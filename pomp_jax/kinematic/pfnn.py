@@ -21,9 +21,9 @@ from pomp_jax import nn
 from pomp_jax.errors import check_shape
 from pomp_jax.kinematic.config import PFNNConfig
 from pomp_jax.kinematic.moe import blended_apply, experts_init
+from pomp_jax.motion.rotations import TWO_PI
 
 Params = dict
-TWO_PI = 2.0 * jnp.pi
 
 
 def catmull_rom_weights(phase: jax.Array, n_control: int) -> jax.Array:

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import rotations as rot
+from .skeleton import ancestors, fk_clip_full
 from .types import Clip, Skeleton
 
 __all__ = [
@@ -67,10 +68,11 @@ def bone_lengths(clip: Clip) -> np.ndarray:
 
 
 def _path_to_root(parents: Sequence[int], lengths: np.ndarray, j: int) -> float:
+    """Sum of the bone lengths from joint j up to its root (the root's own length excluded)."""
     s = 0.0
-    while parents[j] >= 0:
-        s += float(lengths[j])
-        j = parents[j]
+    for a in [j] + ancestors(parents, j):
+        if parents[a] >= 0:
+            s += float(lengths[a])
     return s
 
 
@@ -276,8 +278,6 @@ def canonicalize(clip: Clip, *, up_axis: str = "y", forward: str = "+z", scale: 
     ground:  shift Y so the lowest foot point over the contact frames (:func:`ground_height`) is at 0.
     X/Z positions are kept (no re-centring). Rotations stay unit quaternions.
     """
-    from .skeleton import fk_clip_full  # local import: skeleton imports jax
-
     s = detect_scale(clip) if scale is None else float(scale)
     out = scale_to_metres(clip, s)
     up = _axis_vector(up_axis if up_axis.strip()[0] in "+-" else "+" + up_axis)

@@ -34,6 +34,8 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from pomp_jax.motion import rotations as R
+from pomp_jax.motion.canonical import mirror_pairs
+from pomp_jax.motion.skeleton import ancestors
 from pomp_jax.motion.types import Clip, Skeleton
 
 FOOT_PATTERN = re.compile(r"(foot|ankle|toe|heel)", re.IGNORECASE)
@@ -100,11 +102,8 @@ def _depths(parents: tuple[int, ...]) -> list[int]:
 
 
 def _is_ancestor(parents: tuple[int, ...], a: int, b: int) -> bool:
-    while b >= 0:
-        if b == a:
-            return True
-        b = parents[b]
-    return False
+    """a is b or one of b's ancestors."""
+    return a == b or a in ancestors(parents, b)
 
 
 def across_pairs(skeleton: Skeleton, global_positions: np.ndarray, pairs: list[tuple[int, int]],
@@ -144,8 +143,6 @@ def is_left(name: str) -> bool:
 
 def left_right_pairs(names) -> list[tuple[int, int]]:
     """(left, right) index pairs from the mirror permutation of ``canonical.mirror_pairs``."""
-    from pomp_jax.motion.canonical import mirror_pairs
-
     perm = mirror_pairs(list(names))
     pairs = []
     for a, b in enumerate(perm):

@@ -37,6 +37,9 @@ import numpy as np
 
 from ..errors import DatasetError, PompInputError
 from . import rotations as R
+from .bvh import read_bvh
+from .canonical import FOOT_PATTERN, canonicalize, root_joint
+from .skeleton import ancestors, fk_clip_full, forward_kinematics
 from .types import Clip, Skeleton
 
 __all__ = ["SkeletonMap", "OntoReference", "OntoResult", "read_skeleton_map", "shipped_maps", "find_map",
@@ -197,8 +200,6 @@ def _mean_quat(q: np.ndarray) -> np.ndarray:
 def reference_from_clip(clip: Clip, source: str | None = None) -> OntoReference:
     """Reference from a canonical clip (metres): mean local rotation per joint over the frames, median local
     translations as bone vectors, root-motion joint from the moving translations."""
-    from .canonical import root_joint
-
     rot = _mean_quat(clip.rotations)
     trans = np.median(np.asarray(clip.translations, np.float64), axis=0)
     root = root_joint(clip.skeleton, clip.translations)
@@ -224,8 +225,6 @@ def load_reference(path: str | Path, *, scale: float | None = None) -> OntoRefer
     """The training skeleton from a BVH file (canonicalised; ``scale`` as in ``canonicalize``), a prepared
     dataset folder (``reference_clip_name``: its first clip labelled walk*, else its first clip) or one
     prepared clip file ``DATASET/clips/NAME.npz``."""
-    from .types import Clip as _Clip
-
     path = Path(path)
     if not path.exists():
         raise PompInputError("reference not found; expected a .bvh file, a prepared dataset folder or its "
@@ -240,12 +239,9 @@ def load_reference(path: str | Path, *, scale: float | None = None) -> OntoRefer
             raise DatasetError("the reference dataset has no clips", path=ds_path, field="--onto")
         name = reference_clip_name(ds) if path.is_dir() else path.stem
         arrays = ds.clip(name, ["local_rotations", "local_translations"])
-        clip = _Clip(ds.skeleton(), np.asarray(arrays["local_rotations"], np.float64),
+        clip = Clip(ds.skeleton(), np.asarray(arrays["local_rotations"], np.float64),
                      np.asarray(arrays["local_translations"], np.float64), ds.fps, name=name)
         return reference_from_clip(clip, f"{ds_path}:{name}")
-    from .bvh import read_bvh
-    from .canonical import canonicalize
-
     clip = canonicalize(read_bvh(path), scale=scale)
     return reference_from_clip(clip, str(path))
 
@@ -266,35 +262,14 @@ def source_points(global_rotations: np.ndarray, global_positions: np.ndarray, so
     return (1 - t) * gp[:, a] + t * gp[:, b] + R.quat_rotate(gr[:, a], off)
 
 
-def _fk_numpy(parents, rotations: np.ndarray, translations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Host-side float64 FK (..., J, 4), (..., J, 3) -> global rotations and positions (no JAX dispatch, for
-    the few small poses the warm start and the statistics need)."""
-    rotations = np.asarray(rotations, np.float64)
-    translations = np.asarray(translations, np.float64)
-    gr = np.empty_like(rotations)
-    gp = np.empty_like(translations)
-    for j, p in enumerate(parents):
-        if p < 0:
-            gr[..., j, :], gp[..., j, :] = rotations[..., j, :], translations[..., j, :]
-        else:
-            gr[..., j, :] = R.quat_mul(gr[..., p, :], rotations[..., j, :])
-            gp[..., j, :] = gp[..., p, :] + R.quat_rotate(gr[..., p, :], translations[..., j, :])
-    return gr, gp
-
-
 def _reference_fk(ref: OntoReference) -> tuple[np.ndarray, np.ndarray]:
-    return _fk_numpy(ref.skeleton.parents, ref.rotations, ref.translations)
+    return forward_kinematics(ref.skeleton, np.asarray(ref.rotations, np.float64),
+                              np.asarray(ref.translations, np.float64))
 
 
 def _mapped_parent(parents, mapped: np.ndarray) -> list[int]:
     """For every joint, its nearest strict ancestor that is mapped (-1 if none)."""
-    out = []
-    for j in range(len(parents)):
-        p = parents[j]
-        while p >= 0 and not mapped[p]:
-            p = parents[p]
-        out.append(p)
-    return out
+    return [next((a for a in ancestors(parents, j) if mapped[a]), -1) for j in range(len(parents))]
 
 
 def stature_ratio(points: np.ndarray, ref: OntoReference, smap: SkeletonMap) -> float:
@@ -304,8 +279,6 @@ def stature_ratio(points: np.ndarray, ref: OntoReference, smap: SkeletonMap) -> 
     ``neck``) up to the root and down to the farthest mapped joint named like foot/ankle/toe, each bone
     (mapped joint -> nearest mapped ancestor) measured in the reference pose and, for the source, as the median
     distance between the two source points over the frames. Without such names, every mapped bone counts."""
-    from .canonical import FOOT_PATTERN
-
     sk = ref.skeleton
     tidx = _indices(sk, smap.targets)
     mapped = np.zeros(sk.num_joints, bool)
@@ -542,9 +515,6 @@ def retarget_onto(clip: Clip, ref: OntoReference, smap: SkeletonMap | None = Non
     smap: correspondence (default :func:`find_map` over the shipped maps). scale: "auto" (:func:`stature_ratio`),
     a number, or 1.0 for none. Returns the clip on ``ref.skeleton`` (F frames, same fps, name, labels) with
     its per-frame IK residual."""
-    from .canonical import canonicalize
-    from .skeleton import fk_clip_full
-
     if smap is None:
         smap = find_map(clip.skeleton, ref.skeleton, where=clip.source or clip.name)
     elif not smap.applies(clip.skeleton, ref.skeleton):
@@ -576,7 +546,7 @@ def retarget_onto(clip: Clip, ref: OntoReference, smap: SkeletonMap | None = Non
         r, t, e = fn(*part)
         rot[a:b], trans[a:b, ref.root], err[a:b] = (np.asarray(v, np.float64)[: b - a] for v in (r, t, e))
     rot /= np.linalg.norm(rot, axis=-1, keepdims=True)
-    gp0 = _fk_numpy(sk.parents, loc0, trans0)[1]
+    gp0 = forward_kinematics(sk, np.asarray(loc0, np.float64), np.asarray(trans0, np.float64))[1]
     err0 = np.sqrt(np.mean(np.sum((gp0[:, plan.tidx] - pts) ** 2, -1), -1))
     out = Clip(skeleton=sk, rotations=rot, translations=trans, fps=clip.fps, name=clip.name,
                labels=dict(clip.labels), source=clip.source)

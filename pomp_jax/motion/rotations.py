@@ -25,6 +25,7 @@ gradients at the identity for the functions used in training (normalise, mul, ro
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -35,14 +36,16 @@ __all__ = [
     "quat_normalize", "quat_mul", "quat_conj", "quat_inv", "quat_rotate", "quat_to_matrix", "matrix_to_quat",
     "euler_to_quat", "quat_to_euler", "axis_angle_to_quat", "quat_to_axis_angle", "matrix_to_sixd",
     "sixd_to_matrix", "quat_to_sixd", "sixd_to_quat", "quat_slerp", "quat_continuity", "quat_yaw",
-    "yaw_to_quat", "quat_identity", "euler_to_matrix", "matrix_to_euler", "TAIT_BRYAN_ORDERS",
+    "yaw_to_quat", "quat_identity", "euler_to_matrix", "matrix_to_euler", "TAIT_BRYAN_ORDERS", "TWO_PI",
+    "array_namespace",
 ]
 
 TAIT_BRYAN_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+TWO_PI = 2.0 * math.pi
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
-def _xp(*arrays: Any):
+def array_namespace(*arrays: Any):
     """jax.numpy if any argument is a JAX array (or tracer), else numpy."""
     for a in arrays:
         if isinstance(a, jax.Array):
@@ -89,7 +92,7 @@ def quat_identity(shape: tuple[int, ...] = (), dtype=np.float64, *, xp=np):
 
 def quat_normalize(q):
     """Unit quaternion ``q / |q|``; a zero quaternion maps to the identity (no NaN, finite gradient)."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = _asfloat(xp, q)
     n = _safe_norm(xp, q)
     ok = n > 0
@@ -99,7 +102,7 @@ def quat_normalize(q):
 
 def quat_mul(a, b):
     """Hamilton product ``a * b`` (apply ``b`` first, then ``a``); broadcasts leading dims."""
-    xp = _xp(a, b)
+    xp = array_namespace(a, b)
     a, b = _asfloat(xp, a), _asfloat(xp, b)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
@@ -113,14 +116,14 @@ def quat_mul(a, b):
 
 def quat_conj(q):
     """Conjugate ``(w, -x, -y, -z)``."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = _asfloat(xp, q)
     return q * xp.asarray([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
 def quat_inv(q):
     """Inverse ``conj(q) / |q|^2`` (equals the conjugate for unit quaternions); zero maps to zero."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = _asfloat(xp, q)
     n2 = xp.sum(q * q, axis=-1, keepdims=True)
     return quat_conj(q) / xp.where(n2 > 0, n2, 1.0)
@@ -128,7 +131,7 @@ def quat_inv(q):
 
 def quat_rotate(q, v):
     """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4); broadcasts leading dims."""
-    xp = _xp(q, v)
+    xp = array_namespace(q, v)
     q, v = _asfloat(xp, q), _asfloat(xp, v)
     w = q[..., :1]
     u = q[..., 1:]
@@ -138,7 +141,7 @@ def quat_rotate(q, v):
 
 def quat_to_matrix(q):
     """(..., 4) -> (..., 3, 3). Non-unit quaternions are normalised implicitly (zero -> identity)."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = _asfloat(xp, q)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     n2 = w * w + x * x + y * y + z * z
@@ -161,7 +164,7 @@ def matrix_to_quat(m):
     pivot (|pivot| >= 1/2 always) is selected, so there is no division by a small number at any rotation,
     including 180 degrees, and gradients are finite everywhere including the identity.
     """
-    xp = _xp(m)
+    xp = array_namespace(m)
     m = _asfloat(xp, m)
     m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
     m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
@@ -226,7 +229,7 @@ def euler_to_quat(angles, order: str):
     ``q = q_{order[0]}(a0) * q_{order[1]}(a1) * q_{order[2]}(a2)`` (BVH / intrinsic convention).
     """
     order = _check_order(order)
-    xp = _xp(angles)
+    xp = array_namespace(angles)
     angles = _asfloat(xp, angles)
     q = _axis_quat(xp, _AXIS[order[0]], angles[..., 0])
     for i in (1, 2):
@@ -237,7 +240,7 @@ def euler_to_quat(angles, order: str):
 def euler_to_matrix(angles, order: str):
     """(..., 3) angles (radians, BVH convention, see ``euler_to_quat``) -> (..., 3, 3)."""
     order = _check_order(order)
-    xp = _xp(angles)
+    xp = array_namespace(angles)
     angles = _asfloat(xp, angles)
     m = _axis_matrix(xp, _AXIS[order[0]], angles[..., 0])
     for i in (1, 2):
@@ -261,7 +264,7 @@ def matrix_to_euler(m, order: str):
     last angle is set to 0).
     """
     order = _check_order(order)
-    xp = _xp(m)
+    xp = array_namespace(m)
     m = _asfloat(xp, m)
     i, j, k = (_AXIS[c] for c in order)
     s = 1.0 if (j - i) % 3 == 1 else -1.0           # +1 for cyclic orders (XYZ, YZX, ZXY)
@@ -288,7 +291,7 @@ def quat_to_euler(q, order: str):
 
 def axis_angle_to_quat(aa):
     """Rotation vectors (..., 3) (axis * angle, radians) -> (..., 4). Exact Taylor branch near zero."""
-    xp = _xp(aa)
+    xp = array_namespace(aa)
     aa = _asfloat(xp, aa)
     th2 = xp.sum(aa * aa, axis=-1, keepdims=True)
     small = th2 < 1e-6
@@ -301,7 +304,7 @@ def axis_angle_to_quat(aa):
 
 def quat_to_axis_angle(q):
     """(..., 4) -> rotation vectors (..., 3) with angle in [0, pi]. Exact Taylor branch near identity."""
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = quat_normalize(q)
     q = xp.where(q[..., :1] < 0, -q, q)
     w = q[..., :1]
@@ -321,7 +324,7 @@ def quat_to_axis_angle(q):
 
 def matrix_to_sixd(m):
     """(..., 3, 3) -> (..., 6): first column then second column."""
-    xp = _xp(m)
+    xp = array_namespace(m)
     m = _asfloat(xp, m)
     return xp.concatenate([m[..., :, 0], m[..., :, 1]], axis=-1)
 
@@ -331,7 +334,7 @@ def sixd_to_matrix(x):
 
     Degenerate inputs (zero or parallel columns) give finite, orthonormal-as-possible output (no NaN).
     """
-    xp = _xp(x)
+    xp = array_namespace(x)
     x = _asfloat(xp, x)
     a1, a2 = x[..., :3], x[..., 3:]
     b1 = _normalize_vec(xp, a1)
@@ -357,7 +360,7 @@ def quat_slerp(a, b, t):
 
     ``t`` is a scalar or an array broadcastable to the batch shape (without the trailing 4).
     """
-    xp = _xp(a, b, t)
+    xp = array_namespace(a, b, t)
     a, b = quat_normalize(_asfloat(xp, a)), quat_normalize(_asfloat(xp, b))
     t = _asfloat(xp, t)[..., None]
     d = xp.sum(a * b, axis=-1, keepdims=True)
@@ -377,7 +380,7 @@ def quat_continuity(q, axis: int = 0):
 
     The first element along ``axis`` keeps its sign. Works on numpy or JAX arrays (same type out).
     """
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = _asfloat(xp, q)
     if q.ndim < 2:
         return q
@@ -399,7 +402,7 @@ def quat_yaw(q):
 
     0 when the forward axis points straight up or down (no NaN, zero gradient there).
     """
-    xp = _xp(q)
+    xp = array_namespace(q)
     q = _asfloat(xp, q)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     fx = 2.0 * (x * z + w * y)
@@ -409,6 +412,6 @@ def quat_yaw(q):
 
 def yaw_to_quat(theta):
     """Rotation by ``theta`` (radians) about +Y: (...,) -> (..., 4)."""
-    xp = _xp(theta)
+    xp = array_namespace(theta)
     theta = _asfloat(xp, theta)
     return _axis_quat(xp, 1, theta)

@@ -23,10 +23,10 @@ import jax.numpy as jnp
 
 from pomp_jax import nn
 from pomp_jax.errors import check_shape
+from pomp_jax.motion.rotations import TWO_PI
 from pomp_jax.phase.fft import fft_parameters
 
 Params = dict
-TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
