@@ -36,7 +36,8 @@ from pomp_jax.motion.types import Clip  # noqa: E402
 from pomp_jax.sim.character import C2M  # noqa: E402
 from pomp_jax.sim.pd import PDConfig  # noqa: E402
 from pomp_jax.sim.pose import poses_to_qpos_np  # noqa: E402
-from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, choose_reference_clip  # noqa: E402
+from pomp_jax.sim.dataset_sim import choose_reference_clip  # noqa: E402
+from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
 
 PATTERNS = ("walk", "run", "wave", "raise", "dash", "kick", "jump", "dance")
 

@@ -24,9 +24,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
-from pomp_jax.sim.perturb_replay import (PerturbConfig, PullDistribution, base_clips, getup_clips,  # noqa: E402
-                                         getup_targets, run_episode)
-from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, choose_reference_clip  # noqa: E402
+from pomp_jax.sim.perturb_dataset import base_clips, getup_clips, getup_targets  # noqa: E402
+from pomp_jax.sim.perturb_replay import PerturbConfig, PullDistribution, run_episode  # noqa: E402
+from pomp_jax.sim.dataset_sim import choose_reference_clip  # noqa: E402
+from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
 
 OUTCOMES = ("recovered", "got-up", "stayed-down", "fell")
 

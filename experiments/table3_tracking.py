@@ -26,7 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
-from pomp_jax.sim.replay import ClipReplayer, SimulateConfig, _prepare_config, choose_reference_clip  # noqa: E402
+from pomp_jax.sim.dataset_sim import choose_reference_clip, prepare_config  # noqa: E402
+from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -71,7 +72,7 @@ def main(argv=None) -> dict:
     cache: dict = {}
     reps = {b: ClipReplayer(ds.skeleton(), ds.fps, ref, replace(sim_cfg, root_bound=b), cache=cache)
             for b in args.bounds}
-    pc = _prepare_config(ds)
+    pc = prepare_config(ds)
     rows = []
     t0 = time.perf_counter()
     for i, n in enumerate(names):

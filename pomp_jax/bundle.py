@@ -93,7 +93,8 @@ class Bundle:
         floor ``ground_offset`` m below the dataset's ground (``replay.stage_ground_offset``; 0 when model.json
         has none, as folders written before the field)."""
         from pomp_jax.sim.pd import PDConfig
-        from pomp_jax.sim.replay import character_mass, root_bounded_pd
+        from pomp_jax.sim.character import character_mass
+        from pomp_jax.sim.pd import root_bounded_pd
         from pomp_jax.sim.scene import build_model
         from pomp_jax.sim.step import SimConfig, make_sim
 
@@ -197,7 +198,7 @@ def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None,
     DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz. ``extra_source``: more keys for
     model.json's ``source`` record (e.g. the command that trained it, the data's attribution)."""
     from pomp_jax.motion.dataset import PreparedDataset
-    from pomp_jax.sim.replay import choose_reference_clip, stage_ground_offset
+    from pomp_jax.sim.dataset_sim import choose_reference_clip, stage_ground_offset
 
     ds = PreparedDataset(dataset)
     kin = Path(kinematic) if kinematic else Path(dataset) / "models" / f"pomp-{config}.npz"

@@ -135,7 +135,7 @@ class HostLoop:
         (a reference pose from a clip stands a few cm into or above this character's ground; started
         there, the contact solver would launch or drop it)."""
         from pomp_jax.sim.pose import poses_to_qpos_np
-        from pomp_jax.sim.replay import clearance
+        from pomp_jax.sim.clearance import clearance
 
         meta = self.models.sim.meta
         q = poses_to_qpos_np(meta.pose_map, np.asarray(pose.root_pos, np.float64)[None],

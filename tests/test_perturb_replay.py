@@ -15,10 +15,12 @@ from pomp_jax.motion.bvh import write_bvh
 from pomp_jax.motion.dataset import PreparedDataset, prepare
 from pomp_jax.motion.synthetic import synthetic_walk
 from pomp_jax.motion.types import Clip
+from pomp_jax.sim.dataset_sim import choose_reference_clip, simulate_dataset
+from pomp_jax.sim.perturb_dataset import perturb_dataset
 from pomp_jax.sim.perturb_replay import (STATES, BumpDistribution, PerturbConfig, PullDistribution,
-                                         load_perturb_config, perturb_dataset, run_episode)
-from pomp_jax.sim.replay import (ClipReplayer, SimulateConfig, add_simulate_arguments,
-                                 choose_reference_clip, cmd_simulate, simulate_dataset)
+                                         load_perturb_config, run_episode)
+from pomp_jax.sim.replay import add_simulate_arguments, cmd_simulate
+from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig
 
 FAST = SimulateConfig(retarget_steps=0)    # the same skeleton: no LM fit (its compile takes minutes here)
 BODIES = (("chest", 1.0), ("spine", 1.0))  # the synthetic skeleton's fallback colliders

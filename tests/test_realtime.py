@@ -1,6 +1,6 @@
 """``realtime.HostLoop`` (C MuJoCo around the loop's jitted stages) against the all-MJX ``loop.rollout``, both
 with their default target conditioning (start ramp, lift out of the terrain, root velocity tracking), and the
-JAX clearance / target velocity against C MuJoCo's (``replay.clearance``, ``mj_differentiatePos``)."""
+JAX clearance / target velocity against C MuJoCo's (``clearance.clearance``, ``mj_differentiatePos``)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from pomp_jax.sim.clearance import GROUND_CLEARANCE, collider_clearance, lift_qp
 from pomp_jax.sim.pd import PDConfig
 from pomp_jax.sim.perturb import Pushes
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np
-from pomp_jax.sim.replay import clearance
+from pomp_jax.sim.clearance import clearance
 from pomp_jax.sim.step import SimConfig, make_sim
 from pomp_jax.sim.terrain import TerrainConfig, make_terrain
 from tests.test_loop import FPS, N_GAIT, N_STYLE, _controls, skeleton_m, tiny_models
@@ -108,7 +108,7 @@ def test_host_loop_matches_the_mjx_loop(setup):
 
 
 def test_clearance_lift_and_target_velocity_match_c_mujoco(sim):
-    """``sim.clearance`` (MJX kinematics, one jitted vmapped call) equals ``replay.clearance`` (C MuJoCo) on
+    """``sim.clearance`` (MJX kinematics, one jitted vmapped call) equals ``clearance.clearance`` (C MuJoCo) on
     random poses on flat ground and on a heightfield to 1e-4 m; the lift, the start placement and the target
     velocity follow CSim / HostLoop (``mj_differentiatePos``)."""
     meta = sim.meta
@@ -161,11 +161,11 @@ def test_clearance_lift_and_target_velocity_match_c_mujoco(sim):
 
 
 def test_substep_set_points_follow_mj_integrate_pos(sim):
-    """``clearance.substep_qpos`` (the MJX loop's set point inside a frame) equals ``replay.substep_targets``
+    """``clearance.substep_qpos`` (the MJX loop's set point inside a frame) equals ``clearance.substep_targets``
     (``mj_differentiatePos`` + ``mj_integratePos``, the replay's and CSim's) at every substep, ends on the
     frame's target, and actually moves between the two targets."""
     from pomp_jax.sim.clearance import substep_qpos
-    from pomp_jax.sim.replay import substep_targets
+    from pomp_jax.sim.clearance import substep_targets
 
     meta = sim.meta
     pm, mj = meta.pose_map, meta.mj_model

@@ -102,7 +102,7 @@ def test_height_offset_puts_the_simulator_floor_below_the_dataset_ground(bandai)
     from dataclasses import replace
 
     from pomp_jax.sim.pose import poses_to_qpos_np, qpos_to_poses_np
-    from pomp_jax.sim.replay import stage_ground_offset
+    from pomp_jax.sim.dataset_sim import stage_ground_offset
 
     skel, R, P = bandai
     ch = build_character(skel, ref_rotations=R[0])

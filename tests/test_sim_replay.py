@@ -19,8 +19,9 @@ from pomp_jax.motion.synthetic import synthetic_walk  # noqa: E402
 from pomp_jax.sim.character import build_character  # noqa: E402
 from pomp_jax.sim.pd import NumpyPD, PDConfig, model_gains, pd_torques  # noqa: E402
 from pomp_jax.sim.pose import make_pose_map  # noqa: E402
-from pomp_jax.sim.replay import (SLOTS, SimulateConfig, add_simulate_arguments, cmd_simulate,  # noqa: E402
-                                 simulate_dataset)
+from pomp_jax.sim.dataset_sim import SLOTS, simulate_dataset  # noqa: E402
+from pomp_jax.sim.replay import add_simulate_arguments, cmd_simulate  # noqa: E402
+from pomp_jax.sim.replayer import SimulateConfig  # noqa: E402
 from pomp_jax.sim.scene import build_model  # noqa: E402
 
 FAST = SimulateConfig(retarget_steps=0)   # the same skeleton: no LM fit (compiling it takes minutes here)

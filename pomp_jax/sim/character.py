@@ -69,6 +69,12 @@ class Character:
         return self.skeleton.num_joints
 
 
+def character_mass(model) -> float:
+    """Total body mass (kg) of a compiled ``mujoco.MjModel``."""
+    return float(np.sum(model.body_mass))
+
+
+
 def fk(skeleton: Skeleton, rotations: np.ndarray, root_pos: np.ndarray | None = None):
     """FK of one pose (``motion.skeleton.forward_kinematics``): local rotations (J, 4), the skeleton's offsets
     as translations (root at ``root_pos`` if given) -> world positions (J, 3), world rotations (J, 4), numpy."""

@@ -1,11 +1,10 @@
-"""Target conditioning in JAX: how far a pose's colliders are above the terrain, lifting a pose out of it,
-and the root velocity of consecutive targets. The jittable twins of what the C MuJoCo host loop does with
-``replay.clearance`` and ``mj_differentiatePos`` (``cmujoco.CSim(lift_targets=True, track_velocity=...)``).
+"""How far a pose's colliders are above the terrain, lifting a pose out of it, and set points between targets.
 
-``collider_clearance(sim, qpos, terrain)`` is ``replay.clearance`` for one qpos: MJX kinematics, the
-lowest point of every collider geom (box corners, capsule and sphere bottoms), the lowest of them, minus
-the terrain height under that geom's centre (``terrain.height_at``; flat or None: y = 0). Pure, jittable,
-vmappable.
+NumPy / C MuJoCo (many qpos, offline replay and the C runner): ``lowest_points``, ``clearance``,
+``substep_targets``. JAX (jittable, vmappable, the MJX runner): ``collider_clearance`` (``clearance`` for one
+qpos with MJX kinematics), ``lift_qpos``, ``on_ground``, ``target_velocity``, ``substep_qpos``, ``blend_poses``.
+The lowest point of a geom: box corners, capsule and sphere bottoms; the terrain height is read under the
+centre of the lowest geom (``terrain.height_at``; flat or None: y = 0).
 """
 
 from __future__ import annotations
@@ -38,9 +37,60 @@ def _geom_tables(mj_model: mujoco.MjModel, geoms) -> tuple[np.ndarray, ...]:
     return g, typ, size
 
 
+def lowest_points(model: mujoco.MjModel, qpos: np.ndarray, geoms, data: mujoco.MjData | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest point of the geoms ``geoms`` at each qpos (F, nq) (boxes, capsules, spheres): canonical
+    height (F,) and the canonical (x, z) (F, 2) of the geom centre it belongs to. ``data``: a scratch
+    ``MjData`` to compute the kinematics in (per-frame callers; default a new one)."""
+    d = mujoco.MjData(model) if data is None else data
+    g = np.asarray(geoms)
+    size = model.geom_size[g]
+    typ = model.geom_type[g]
+    out = np.empty(len(qpos))
+    xz = np.empty((len(qpos), 2))
+    box = typ == mujoco.mjtGeom.mjGEOM_BOX
+    cap = typ == mujoco.mjtGeom.mjGEOM_CAPSULE
+    sph = typ == mujoco.mjtGeom.mjGEOM_SPHERE
+    for i, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        R = d.geom_xmat[g].reshape(-1, 3, 3)
+        z = d.geom_xpos[g, 2].copy()
+        z[box] -= np.einsum("gk,gk->g", np.abs(R[box, 2, :]), size[box])
+        z[cap] -= size[cap, 0] + np.abs(R[cap, 2, 2]) * size[cap, 1]
+        z[sph] -= size[sph, 0]
+        k = int(np.argmin(z))
+        out[i] = z[k]
+        xz[i] = d.geom_xpos[g[k], [1, 0]]          # MuJoCo (x, y, z) = canonical (z, x, y)
+    return out, xz
+
+
+def clearance(model: mujoco.MjModel, qpos: np.ndarray, geoms, terrain: Terrain | None = None,
+              data: mujoco.MjData | None = None) -> np.ndarray:
+    """(F,) height of the geoms' lowest point above the terrain (None or flat: above y = 0), metres."""
+    low, xz = lowest_points(model, qpos, geoms, data)
+    if terrain is None or terrain.flat:
+        return low
+    return low - np.asarray(height_at(terrain, jnp.asarray(xz, jnp.float32)), np.float64)
+
+
+def substep_targets(model: mujoco.MjModel, prev_qpos: np.ndarray, qpos: np.ndarray, substeps: int,
+                    frame_dt: float) -> np.ndarray:
+    """(substeps, nq) PD set points for one animation frame that move at constant generalised velocity from
+    ``prev_qpos`` (the previous frame's target, nq) to ``qpos`` (this frame's): the s-th is at time
+    (s + 1) / substeps of the frame (``mj_integratePos``; the last equals ``qpos``)."""
+    v = np.zeros(model.nv)
+    mujoco.mj_differentiatePos(model, v, frame_dt, prev_qpos, qpos)
+    out = np.repeat(np.asarray(prev_qpos, np.float64)[None], substeps, axis=0)
+    for s in range(substeps):
+        mujoco.mj_integratePos(model, out[s], v, (s + 1) / substeps * frame_dt)
+    return out
+
+
+
 def lowest_point(sim, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
     """Lowest point of the sim's collider geoms in ``data`` (kinematics already computed): canonical height ()
-    m and canonical (x, z) (2,) of the centre of the geom it belongs to (``replay.lowest_points``)."""
+    m and canonical (x, z) (2,) of the centre of the geom it belongs to (``lowest_points``)."""
     g, typ, size = _geom_tables(sim.meta.mj_model, sim.meta.collider_geoms)
     pos = data.geom_xpos[g]                                           # (C, 3) MuJoCo world (z up)
     rz = data.geom_xmat[g][:, 2, :]                                   # (C, 3) third row of each rotation
@@ -56,7 +106,7 @@ def lowest_point(sim, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
 def collider_clearance(sim, qpos: jax.Array, terrain: Terrain | None = None,
                        data: mjx.Data | None = None) -> jax.Array:
     """() m: height of the colliders' lowest point at ``qpos`` (nq,) above ``terrain`` (None or flat: y = 0),
-    as ``replay.clearance``. ``data``: an ``mjx.Data`` of ``sim.model`` to run the kinematics in (e.g. the
+    as ``clearance``. ``data``: an ``mjx.Data`` of ``sim.model`` to run the kinematics in (e.g. the
     simulated state's; its qpos is replaced; default a fresh one)."""
     d = mjx.make_data(sim.model) if data is None else data
     d = mjx.kinematics(sim.model, d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype)))
@@ -109,7 +159,7 @@ def target_velocity(pm: PoseMap, prev_qpos: jax.Array, qpos: jax.Array, dt: floa
 def substep_qpos(pm: PoseMap, prev_qpos: jax.Array, qpos: jax.Array, w: jax.Array) -> jax.Array:
     """(nq,) set point a fraction ``w`` of the way from ``prev_qpos`` to ``qpos`` at constant generalised
     velocity: root position linearly, the root and ball quaternions by slerp (the geodesic that
-    ``mj_integratePos`` follows with ``mj_differentiatePos``'s velocity; ``replay.substep_targets`` in JAX)."""
+    ``mj_integratePos`` follows with ``mj_differentiatePos``'s velocity; ``substep_targets`` in JAX)."""
     w = jnp.asarray(w, qpos.dtype)
     out = qpos.at[0:3].set(prev_qpos[0:3] + w * (qpos[0:3] - prev_qpos[0:3]))
     out = out.at[3:7].set(R.quat_slerp(prev_qpos[3:7], qpos[3:7], w))
@@ -125,5 +175,5 @@ def blend_poses(a: Pose, b: Pose, w: jax.Array) -> Pose:
     return Pose((1 - w) * a.root_pos + w * b.root_pos, R.quat_slerp(a.rotations, b.rotations, w))
 
 
-__all__ = ["GROUND_CLEARANCE", "TRACK_VELOCITY", "lowest_point", "collider_clearance", "lift_qpos", "on_ground",
+__all__ = ["GROUND_CLEARANCE", "TRACK_VELOCITY", "lowest_points", "clearance", "substep_targets", "lowest_point", "collider_clearance", "lift_qpos", "on_ground",
            "target_velocity", "substep_qpos", "blend_poses"]

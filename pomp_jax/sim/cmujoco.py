@@ -35,7 +35,7 @@ class CSim:
         rotational velocity (for set points that jitter from frame to frame, such as a generator's output,
         whose finite differences would turn the joint damping and the vertical root term into kicks).
         ``interpolate_targets``: the set point moves from the previous frame's target to this one over the
-        substeps (``replay.substep_targets``, as ``pomp simulate`` does) instead of jumping to it."""
+        substeps (``clearance.substep_targets``, as ``pomp simulate`` does) instead of jumping to it."""
         if track_velocity not in ("none", "root", "all"):
             raise PompInputError(f"track_velocity={track_velocity!r}; expected 'none', 'root' or 'all'",
                                  field="track_velocity")
@@ -76,7 +76,7 @@ class CSim:
         ``root_scale`` multiplies the residual root limits for this frame (``sim_step``'s)."""
         tq = self._to_qpos(target)
         if self.lift_targets:
-            from pomp_jax.sim.replay import clearance
+            from pomp_jax.sim.clearance import clearance
 
             tq[2] += max(0.0, -float(clearance(self.model, tq[None], self._geoms, self.terrain,
                                                data=self._scratch)[0]))
@@ -85,7 +85,7 @@ class CSim:
         self._prev_target = tq.copy()
         K = self.cfg.substeps
         if self.interpolate_targets and prev is not None:
-            from pomp_jax.sim.replay import substep_targets
+            from pomp_jax.sim.clearance import substep_targets
 
             tqs = substep_targets(self.model, prev, tq, K, self.sim.meta.frame_dt)
         else:

@@ -8,7 +8,7 @@ and torque PD toward the target root pose whose norms are bounded (0 = none: ful
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
@@ -46,8 +46,18 @@ class PDConfig:
     root_torque_limit: float = 0.0    # N m; 0: no residual torque
 
 
+GRAVITY = 9.81      # m/s^2
+
+
 LEGACY_PD = PDConfig(gains=LEGACY_GAINS, damping_ratio=0.0, root_kp_pos=3000.0, root_kd_pos=300.0,
                      root_kp_rot=1500.0, root_kd_rot=150.0)
+
+
+def root_bounded_pd(pd: PDConfig, mass: float, height: float, bound: float) -> PDConfig:
+    """``pd`` with the residual root force/torque limits set from ``bound`` body weights."""
+    w = bound * mass * GRAVITY
+    return replace(pd, root_force_limit=float(w), root_torque_limit=float(w * height))
+
 
 
 def dof_gains(pm: PoseMap, groups: dict[str, str], names: tuple[str, ...], config: PDConfig):
@@ -73,8 +83,6 @@ def with_root_damping(config: PDConfig, model) -> PDConfig:
     force, mean root rotational inertia for the torque); otherwise ``config`` unchanged."""
     if config.damping_ratio <= 0:
         return config
-    from dataclasses import replace
-
     M = dof_inertia(model)
     z = config.damping_ratio
     return replace(config, root_kd_pos=float(2 * z * np.sqrt(config.root_kp_pos * M[0])),
@@ -83,8 +91,6 @@ def with_root_damping(config: PDConfig, model) -> PDConfig:
 
 def dof_inertia(model) -> np.ndarray:
     """(nv,) diagonal of the joint-space mass matrix at qpos0 (kg m^2 for rotational dofs)."""
-    import mujoco
-
     d = mujoco.MjData(model)
     mujoco.mj_forward(model, d)
     M = np.zeros((model.nv, model.nv))

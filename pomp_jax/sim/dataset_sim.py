@@ -1,0 +1,214 @@
+"""The ``simulate`` dataset stage: replay every prepared clip (``replayer.ClipReplayer``) and store its sim slots.
+
+Resumable: a clip is skipped when the manifest's ``stages.simulate.clips[name].hash`` equals this run's
+config hash and its file holds every slot of ``SLOTS``. ``workers`` > 1 replays clips in that many spawned
+processes (the parent alone writes files and the manifest).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pomp_jax.errors import DatasetError, PompInputError
+from pomp_jax.motion.dataset import PreparedDataset, PrepareConfig
+from pomp_jax.motion.features import FeatureConfig
+from pomp_jax.sim.replayer import ClipResult, ClipReplayer, SimulateConfig, config_hash
+from pomp_jax.sim.terrain import Terrain
+from pomp_jax.sim.terrain_fit import TerrainFit, placed_terrain, terrain_library
+
+SLOTS = ("sim_positions", "sim_velocities", "impulses", "sim_failed")
+
+
+def stage_ground_offset(stage: dict | None) -> float:
+    """How far (m) the simulator's floor lay below the dataset's ground when a ``simulate`` stage replayed it
+    (``pose.PoseMap.height_offset``, ``step.SimConfig.ground_offset``): the median over the stage's clips of
+    ``-ground_m``, the shift that put each clip's foot colliders on the floor (flat-ground clips only when
+    there are any; it varies by ~2 mm across Bandai-2's clips). 0.0 for a stage without clip records (no
+    replay: the dataset's ground is the floor)."""
+    clips = [c for c in (stage or {}).get("clips", {}).values() if isinstance(c, dict) and "ground_m" in c]
+    flat = [c for c in clips if c.get("terrain", "flat") == "flat"]
+    vals = [-float(c["ground_m"]) for c in (flat or clips)]
+    return float(np.median(vals)) if vals else 0.0
+
+
+def choose_reference_clip(ds, requested: str | None = None) -> str:
+    """``requested``, else the first clip (sorted) labelled like a walk, else the first clip."""
+    names = ds.clip_names()
+    if not names:
+        raise DatasetError("dataset has no clips", path=ds.path)
+    if requested is not None:
+        if requested not in names:
+            raise PompInputError(f"reference clip {requested!r} is not in the dataset", field="reference_clip")
+        return requested
+    clips = ds.manifest["clips"]
+    for n in names:
+        if clips[n].get("labels", {}).get("content", "").lower().startswith("walk"):
+            return n
+    return names[0]
+
+
+_WORKER: dict = {}
+
+
+def clip_terrains(ds) -> tuple[dict[str, dict], list | None]:
+    """(per-clip fitted terrain records of the ``terrain`` stage, the regenerated patch library) or
+    ({}, None) when the dataset has no terrain stage (``pomp simulate`` then uses flat ground)."""
+    stage = ds.manifest.get("stages", {}).get("terrain")
+    if not stage:
+        return {}, None
+    library = terrain_library()
+    stored = [list(r) for r in stage.get("library", [])]
+    if stored != [[p.id, p.kind, p.seed] for p in library]:
+        raise DatasetError("the terrain stage was fitted with a different patch library than this version "
+                           "generates; refit it (sim.terrain_fit.fit_dataset_terrain)",
+                           path=ds.path / "manifest.json", field="stages.terrain.library")
+    return dict(stage.get("clips", {})), library
+
+
+def clip_terrain(record: dict | None, library: list | None) -> Terrain | None:
+    """The world heightfield of a clip's fitted patch (None for flat ground or no record)."""
+    if not record or library is None or record.get("kind") == "flat":
+        return None
+    fit = TerrainFit(int(record["patch"]), record["kind"], int(record["seed"]), float(record["yaw"]),
+                     tuple(float(v) for v in record["offset"]), float(record["rms_mm"]) / 1000.0, 0.0)
+    return placed_terrain(fit, library)
+
+
+def _worker_init(path: str, cfg: SimulateConfig, ref_clip: str) -> None:
+    ds = PreparedDataset(path)
+    ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
+    terrains, library = clip_terrains(ds)
+    _WORKER.update(ds=ds, rep=ClipReplayer(ds.skeleton(), ds.fps, ref, cfg), pcfg=prepare_config(ds),
+                   terrains=terrains, library=library)
+
+
+def _worker_run(name: str) -> ClipResult:
+    ds, rep = _WORKER["ds"], _WORKER["rep"]
+    a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
+    terrain = clip_terrain(_WORKER["terrains"].get(name), _WORKER["library"])
+    return rep.replay(name, a["local_rotations"], a["local_translations"], _WORKER["pcfg"], a["contacts"],
+                      terrain=terrain)
+
+
+def prepare_config(ds) -> PrepareConfig:
+    """The ``PrepareConfig`` a prepared dataset was made with (its manifest's ``prepare_config``)."""
+    pc = dict(ds.manifest["prepare_config"])
+    feats = FeatureConfig(**pc.pop("features", {}))
+    pc["split"] = tuple(pc.get("split", (0.8, 0.1)))
+    return PrepareConfig(**{k: v for k, v in pc.items() if k in PrepareConfig.__dataclass_fields__}, features=feats)
+
+
+def _has_slots(ds, name: str) -> bool:
+    rec = ds.manifest["clips"][name]
+    try:
+        with np.load(ds.path / rec["file"], allow_pickle=False) as z:
+            return set(SLOTS) <= set(z.files)
+    except (OSError, ValueError):
+        return False
+
+
+@dataclass
+class SimulateSummary:
+    written: int = 0
+    skipped: int = 0
+    failed_clips: list = field(default_factory=list)     # (name, error) of clips that raised
+    results: list = field(default_factory=list)          # ClipResult of the clips written this run
+
+
+def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *, clips: list[str] | None = None,
+                     split: str | None = None, limit: int | None = None, workers: int = 1,
+                     progress: bool = True, flush_every: int = 10) -> SimulateSummary:
+    """Replay the clips of a prepared dataset (all, a split, or ``clips``) and write their sim slots."""
+    ds = PreparedDataset(path)
+    names = clips if clips is not None else ds.clip_names(split)
+    # perturbed episodes (``perturb_replay``) are simulated motion already and carry their own slots
+    names = [n for n in names if ds.manifest["clips"][n].get("origin") != "perturb"]
+    if limit is not None:
+        names = names[: int(limit)]
+    ref_clip = choose_reference_clip(ds, cfg.reference_clip)
+    h = config_hash(replace(cfg, reference_clip=ref_clip), ds.fps)
+    stage = dict(ds.manifest.get("stages", {}).get("simulate", {}))
+    done = dict(stage.get("clips", {})) if stage.get("hash") in (None, h) else {}
+    summary = SimulateSummary()
+    terrains, _ = clip_terrains(ds)
+
+    def terrain_of(n: str) -> str:
+        t = terrains.get(n)
+        return "flat" if not t else f"{t['kind']}:{t['patch']}:{t['yaw']}:{t['offset']}"
+
+    todo = []
+    for n in names:
+        rec = done.get(n, {})
+        if rec.get("hash") == h and rec.get("terrain", "flat") == terrain_of(n) and _has_slots(ds, n):
+            summary.skipped += 1
+        else:
+            todo.append(n)
+
+    def record() -> None:
+        ok = [r for r in done.values() if "mpjpe_mm" in r]
+        frames = sum(r["frames"] for r in ok)
+        info = {"hash": h, "config": json.loads(json.dumps(asdict(replace(cfg, reference_clip=ref_clip)),
+                                                             default=str)),
+                "fps": ds.fps, "gains": [list(g) for g in cfg.pd.gains],
+                "character_mass_kg": float(np.mean([r["mass"] for r in ok])) if ok else None,
+                "clips_done": len(ok), "frames": frames,
+                "failed_frames": int(sum(r["failures"] for r in ok)),
+                "clip_success_rate": float(np.mean([r["failures"] == 0 for r in ok])) if ok else None,
+                "mpjpe_mm": float(sum(r["mpjpe_mm"] * r["frames"] for r in ok) / max(frames, 1)),
+                "errors": {n: e for n, e in summary.failed_clips}, "clips": done}
+        ds.record_stage("simulate", info)
+
+    def handle(res: ClipResult) -> None:
+        ds.write_arrays(res.name, res.slots)
+        done[res.name] = {"hash": h, "frames": res.frames, "mpjpe_mm": round(res.mpjpe_mm, 3),
+                          "failures": res.failures, "retarget_rms_mm": round(res.retarget_rms_mm, 3),
+                          "mass": round(res.mass, 3), "ground_m": round(res.ground, 4), "terrain": terrain_of(res.name),
+                          "seconds": round(res.seconds, 2)}
+        res.slots = {}
+        summary.results.append(res)
+        summary.written += 1
+        if summary.written % flush_every == 0:
+            record()
+
+    bar = None
+    if progress:
+        bar = tqdm(total=len(todo), desc="simulate", unit="clip")
+    try:
+        if workers <= 1 or len(todo) <= 1:
+            _worker_init(str(ds.path), cfg, ref_clip)
+            for n in todo:
+                try:
+                    handle(_worker_run(n))
+                except (PompInputError, ValueError, FloatingPointError) as e:
+                    summary.failed_clips.append((n, str(e)))
+                if bar:
+                    bar.update()
+        else:
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                                     initargs=(str(ds.path), cfg, ref_clip)) as ex:
+                futs = {n: ex.submit(_worker_run, n) for n in todo}
+                for n, f in futs.items():
+                    try:
+                        handle(f.result())
+                    except (PompInputError, ValueError, FloatingPointError) as e:
+                        summary.failed_clips.append((n, str(e)))
+                    if bar:
+                        bar.update()
+    finally:
+        if bar:
+            bar.close()
+        if todo:
+            record()
+    return summary
+
+
+
+__all__ = ["SLOTS", "SimulateSummary", "simulate_dataset", "choose_reference_clip", "clip_terrains", "clip_terrain",
+           "stage_ground_offset", "prepare_config"]

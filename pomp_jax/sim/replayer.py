@@ -1,0 +1,314 @@
+"""Replay of one mocap clip through C MuJoCo: retargeting, placement on the terrain, PD tracking.
+
+Per clip (C MuJoCo on the same MJCF as MJX, float64, the controller of ``sim.controller``):
+
+1. mocap world joint positions from the clip's canonical local rotations/translations
+   (``motion.skeleton.fk_clip``);
+2. a character for the clip's bone lengths (``build_character``; the reference pose is frame 0 of one
+   dataset-wide standing clip, so every clip gets the same joint frames);
+3. retargeting (``retarget.retarget_frames``: optimistix LM per frame, warm-started from the mocap rotations
+   with welded joints at their reference);
+4. PD tracking of the retargeted poses (``substeps`` physics steps per animation frame) on the clip's
+   terrain (a plane for flat ground), with a residual root force/torque bounded by ``root_bound`` body
+   weights (0: fully physical). Frame 0 starts at the reference pose and velocity;
+5. a frame whose simulated joints are more than ``fail_distance`` (0.5 m, as PHC) from the reference (any
+   joint) is a tracking failure: the character is reset to the reference pose and velocity of that frame
+   and the frame is flagged in ``sim_failed``, so one failure does not poison the rest of the clip.
+
+Slots (``ClipResult.slots``, ``features.LATER_SLOTS``): ``sim_positions`` / ``sim_velocities`` (F, J, 3): the
+simulated character's joints through the same skeleton FK and root frame definition as ``prepare``'s
+``positions`` / ``velocities``; ``impulses`` (F, C, 3): contact impulse per collider summed over the frame's
+substeps (N s), rotated into that root frame (heading only); ``sim_failed`` (F,) bool. Frame 0's impulses
+repeat frame 1's.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from pomp_jax.motion.dataset import clip_features
+from pomp_jax.motion.rotations import quat_mul
+from pomp_jax.motion.skeleton import ancestors, fk_clip
+from pomp_jax.motion.types import Clip, Skeleton
+from pomp_jax.errors import PompInputError
+from pomp_jax.sim.character import C2M, Character, build_character, character_mass
+from pomp_jax.sim.clearance import clearance, substep_targets
+from pomp_jax.sim.contacts import c_geom_contact_forces, impulses_in_root_frame
+from pomp_jax.sim.pd import NumpyPD, PDConfig, model_gains, root_bounded_pd, with_root_damping
+from pomp_jax.sim.pose import PoseMap, make_pose_map, poses_to_qpos_np, qpos_to_poses_np
+from pomp_jax.sim.retarget import retarget_frames
+from pomp_jax.sim.scene import SceneConfig, build_model
+from pomp_jax.sim.terrain import Terrain
+
+VERSION = 3          # bumped when the stored slots change for the same config
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """Replay options. ``root_bound``: residual root force limit in body weights (N = b m g) and torque
+    limit b m g h (N m, h = stature); 0 = fully physical. ``fail_distance`` metres (any joint)."""
+
+    substeps: int = 4
+    root_bound: float = 1.0
+    fail_distance: float = 0.5
+    pd: PDConfig = field(default_factory=PDConfig)
+    iterations: int = 10
+    ls_iterations: int = 10
+    retarget_steps: int = 32
+    track_velocity: bool = True           # PD damping toward the reference velocity (moving set point)
+    reference_clip: str | None = None     # clip whose frame 0 is the character's reference pose (None: auto)
+    ground_quantile: float = 25.0         # percentile, over contact frames, of the feet's lowest point = ground
+    lift_penetration: bool = True         # raise a target frame whose colliders would sink below the ground
+    interpolate_targets: bool = True      # PD set point moves from the previous frame's target to this one's
+                                          # over the substeps (else: this frame's target for every substep)
+
+
+def config_hash(cfg: SimulateConfig, fps: float) -> str:
+    """Short hash of everything that changes the stored slots."""
+    rec = {"version": VERSION, "fps": fps, **asdict(cfg)}
+    return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+
+@dataclass
+class ClipResult:
+    name: str
+    slots: dict[str, np.ndarray]
+    mpjpe_mm: float              # mean over frames and simulated joints, world frame
+    failures: int
+    retarget_rms_mm: float
+    mass: float
+    frame_error_mm: np.ndarray   # (F,) mean joint error per frame (world, mm)
+    joint_error_mm: np.ndarray   # (K,) mean error per simulated joint over frames (world, mm)
+    ground: float                # flat ground height used (canonical y, m)
+    frames: int
+    seconds: float
+
+
+
+def _root_translations(sk: Skeleton, kinds, root: int, trans: np.ndarray, root_pos: np.ndarray) -> np.ndarray:
+    """Local translations placing the root at ``root_pos`` when joints above it have identity rotation."""
+    t = np.array(trans, np.float64, copy=True)
+    above = sum(t[:, a] for a in range(sk.num_joints) if kinds[a] == "above") if "above" in kinds else 0.0
+    t[:, root] = root_pos - above
+    return t
+
+
+
+class ClipReplayer:
+    """Builds the per-clip character/model and runs the C MuJoCo tracking loop (see module docstring)."""
+
+    def __init__(self, skeleton: Skeleton, fps: float, ref_rotations: np.ndarray, cfg: SimulateConfig,
+                 terrain: Terrain | None = None, cache: dict | None = None):
+        self.sk, self.fps, self.cfg, self.terrain = skeleton, float(fps), cfg, terrain
+        self.cache = cache                    # optional {clip name: retarget result} shared between replayers
+        self.ref_rotations = np.asarray(ref_rotations, np.float64)
+
+    def setup(self, offsets: np.ndarray, terrain: Terrain | None = None):
+        """(character, model, pose map, numpy PD, collider geom ids) for bone lengths ``offsets`` (J, 3) on
+        ``terrain`` (None: the replayer's own terrain; a flat one is a plane)."""
+        cfg = self.cfg
+        terrain = self.terrain if terrain is None else terrain
+        ch = build_character(self.sk.replace(offsets=np.asarray(offsets, np.float64)),
+                             ref_rotations=self.ref_rotations)
+        scene = SceneConfig(timestep=1.0 / (self.fps * cfg.substeps), iterations=cfg.iterations,
+                            ls_iterations=cfg.ls_iterations)
+        model = build_model(ch, terrain, scene)
+        pm = make_pose_map(ch, model)
+        pd = self.make_pd(ch, model, pm, cfg.root_bound)
+        geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in ch.colliders])
+        return ch, model, pm, pd, geoms
+
+    def make_pd(self, ch: Character, model, pm: PoseMap, root_bound: float) -> NumpyPD:
+        """The numpy PD of this config with the residual root bound ``root_bound`` body weights (sets the
+        model's joint damping when the config integrates damping in the model)."""
+        pdc = with_root_damping(root_bounded_pd(self.cfg.pd, character_mass(model), ch.height, root_bound), model)
+        kp, kd = model_gains(model, pm, ch.spec.groups, ch.skeleton.names, pdc)
+        if pdc.damping_in_model:
+            model.dof_damping[:] = kd
+        return NumpyPD(pm, kp, kd, pdc)
+
+    def retarget(self, ch: Character, rotations: np.ndarray, translations: np.ndarray, world: np.ndarray):
+        """Retargeted (root_pos (F, 3), rotations (F, J, 4), rms (F,)) from mocap FK ``world`` (F, J, 3)."""
+        sim_j = [j for j, k in enumerate(ch.kinds) if k != "above"]
+        fixed = np.array([k == "fixed" for k in ch.kinds])
+        init = np.where(fixed[None, :, None], ch.ref_rotations[None], rotations)
+        if self.cfg.retarget_steps <= 0:          # no fit: the mocap rotations, welded joints at the reference
+            rms = np.sqrt(np.mean(np.sum((self._pose_world(ch, world[:, ch.root], init, translations)[:, sim_j]
+                                          - world[:, sim_j]) ** 2, -1), -1))
+            return world[:, ch.root].copy(), init, rms
+        return retarget_frames(ch, world[:, sim_j], world[:, ch.root], init, offsets=translations,
+                               max_steps=self.cfg.retarget_steps)
+
+    def _pose_world(self, ch: Character, root_pos, rotations, translations) -> np.ndarray:
+        """(F, J, 3) world joints of poses (root at ``root_pos``, joints above it identity), same FK."""
+        rot = np.array(rotations, np.float64, copy=True)
+        q = rot[:, ch.root]
+        for a in ancestors(self.sk.parents, ch.root):
+            q = quat_mul(rot[:, a], q)
+        rot[:, ch.root] = q
+        rot[:, [j for j, k in enumerate(ch.kinds) if k == "above"]] = [1.0, 0.0, 0.0, 0.0]
+        t = _root_translations(self.sk, ch.kinds, ch.root, translations, root_pos)
+        return fk_clip(Clip(self.sk, rot, t, self.fps)).astype(np.float64)
+
+    def ground_height(self, ch: Character, model, target_qpos: np.ndarray, contacts: np.ndarray | None = None,
+                      quantile: float = 10.0, contact_quantile: float = 50.0,
+                      terrain: Terrain | None = None) -> float:
+        """Vertical shift (canonical y, m) that puts the feet on the ground: the ``contact_quantile``
+        percentile, over frames with a foot contact (``contacts`` (F, K), prepare's), of the foot colliders'
+        lowest point at the target poses above the terrain (``terrain``; None or flat: above y = 0); without
+        contacts the ``quantile`` percentile over all frames."""
+        feet = [i for i, c in zip(range(len(ch.colliders)), ch.spec.colliders) if c.shape == "foot"]
+        gids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + ch.colliders[i]) for i in feet]
+        if not gids:
+            gids = [g for g in range(model.ngeom) if model.geom_bodyid[g] > 0]
+        low = clearance(model, target_qpos, gids, terrain)
+        if contacts is not None and np.any(contacts > 0.5):
+            return float(np.percentile(low[np.any(np.asarray(contacts) > 0.5, axis=-1)], contact_quantile))
+        return float(np.percentile(low, quantile))
+
+    def track(self, model, pm: PoseMap, pd: NumpyPD, geoms, body_ids, target_qpos: np.ndarray,
+              ref_world: np.ndarray):
+        """PD tracking loop. target_qpos (F, nq); ref_world (F, K, 3) canonical world positions of the bodies
+        ``body_ids``. Returns (qpos (F, nq), world impulses (F, C, 3) canonical N s, failed (F,) bool)."""
+        F = target_qpos.shape[0]
+        d = mujoco.MjData(model)
+        frame_dt = 1.0 / self.fps
+        dt = model.opt.timestep
+        ref_vel = np.zeros((F, model.nv))
+        for i in range(1, F):
+            mujoco.mj_differentiatePos(model, ref_vel[i], frame_dt, target_qpos[i - 1], target_qpos[i])
+        if F > 1:
+            ref_vel[0] = ref_vel[1]
+
+        def reset(i: int) -> None:
+            mujoco.mj_resetData(model, d)
+            d.qpos[:] = target_qpos[i]
+            d.qvel[:] = ref_vel[i]
+            mujoco.mj_forward(model, d)
+
+        qpos = np.zeros((F, model.nq))
+        imp = np.zeros((F, len(geoms), 3))
+        failed = np.zeros(F, bool)
+        reset(0)
+        qpos[0] = d.qpos
+        K = self.cfg.substeps
+        for i in range(1, F):
+            tq = target_qpos[i]
+            tqs = (substep_targets(model, target_qpos[i - 1], tq, K, frame_dt) if self.cfg.interpolate_targets
+                   else (tq,) * K)
+            tv = ref_vel[i] if self.cfg.track_velocity else None
+            acc = np.zeros((len(geoms), 3))
+            for k in range(K):
+                d.qfrc_applied[:] = pd(d.qpos, d.qvel, tqs[k], tv)
+                mujoco.mj_step(model, d)
+                if d.ncon:
+                    acc += c_geom_contact_forces(model, d)[geoms]
+            imp[i] = (acc * dt) @ C2M                       # MuJoCo world -> canonical world
+            sim_world = d.xpos[body_ids] @ C2M
+            dist = np.linalg.norm(sim_world - ref_world[i], axis=-1)
+            if not np.all(np.isfinite(d.qpos)) or not np.all(dist <= self.cfg.fail_distance):
+                failed[i] = True
+                reset(i)
+                imp[i] = 0.0
+            qpos[i] = d.qpos
+        if F > 1:
+            imp[0] = imp[1]
+        return qpos, imp, failed
+
+    def targets(self, name: str, rotations: np.ndarray, translations: np.ndarray,
+                contacts: np.ndarray | None = None, terrain: Terrain | None = None) -> "Targets":
+        """Steps 1-4 of the module doc for one canonical clip (local rotations (F, J, 4), translations
+        (F, J, 3), metres) on ``terrain`` (canonical world coordinates of the clip, e.g. its fitted patch
+        from ``terrain_fit.placed_terrain``; None: the replayer's terrain, flat by default): the model, the
+        PD, the target qpos (F, nq) placed on the ground and the mocap reference. Foot ``contacts`` (F, K)
+        from prepare set the vertical placement of the motion."""
+        rotations = np.asarray(rotations, np.float64)
+        translations = np.asarray(translations, np.float64)
+        F = rotations.shape[0]
+        if F < 2:
+            raise PompInputError(f"clip {name!r} has {F} frame(s); simulate needs at least 2", field="frames")
+        world = fk_clip(Clip(self.sk, rotations, translations, self.fps, name=name)).astype(np.float64)
+        terrain = self.terrain if terrain is None else terrain
+        ch, model, pm, pd, geoms = self.setup(translations[0], terrain)
+        key = (name, self.cfg.retarget_steps)
+        if self.cache is not None and key in self.cache:
+            root_pos, rot, rms = self.cache[key]
+        else:
+            root_pos, rot, rms = self.retarget(ch, rotations, translations, world)
+            if self.cache is not None:
+                self.cache.clear()
+                self.cache[key] = (root_pos, rot, rms)
+        tq = poses_to_qpos_np(pm, root_pos, rot)
+        # vertical placement on the terrain: shift the motion, not the (static) ground
+        ground = self.ground_height(ch, model, tq, contacts, contact_quantile=self.cfg.ground_quantile,
+                                    terrain=terrain)
+        tq[:, 2] -= ground
+        if self.cfg.lift_penetration:
+            # a target that pushes a collider into the ground makes the contact solver launch the body:
+            # lift such frames just enough (the mocap reference used for the errors is not changed)
+            tq[:, 2] += np.maximum(0.0, -clearance(model, tq, geoms, terrain))
+        sim_j = [j for j, k in enumerate(ch.kinds) if k != "above"]
+        body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.sk.names[j]) for j in sim_j])
+        ref = world[:, sim_j] - np.array([0.0, ground, 0.0])
+        return Targets(ch, model, pm, pd, geoms, body_ids, sim_j, tq, ref, world, ground, rms, translations)
+
+    def simulated_clip(self, t: "Targets", qpos: np.ndarray, name: str) -> Clip:
+        """The canonical clip (skeleton units = metres) of simulated qpos (F, nq) placed by ``t``."""
+        q = np.array(qpos, np.float64, copy=True)
+        q[:, 2] += t.ground
+        s_root, s_rot = qpos_to_poses_np(t.pm, q)
+        trans = t.translations
+        if len(trans) != len(q):           # a longer simulated episode: the clip's (constant) bone offsets
+            trans = np.repeat(trans[:1], len(q), axis=0)
+        s_trans = _root_translations(self.sk, t.ch.kinds, t.ch.root, trans, s_root)
+        return Clip(self.sk, s_rot, s_trans, self.fps, name=name)
+
+    def replay(self, name: str, rotations: np.ndarray, translations: np.ndarray, prepare_cfg,
+               contacts: np.ndarray | None = None, terrain: Terrain | None = None) -> ClipResult:
+        """Replay one canonical clip (``targets`` for the arguments) and return its slots and errors."""
+        t0 = time.perf_counter()
+        t = self.targets(name, rotations, translations, contacts, terrain)
+        qpos, imp_world, failed = self.track(t.model, t.pm, t.pd, t.geoms, t.body_ids, t.target_qpos, t.ref)
+        sim_clip = self.simulated_clip(t, qpos, name)
+        feats = clip_features(sim_clip, prepare_cfg)
+        sim_world = fk_clip(sim_clip).astype(np.float64)
+        err = np.linalg.norm(sim_world[:, t.sim_j] - t.world[:, t.sim_j], axis=-1)        # (F, K)
+        yaw = feats["root_yaw"].astype(np.float64)
+        impulses = impulses_in_root_frame(imp_world, yaw)
+        slots = {"sim_positions": feats["positions"], "sim_velocities": feats["velocities"],
+                 "impulses": impulses.astype(np.float32), "sim_failed": failed}
+        F = qpos.shape[0]
+        return ClipResult(name, slots, float(1000 * err.mean()), int(failed.sum()), float(1000 * t.rms.mean()),
+                          character_mass(t.model), (1000 * err.mean(-1)).astype(np.float32),
+                          (1000 * err.mean(0)).astype(np.float32), t.ground, F, time.perf_counter() - t0)
+
+
+
+class Targets(NamedTuple):
+    """What ``ClipReplayer.targets`` prepares for one clip (MuJoCo objects and canonical arrays)."""
+
+    ch: Character
+    model: mujoco.MjModel
+    pm: PoseMap
+    pd: NumpyPD
+    geoms: np.ndarray            # (C,) collider geom ids
+    body_ids: np.ndarray         # (K,) bodies of the simulated joints
+    sim_j: list                  # (K,) skeleton indices of the simulated joints
+    target_qpos: np.ndarray      # (F, nq) retargeted, placed on the ground (shifted by -ground)
+    ref: np.ndarray              # (F, K, 3) mocap world joints in the shifted frame, metres
+    world: np.ndarray            # (F, J, 3) mocap world joints, metres
+    ground: float                # vertical shift applied to the motion (canonical y, m)
+    rms: np.ndarray              # (F,) retargeting residual, metres
+    translations: np.ndarray     # (F, J, 3) the clip's local translations
+
+
+
+__all__ = ["SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets", "VERSION"]
