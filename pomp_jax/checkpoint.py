@@ -66,6 +66,18 @@ def atomic_write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
         raise
 
 
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    os.chmod(tmp, public_mode())
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
 def save(path: str | Path, tree: Any, meta: dict | None = None) -> None:
     """Save a pytree and JSON-serialisable ``meta`` atomically to ``path`` (.npz)."""
     arrays = flatten_to_arrays(tree)

@@ -11,7 +11,7 @@ import pytest
 
 from pomp_jax.errors import PompInputError
 from pomp_jax.motion import onto
-from pomp_jax.motion.skeleton import fk_clip_full, forward_kinematics
+from pomp_jax.motion.skeleton import fk_clip_full, fk_positions_scan, forward_kinematics
 from pomp_jax.motion.types import Skeleton
 
 from conftest import first_tar_members
@@ -61,6 +61,7 @@ def test_map_errors_name_file_and_key(tmp_path):
 
 
 def test_ik_fk_equals_the_project_fk():
+    """The IK's scan FK (rotation matrices) == the level-wise FK, NumPy and jitted JAX, to 1e-5."""
     rng = np.random.default_rng(0)
     parents = (-1, 0, 1, 2, 1, 4, 0, 6, 7)
     q = rng.normal(size=(9, 4))
@@ -68,12 +69,12 @@ def test_ik_fk_equals_the_project_fk():
     t = rng.normal(size=(9, 3))
     sk = Skeleton(tuple(f"j{i}" for i in range(9)), parents, t)
     want_r, want = (np.asarray(a) for a in jax.jit(lambda q, t: forward_kinematics(sk, q, t))(q, t))
-    got_r, got = onto._fk_numpy(parents, q, t)
+    got_r, got = forward_kinematics(sk, q, t)
     np.testing.assert_allclose(got, want, atol=1e-5)
     np.testing.assert_allclose(np.abs(np.sum(got_r * want_r, -1)), 1.0, atol=1e-5)
     from pomp_jax.motion.rotations import axis_angle_to_quat, quat_to_matrix
 
-    np.testing.assert_allclose(np.asarray(onto._fk_positions(parents, quat_to_matrix(q), t)), want, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(fk_positions_scan(parents, quat_to_matrix(q), t)), want, atol=1e-5)
     v = rng.normal(size=(5, 3))
     np.testing.assert_allclose(np.asarray(onto._rodrigues(v)), quat_to_matrix(axis_angle_to_quat(v)), atol=1e-6)
     np.testing.assert_allclose(np.asarray(onto._rodrigues(np.zeros((1, 3)))), np.eye(3)[None], atol=1e-7)

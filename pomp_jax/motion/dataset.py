@@ -1,4 +1,4 @@
-"""A staged, resumable dataset folder: ``pomp prepare SRC OUT`` and the loader of what it writes.
+"""A staged, resumable dataset folder: ``pomp prepare SRC OUT`` (its reader is ``motion/prepared.py``).
 
 Layout of a prepared dataset ``OUT/``::
 
@@ -20,12 +20,10 @@ retargeted onto it (``motion/onto.py``) and its IK residual is recorded in its m
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import re
 import tarfile
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -33,12 +31,23 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+from tqdm.auto import tqdm
 
-from pomp_jax.checkpoint import atomic_write_npz, public_mode
+from pomp_jax.checkpoint import atomic_write_npz, atomic_write_text
 from pomp_jax.errors import DatasetError, PompInputError
-from pomp_jax.motion.features import PREPARE_KEYS, FeatureConfig, foot_joints, left_right_pairs, motion_features
+from pomp_jax.motion import onto as onto_mod
+from pomp_jax.motion.bvh import parse_bvh
+from pomp_jax.motion.canonical import canonicalize, mirror, resample, root_joint
+from pomp_jax.motion.deepmimic import (find_deepmimic_character, is_deepmimic_motion, parse_deepmimic,
+                                       read_deepmimic_character)
+from pomp_jax.motion.features import FeatureConfig, foot_joints, left_right_pairs, motion_features
+from pomp_jax.motion.prepared import FORMAT_VERSION, PreparedDataset, describe, split_of
+from pomp_jax.motion.skeleton import fk_clip_full
 
-FORMAT_VERSION = 1
+__all__ = ["PrepareConfig", "PrepareSummary", "SourceItem", "PreparedDataset", "describe", "split_of", "prepare",
+           "iter_sources", "source_digest", "load_canonical_clip", "clip_features", "labels_from_name",
+           "deepmimic_labels_from_name", "read_label_map"]
+
 BANDAI_NAME = re.compile(r"^(?:dataset-\d+_)?(?P<content>[A-Za-z-]+)_(?P<style>[A-Za-z-]+)_(?P<take>\d+)$")
 
 
@@ -62,13 +71,6 @@ class PrepareConfig:
     mirror: bool = False
     label_pattern: str = BANDAI_NAME.pattern
     features: FeatureConfig = field(default_factory=FeatureConfig)
-
-
-def split_of(name: str, split: tuple[float, float]) -> str:
-    """Deterministic clip-level split from a hash of the clip name (mirrors follow their source)."""
-    base = name.removesuffix("_mirror")
-    u = int.from_bytes(hashlib.sha256(base.encode()).digest()[:8], "big") / 2**64
-    return "train" if u < split[0] else ("val" if u < split[0] + split[1] else "test")
 
 
 def labels_from_name(name: str, pattern: str = BANDAI_NAME.pattern) -> dict[str, str]:
@@ -129,7 +131,6 @@ _MOTION_SUFFIXES = (".txt", ".json")
 
 
 def _deepmimic_item(p: Path, data: bytes, character: str | Path | None, src: Path) -> SourceItem:
-    from pomp_jax.motion.deepmimic import find_deepmimic_character
 
     if character is not None:
         return SourceItem(p.stem, str(p), data, "deepmimic", str(character))
@@ -144,7 +145,6 @@ def iter_sources(src: str | Path, *, deepmimic_character: str | Path | None = No
     holding a JSON object with ``"Frames"``; other text files, such as DeepMimic character files or CMU's
     ``_gait.txt`` sidecars, are passed over). A DeepMimic motion's character is ``deepmimic_character`` or
     found by :func:`~pomp_jax.motion.deepmimic.find_deepmimic_character`."""
-    from pomp_jax.motion.deepmimic import is_deepmimic_motion
 
     src = Path(src)
     if not src.exists():
@@ -205,7 +205,6 @@ def source_digest(item: SourceItem) -> str:
 
 @lru_cache(maxsize=8)
 def _deepmimic_character(path: str, mtime: float):
-    from pomp_jax.motion.deepmimic import read_deepmimic_character
 
     return read_deepmimic_character(path)
 
@@ -216,11 +215,8 @@ def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | 
     DeepMimic motions are read on their character (``item.character``), always in metres (``cfg.scale`` and
     ``cfg.fps_override`` are for BVH files), turned from their +X forward to +Z, and labelled by
     :func:`deepmimic_labels_from_name` unless ``cfg.label_pattern`` is not the default."""
-    from pomp_jax.motion.bvh import parse_bvh
-    from pomp_jax.motion.canonical import canonicalize, resample
 
     if item.kind == "deepmimic":
-        from pomp_jax.motion.deepmimic import parse_deepmimic
 
         if item.character is None:
             raise PompInputError("no DeepMimic character file found (looked for " + ", ".join(item.tried) +
@@ -247,8 +243,6 @@ def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | 
 
 def clip_features(clip, cfg: PrepareConfig) -> dict[str, np.ndarray]:
     """Motion variables of a canonical clip (FK, skeleton roles, features)."""
-    from pomp_jax.motion.canonical import root_joint
-    from pomp_jax.motion.skeleton import fk_clip_full
 
     sk = clip.skeleton
     grot, gpos = fk_clip_full(clip)
@@ -258,16 +252,6 @@ def clip_features(clip, cfg: PrepareConfig) -> dict[str, np.ndarray]:
 
 # ------------------------------------------------------------------------------------------------------
 # The prepare stage
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.chmod(tmp, public_mode())
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _config_record(cfg: PrepareConfig) -> dict:
@@ -310,7 +294,6 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
     onto_map: a skeleton map (``onto.SkeletonMap`` or JSON path) instead of the shipped ones.
     onto_scale: "auto" (stature ratio) or a number multiplying the source's positions.
     """
-    from tqdm.auto import tqdm
 
     sources = [src] if isinstance(src, (str, Path)) else list(src)
     if not sources:
@@ -318,7 +301,6 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
     out = Path(out)
     ref = smap = None
     if onto is not None:
-        from pomp_jax.motion import onto as onto_mod
 
         ref = onto if isinstance(onto, onto_mod.OntoReference) else onto_mod.load_reference(onto, scale=cfg.scale)
         if onto_map is not None:
@@ -345,7 +327,7 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
 
     def flush() -> None:
         manifest["sources"] = sorted(set(manifest.get("sources", [])) | {str(s) for s in sources})
-        _atomic_write_text(mpath, json.dumps(manifest, indent=1))
+        atomic_write_text(mpath, json.dumps(manifest, indent=1))
 
     def items():
         for s in sources:
@@ -404,15 +386,13 @@ def _same_topology(a, b) -> bool:
 
 
 def _prepare_one(item: SourceItem, cfg: PrepareConfig, manifest: dict, label_map: dict | None, onto_opts=None):
-    from pomp_jax.motion.canonical import mirror
 
     clip = load_canonical_clip(item, cfg, label_map)
     extra: dict = {}
     if onto_opts is not None and not _same_topology(clip.skeleton, onto_opts[0].skeleton):
-        from pomp_jax.motion.onto import retarget_onto
 
         ref, smap, scale = onto_opts
-        res = retarget_onto(clip, ref, smap, scale=scale)
+        res = onto_mod.retarget_onto(clip, ref, smap, scale=scale)
         extra["retarget"] = {"onto": ref.source, "source_joints": clip.skeleton.num_joints, **res.summary()}
         clip = res.clip
     sk_rec = _skeleton_record(clip.skeleton)
@@ -459,146 +439,3 @@ def _finalise(out: Path, manifest: dict) -> None:
     manifest["stages"]["prepare"] = {"clips": len(clips), "frames": int(sum(c["frames"] for c in clips.values())),
                                      "train_frames": int(sums.get("positions", [0])[0]) if sums else 0,
                                      "retargeted": sum("retarget" in c for c in clips.values())}
-
-
-# ------------------------------------------------------------------------------------------------------
-# Loading
-
-
-class PreparedDataset:
-    """Read access to a prepared dataset folder.
-
-    >>> ds = PreparedDataset("data/bandai2")
-    >>> batch = ds.load(["positions", "velocities"], split="train")   # dict of (N_frames, ...) arrays
-    """
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        mpath = self.path / "manifest.json"
-        if not mpath.exists():
-            raise DatasetError("not a prepared dataset (no manifest.json); run `pomp prepare SRC OUT` first",
-                               path=self.path)
-        try:
-            self.manifest = json.loads(mpath.read_text())
-        except json.JSONDecodeError as e:
-            raise DatasetError(f"manifest is not valid JSON ({e.msg})", path=mpath, line=e.lineno) from None
-        if self.manifest.get("format_version") != FORMAT_VERSION:
-            raise DatasetError(f"format version {self.manifest.get('format_version')}, expected "
-                               f"{FORMAT_VERSION}", path=mpath, field="format_version")
-
-    @property
-    def vocab(self) -> dict[str, list[str]]:
-        return self.manifest.get("vocab", {})
-
-    @property
-    def fps(self) -> float:
-        return float(self.manifest["prepare_config"]["target_fps"])
-
-    def skeleton(self):
-        from pomp_jax.motion.types import Skeleton
-        s = self.manifest["skeleton"]
-        return Skeleton(tuple(s["names"]), tuple(s["parents"]), np.asarray(s["offsets"], np.float32))
-
-    def clip_names(self, split: str | None = None) -> list[str]:
-        return sorted(n for n, c in self.manifest["clips"].items() if split in (None, c["split"]))
-
-    def array_names(self, name: str) -> list[str]:
-        """Names of the arrays stored for clip ``name`` (sorted; the file is opened, not read)."""
-        try:
-            rec = self.manifest["clips"][name]
-        except KeyError:
-            raise DatasetError(f"no clip {name!r}", path=self.path / "manifest.json", field="clips") from None
-        with np.load(self.path / rec["file"], allow_pickle=False) as z:
-            return sorted(z.files)
-
-    def clip(self, name: str, keys: list[str] | None = None) -> dict[str, np.ndarray]:
-        """The arrays of one clip, plus ``content``/``style`` ids per frame (-1 where unlabelled): from the
-        clip's labels, unless the clip file stores its own per-frame array (perturbed episodes do)."""
-        try:
-            rec = self.manifest["clips"][name]
-        except KeyError:
-            raise DatasetError(f"no clip {name!r}", path=self.path / "manifest.json", field="clips") from None
-        path = self.path / rec["file"]
-        with np.load(path, allow_pickle=False) as z:
-            wanted = z.files if keys is None else keys
-            missing = [k for k in wanted if k not in z.files and k not in ("content", "style")]
-            if missing:
-                raise DatasetError(f"missing arrays {missing}; has {sorted(z.files)} (run the stage that "
-                                   "writes them)", path=path)
-            out = {k: z[k] for k in wanted if k in z.files}
-        f = rec["frames"]
-        for k in ("content", "style"):
-            if (keys is None or k in keys) and k not in out:
-                lab = rec["labels"].get(k)
-                out[k] = np.full(f, self.vocab.get(k, []).index(lab) if lab is not None else -1, np.int32)
-        return out
-
-    def load(self, keys: list[str], split: str | None = None) -> dict[str, np.ndarray]:
-        """Concatenate ``keys`` over every clip of ``split`` (frames on axis 0), plus ``clip_id`` and
-        ``frame`` (index of the clip in ``clip_names(split)`` and frame within the clip)."""
-        names = self.clip_names(split)
-        if not names:
-            raise DatasetError(f"no clips in split {split!r}", path=self.path)
-        parts: dict[str, list] = {k: [] for k in keys}
-        cid, fr = [], []
-        for i, n in enumerate(names):
-            c = self.clip(n, keys)
-            for k in keys:
-                parts[k].append(c[k])
-            f = self.manifest["clips"][n]["frames"]
-            cid.append(np.full(f, i, np.int32))
-            fr.append(np.arange(f, dtype=np.int32))
-        out = {k: np.concatenate(v) for k, v in parts.items()}
-        out["clip_id"], out["frame"] = np.concatenate(cid), np.concatenate(fr)
-        return out
-
-    def write_arrays(self, name: str, arrays: dict[str, np.ndarray]) -> None:
-        """Add or replace arrays of one clip (atomic rewrite of its file). Leading axis must be the clip's
-        frame count; later stages use this to fill their slots (see ``features.LATER_SLOTS``)."""
-        rec = self.manifest["clips"].get(name)
-        if rec is None:
-            raise DatasetError(f"no clip {name!r}", path=self.path / "manifest.json", field="clips")
-        for k, a in arrays.items():
-            if np.shape(a)[:1] != (rec["frames"],):
-                raise DatasetError(f"array {k!r} has shape {np.shape(a)}, expected ({rec['frames']}, ...)",
-                                   path=self.path / rec["file"], field=k)
-        path = self.path / rec["file"]
-        with np.load(path, allow_pickle=False) as z:
-            merged = {k: z[k] for k in z.files}
-        merged.update({k: np.asarray(v) for k, v in arrays.items()})
-        atomic_write_npz(path, merged)
-
-    def record_stage(self, stage: str, info: dict) -> None:
-        """Record that ``stage`` ran (its config, model hash, counts) in the manifest, atomically."""
-        self.manifest.setdefault("stages", {})[stage] = info
-        _atomic_write_text(self.path / "manifest.json", json.dumps(self.manifest, indent=1))
-
-    def has_arrays(self, keys: list[str]) -> bool:
-        """Whether every clip file holds all of ``keys`` (checks the first clip of each split)."""
-        for split in ("train", "val", "test"):
-            names = self.clip_names(split)
-            if names:
-                with np.load(self.path / self.manifest["clips"][names[0]]["file"], allow_pickle=False) as z:
-                    if not set(keys) <= set(z.files):
-                        return False
-        return True
-
-    def stats(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """{key: (mean, std)} over the training split, each flattened per frame."""
-        path = self.path / "stats.npz"
-        if not path.exists():
-            raise DatasetError("no stats.npz (the prepare stage did not finish)", path=path)
-        with np.load(path, allow_pickle=False) as z:
-            keys = {k.split("/")[0] for k in z.files}
-            return {k: (z[f"{k}/mean"], z[f"{k}/std"]) for k in keys}
-
-
-def describe(ds: PreparedDataset) -> str:
-    """A short human-readable summary of a prepared dataset."""
-    m = ds.manifest
-    by_split: dict[str, int] = {}
-    for c in m["clips"].values():
-        by_split[c["split"]] = by_split.get(c["split"], 0) + c["frames"]
-    return (f"{ds.path}: {len(m['clips'])} clips, {sum(by_split.values())} frames at {ds.fps:g} fps "
-            f"({', '.join(f'{k} {v}' for k, v in sorted(by_split.items()))}); {len(m['failures'])} failed; "
-            f"joints {len(m['skeleton']['names'])}; stages {sorted(m['stages'])}")

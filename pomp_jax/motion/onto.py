@@ -39,7 +39,8 @@ from ..errors import DatasetError, PompInputError
 from . import rotations as R
 from .bvh import read_bvh
 from .canonical import FOOT_PATTERN, canonicalize, root_joint
-from .skeleton import ancestors, fk_clip_full, forward_kinematics
+from .prepared import PreparedDataset
+from .skeleton import ancestors, fk_clip_full, fk_positions_scan, forward_kinematics
 from .types import Clip, Skeleton
 
 __all__ = ["SkeletonMap", "OntoReference", "OntoResult", "read_skeleton_map", "shipped_maps", "find_map",
@@ -230,8 +231,6 @@ def load_reference(path: str | Path, *, scale: float | None = None) -> OntoRefer
         raise PompInputError("reference not found; expected a .bvh file, a prepared dataset folder or its "
                              "clips/NAME.npz", path=path, field="--onto")
     if path.is_dir() or path.suffix == ".npz":
-        from .dataset import PreparedDataset
-
         ds_path = path if path.is_dir() else path.parent.parent
         ds = PreparedDataset(ds_path)
         names = ds.clip_names()
@@ -425,29 +424,6 @@ def _rodrigues(v):
     return jnp.eye(3, dtype=v.dtype) + a * k + b * (k @ k)
 
 
-def _fk_positions(parents: tuple[int, ...], local, translations):
-    """(J, 3) global positions of one pose from local rotation matrices (J, 3, 3) and translations (J, 3).
-
-    The same as ``skeleton.forward_kinematics`` (tested), written as a ``lax.scan`` over the joints in order
-    so that the IK's graph holds one joint's composition, not the whole tree: inside the Levenberg-Marquardt
-    loop it compiles in about a third of the time of an unrolled FK (measured on this project's loaded 2-core
-    CPU: 18 s against 52-60 s for the solver)."""
-    j_n = len(parents)
-    local, translations = jnp.asarray(local), jnp.asarray(translations)
-    par = jnp.asarray(np.maximum(np.asarray(parents), 0))
-    has = jnp.asarray(np.asarray(parents) >= 0)
-    dt = local.dtype
-
-    def body(carry, j):
-        gr, gp = carry
-        pr = jnp.where(has[j], gr[par[j]], jnp.eye(3, dtype=dt))
-        pp = jnp.where(has[j], gp[par[j]], jnp.zeros(3, dt))
-        return (gr.at[j].set(pr @ local[j]), gp.at[j].set(pp + pr @ translations[j])), None
-
-    (_, gp), _ = jax.lax.scan(body, (jnp.zeros((j_n, 3, 3), dt), jnp.zeros((j_n, 3), dt)), jnp.arange(j_n))
-    return gp
-
-
 @lru_cache(maxsize=16)
 def _solver(names: tuple[str, ...], parents: tuple[int, ...], opt: tuple[int, ...], root: int,
             tidx: tuple[int, ...], weights: tuple[float, ...], max_steps: int, reg: float, rtol: float,
@@ -471,7 +447,7 @@ def _solver(names: tuple[str, ...], parents: tuple[int, ...], opt: tuple[int, ..
     def fit(x, args):
         m0, trans0, target = args
         d = _rodrigues(jnp.concatenate([jnp.zeros((1, 3), x.dtype), x[3:].reshape(-1, 3)]))
-        return _fk_positions(parents, m0 @ d[slot], trans0.at[root].add(x[:3]))[tid] - target
+        return fk_positions_scan(parents, m0 @ d[slot], trans0.at[root].add(x[:3]))[tid] - target
 
     def residual(x, args):
         return jnp.concatenate([(w * fit(x, args)).reshape(-1), reg * x])

@@ -30,7 +30,8 @@ from .rotations import quat_mul as _qmul
 from .rotations import quat_rotate as _qrot
 from .types import Clip, Skeleton
 
-__all__ = ["ancestors", "forward_kinematics", "end_site_positions", "fk_clip", "fk_clip_full", "validate_skeleton"]
+__all__ = ["ancestors", "forward_kinematics", "fk_positions_scan", "end_site_positions", "fk_clip", "fk_clip_full",
+           "validate_skeleton"]
 
 
 def validate_skeleton(skeleton: Skeleton) -> None:
@@ -125,6 +126,29 @@ def forward_kinematics(skeleton: Skeleton, rotations, translations):
         order.append(js)
     inv = np.argsort(np.concatenate(order))
     return xp.concatenate(grot, axis=-2)[..., inv, :], xp.concatenate(gpos, axis=-2)[..., inv, :]
+
+
+def fk_positions_scan(parents: tuple[int, ...], local, translations) -> jax.Array:
+    """(J, 3) global positions of one pose from local rotation MATRICES (J, 3, 3) and translations (J, 3), JAX.
+
+    The same composition as :func:`forward_kinematics`, written as a ``lax.scan`` over the joints in order so
+    that a solver's graph (the IK of ``motion.onto``) holds one joint's composition, not the whole tree:
+    inside a Levenberg-Marquardt loop it compiles about three times faster than the level-wise FK.
+    """
+    j_n = len(parents)
+    local, translations = jnp.asarray(local), jnp.asarray(translations)
+    par = jnp.asarray(np.maximum(np.asarray(parents), 0))
+    has = jnp.asarray(np.asarray(parents) >= 0)
+    dt = local.dtype
+
+    def body(carry, j):
+        gr, gp = carry
+        pr = jnp.where(has[j], gr[par[j]], jnp.eye(3, dtype=dt))
+        pp = jnp.where(has[j], gp[par[j]], jnp.zeros(3, dt))
+        return (gr.at[j].set(pr @ local[j]), gp.at[j].set(pp + pr @ translations[j])), None
+
+    (_, gp), _ = jax.lax.scan(body, (jnp.zeros((j_n, 3, 3), dt), jnp.zeros((j_n, 3), dt)), jnp.arange(j_n))
+    return gp
 
 
 def end_site_positions(skeleton: Skeleton, global_rotations, global_positions):
