@@ -29,6 +29,7 @@ from pomp_jax.phase.window import phase_variables
 from pomp_jax.sim.character import build_character
 from pomp_jax.sim.pd import PDConfig
 from pomp_jax.sim.perturb import Pushes
+from pomp_jax.sim.pose import Pose
 from pomp_jax.sim.step import SimConfig, make_sim
 
 FPS = 30.0
@@ -51,8 +52,8 @@ def tiny_models(sim=None, **kw):
     kcfg = KinematicConfig.from_layout(lay, "small", n_experts=2, gate_hidden=(8,), expert_hidden=16, d_w=16,
                                        den_hidden=16, time_dim=8, n_diffusion=50)
     pcfg = PAEConfig(fps=FPS, window_seconds=1.0, latent_channels=2, trajectory_samples=7, kernel_size=5)
-    rest = L._rest_pose(sk, sim.meta.character if sim is not None else None)
-    gp = np.asarray(L._world_positions(sk, rest, 0))
+    rest = L.rest_pose(sk, sim.meta.character if sim is not None else None)
+    gp = np.asarray(L.world_positions(sk, rest, 0))
     y_mean = np.zeros(lay.d_y, np.float32)
     y_mean[lay.y_slices["positions"]] = (gp - gp[0] * np.array([1.0, 0.0, 1.0])).ravel()
     y_mean[lay.y_slices["rot6d"]] = np.asarray(R.quat_to_sixd(np.asarray(rest.rotations, np.float64))).ravel()
@@ -144,7 +145,7 @@ def test_closed_loop_wiring(dyn):
         np.testing.assert_allclose(np.asarray(out.root_vel), ys["root_vel"], atol=1e-6)
         # the fed-back joint positions in the x of frame t+1 are the simulated ones of frame t, root frame
         gp, rp, ry = (np.asarray(v) for v in (out.sim_positions, out.root_pos, out.root_yaw))
-        local = L._rot3(jnp.asarray(gp - np.stack([rp[:, 0], 0 * rp[:, 0], rp[:, 1]], -1)[:, None]),
+        local = L.rotate_y(jnp.asarray(gp - np.stack([rp[:, 0], 0 * rp[:, 0], rp[:, 1]], -1)[:, None]),
                         -jnp.asarray(ry)[:, None])
         np.testing.assert_allclose(xs["positions"][1:], np.asarray(local).reshape(F, -1)[:-1], atol=1e-5)
         # trajectory centre sample: the (estimated) root frame itself
@@ -322,12 +323,12 @@ def test_initial_pose_faces_yaw_above_the_start_whatever_the_reference_pose():
     models = tiny_models(None, use_dynamics=False)
     r = models.config.root
     rest = models.rest_pose
-    turned = L.Pose(jnp.asarray(rest.root_pos) + jnp.array([3.0, 0.0, -4.0]),
+    turned = Pose(jnp.asarray(rest.root_pos) + jnp.array([3.0, 0.0, -4.0]),
                     jnp.asarray(rest.rotations).at[r].set(R.quat_mul(R.yaw_to_quat(jnp.asarray(-1.5)),
                                                                        jnp.asarray(rest.rotations)[r])))
     models = dataclasses.replace(models, rest_pose=turned)
     pose = L.initial_pose(models, jnp.array([1.0, 2.0]), 0.3)
-    gp = L._world_positions(models.skeleton, pose, r)
+    gp = L.world_positions(models.skeleton, pose, r)
     assert abs(float(L.facing_yaw(gp, models.config.pairs)) - 0.3) < 1e-4
     np.testing.assert_allclose(np.asarray(pose.root_pos)[[0, 2]], [1.0, 2.0], atol=1e-6)
     np.testing.assert_allclose(float(pose.root_pos[1]), float(turned.root_pos[1]), atol=1e-6)

@@ -95,7 +95,7 @@ def test_bvh_rejects_nan(tmp_path):
 
 
 def _standing(sk):
-    """The skeleton's rest pose (identity rotations) standing on y = 0, as ``loop._rest_pose`` places it."""
+    """The skeleton's rest pose (identity rotations) standing on y = 0, as ``loop.rest_pose`` places it."""
     gp = world_positions(sk, np.zeros((1, 3)), np.tile([1.0, 0, 0, 0], (1, sk.num_joints, 1)), 0)[0]
     return gp - np.array([0.0, gp[:, 1].min(), 0.0])
 
