@@ -1,8 +1,9 @@
 """How far a pose's colliders are above the terrain, lifting a pose out of it, and set points between targets.
 
 NumPy / C MuJoCo (many qpos, offline replay and the C runner): ``lowest_points``, ``clearance``,
-``substep_targets``. JAX (jittable, vmappable, the MJX runner): ``collider_clearance`` (``clearance`` for one
-qpos with MJX kinematics), ``lift_qpos``, ``on_ground``, ``target_velocity``, ``substep_qpos``, ``blend_poses``.
+``geom_clearance`` (per geom, each box corner against the terrain under it; evaluation), ``substep_targets``.
+JAX (jittable, vmappable, the MJX runner): ``collider_clearance`` (``clearance`` for one qpos with MJX
+kinematics), ``lift_qpos``, ``on_ground``, ``target_velocity``, ``substep_qpos``, ``blend_poses``.
 The lowest point of a geom: box corners, capsule and sphere bottoms; the terrain height is read under the
 centre of the lowest geom (``terrain.height_at``; flat or None: y = 0).
 """
@@ -72,6 +73,40 @@ def clearance(model: mujoco.MjModel, qpos: np.ndarray, geoms, terrain: Terrain |
     if terrain is None or terrain.flat:
         return low
     return low - np.asarray(height_at(terrain, jnp.asarray(xz, jnp.float32)), np.float64)
+
+
+def collider_geom_ids(model: mujoco.MjModel, names) -> np.ndarray:
+    """Geom ids (G,) of the colliders ``names`` (the scene's ``"c_" + name`` geoms; -1 where absent)."""
+    return np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in names])
+
+
+def geom_clearance(model: mujoco.MjModel, qpos: np.ndarray, geoms, terrain: Terrain | None = None,
+                   data: mujoco.MjData | None = None) -> np.ndarray:
+    """(F, G) height (m) of each geom's lowest point above the terrain at each qpos (F, nq): a box's lowest
+    corner, each of its 8 corners against the terrain under that corner (a box beside a step is measured where
+    it is); a capsule's or sphere's bottom against the terrain under its centre (None or flat: above y = 0)."""
+    d = mujoco.MjData(model) if data is None else data
+    g = np.asarray(geoms)
+    size, typ = model.geom_size[g], model.geom_type[g]
+    signs = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], np.float64)   # (8, 3)
+    box = typ == mujoco.mjtGeom.mjGEOM_BOX
+    cap = typ == mujoco.mjtGeom.mjGEOM_CAPSULE
+    pts = np.empty((len(qpos), len(g), 8, 3))                 # MuJoCo world points per frame and geom
+    for i, q in enumerate(qpos):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        xm = d.geom_xmat[g].reshape(-1, 3, 3)
+        for k, gk in enumerate(g):
+            if box[k]:
+                pts[i, k] = d.geom_xpos[gk] + (signs * size[k]) @ xm[k].T
+            else:
+                pts[i, k] = d.geom_xpos[gk]
+                pts[i, k, :, 2] -= size[k, 0] + (abs(xm[k, 2, 2]) * size[k, 1] if cap[k] else 0.0)
+    z = pts[..., 2]                                           # MuJoCo z = canonical y
+    if terrain is not None and not terrain.flat:              # MuJoCo (x, y) = canonical (z, x)
+        xz = pts[..., [1, 0]].reshape(-1, 2)
+        z = z - np.asarray(height_at(terrain, jnp.asarray(xz, jnp.float32)), np.float64).reshape(z.shape)
+    return z.min(axis=-1)
 
 
 def substep_targets(model: mujoco.MjModel, prev_qpos: np.ndarray, qpos: np.ndarray, substeps: int,
@@ -175,5 +210,6 @@ def blend_poses(a: Pose, b: Pose, w: jax.Array) -> Pose:
     return Pose((1 - w) * a.root_pos + w * b.root_pos, R.quat_slerp(a.rotations, b.rotations, w))
 
 
-__all__ = ["GROUND_CLEARANCE", "TRACK_VELOCITY", "lowest_points", "clearance", "substep_targets", "lowest_point", "collider_clearance", "lift_qpos", "on_ground",
-           "target_velocity", "substep_qpos", "blend_poses"]
+__all__ = ["GROUND_CLEARANCE", "TRACK_VELOCITY", "lowest_points", "clearance", "collider_geom_ids", "geom_clearance",
+           "substep_targets", "lowest_point", "collider_clearance", "lift_qpos", "on_ground", "target_velocity",
+           "substep_qpos", "blend_poses"]
