@@ -1,93 +1,20 @@
-"""The ``pomp`` command. Each sub-command lives in its own function; heavy imports happen inside them."""
+"""The ``pomp`` command: a registry of sub-commands, each the ``add_*_arguments`` / ``cmd_*`` pair of a command
+module, imported (by name) only when selected. ``main`` sets the XLA flag batched MJX needs on a CPU
+(``XLA_FLAGS=--xla_cpu_enable_concurrency_optimized_scheduler=false``, docs/usage.md) before any sub-command
+imports JAX."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import os
 import sys
 
 from pomp_jax.errors import PompInputError
 
 
-def _scale(text: str) -> float | None:
-    if text == "auto":
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--scale: expected 'auto' or a number of metres per unit, got {text!r}")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"--scale must be > 0, got {v}")
-    return v
-
-
-def _onto_scale(text: str) -> float | str:
-    if text == "auto":
-        return text
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--onto-scale: expected 'auto' or a positive number, got {text!r}")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"--onto-scale must be > 0, got {v}")
-    return v
-
-
-def add_prepare_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("src", nargs="+", help="one or more sources, in order: a folder of .bvh files and/or DeepMimic "
-                   "motion files (JSON with \"Frames\"), one such file, or a .tar/.tar.xz archive of .bvh files")
-    p.add_argument("out", help="output dataset folder (created; re-running resumes)")
-    p.add_argument("--fps", type=float, default=60.0, help="target frame rate (default 60, as the paper)")
-    p.add_argument("--scale", type=_scale, default=None,
-                   help="metres per source length unit, or 'auto' (default: detect from character height)")
-    p.add_argument("--fps-override", type=float, default=None,
-                   help="use this source frame rate instead of the files' Frame Time")
-    p.add_argument("--mirror", action="store_true", help="also write left/right mirrored copies")
-    p.add_argument("--labels", default=None,
-                   help="JSON label map {clip name: {\"content\": ..., \"style\": ...}} (overrides names)")
-    p.add_argument("--label-pattern", default=None,
-                   help="regex on clip names with named groups content/style (default: Bandai-Namco names)")
-    p.add_argument("--limit", type=int, default=None, help="only the first N source clips")
-    p.add_argument("--deepmimic-character", default=None,
-                   help="DeepMimic character file for the DeepMimic motions (default: characters/NAME.txt beside "
-                        "or above the motions folder, e.g. ../characters/humanoid3d.txt)")
-    p.add_argument("--onto", default=None, metavar="REFERENCE",
-                   help="retarget clips of another skeleton onto this training skeleton: a .bvh file or a "
-                        "prepared dataset folder (e.g. OUT itself); see docs/data.md")
-    p.add_argument("--onto-map", default=None, help="skeleton map JSON (default: the shipped maps)")
-    p.add_argument("--onto-scale", type=_onto_scale, default="auto",
-                   help="factor on the retargeted source's positions, or 'auto' (default: stature ratio)")
-    p.add_argument("--no-progress", action="store_true")
-
-
-def cmd_prepare(args: argparse.Namespace) -> int:
-    import re
-
-    from pomp_jax.motion.dataset import PrepareConfig, PreparedDataset, describe, prepare, read_label_map
-
-    extra = {}
-    if args.label_pattern:
-        try:
-            re.compile(args.label_pattern)
-        except re.error as e:
-            raise PompInputError(f"not a regular expression ({e})", field="--label-pattern") from None
-        extra["label_pattern"] = args.label_pattern
-    cfg = PrepareConfig(target_fps=args.fps, scale=args.scale, fps_override=args.fps_override, mirror=args.mirror,
-                        **extra)
-    label_map = read_label_map(args.labels) if args.labels else None
-    summary = prepare(args.src, args.out, cfg, progress=not args.no_progress, limit=args.limit,
-                      label_map=label_map, deepmimic_character=args.deepmimic_character, onto=args.onto,
-                      onto_map=args.onto_map, onto_scale=args.onto_scale)
-    print(f"prepared {summary.written} clips ({summary.frames} frames), skipped {summary.skipped} already done, "
-          f"{len(summary.failed)} failed, in {summary.seconds:.1f} s")
-    for f in summary.failed:
-        print(f"  FAILED {f['source']}: {f['error']}")
-    print(describe(PreparedDataset(args.out)))
-    return 0
-
-
 def _lazy(module: str, add: str, cmd: str):
     """Sub-command defined in another module, imported only when used or listed."""
-    import importlib
 
     def add_args(p: argparse.ArgumentParser) -> None:
         getattr(importlib.import_module(module), add)(p)
@@ -99,7 +26,8 @@ def _lazy(module: str, add: str, cmd: str):
 
 
 COMMANDS = {
-    "prepare": (add_prepare_arguments, cmd_prepare, "turn BVH motion capture into the paper's motion variables"),
+    "prepare": (*_lazy("pomp_jax.motion.prepare_cli", "add_prepare_arguments", "cmd_prepare"),
+                "turn BVH motion capture into the paper's motion variables"),
     "simulate": (*_lazy("pomp_jax.sim.replay", "add_simulate_arguments", "cmd_simulate"),
                  "replay every prepared clip through the simulator and store simulated poses and impulses"),
     "train-pae": (*_lazy("pomp_jax.phase.cli", "add_train_pae_arguments", "cmd_train_pae"),
@@ -112,9 +40,9 @@ COMMANDS = {
                  "run every stage from raw BVH files to a trained model (prepare ... train), skipping done ones"),
     "demo": (*_lazy("pomp_jax.demo", "add_demo_arguments", "cmd_demo"),
              "a character walks and runs along a path over generated terrain, is bumped; writes BVH, video, metrics"),
-    "fmd-encoder": (*_lazy("pomp_jax.eval.fmd_encoder", "add_fmd_encoder_arguments", "cmd_fmd_encoder"),
+    "fmd-encoder": (*_lazy("pomp_jax.eval.fmd_cli", "add_fmd_encoder_arguments", "cmd_fmd_encoder"),
                     "train the motion encoder whose features FMD compares"),
-    "eval": (*_lazy("pomp_jax.eval.evaluate", "add_eval_arguments", "cmd_eval"),
+    "eval": (*_lazy("pomp_jax.eval.cli", "add_eval_arguments", "cmd_eval"),
              "generate motion for a split's clip controls and report FMD, foot skating, penetration, runtime"),
 }
 
@@ -127,11 +55,22 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help=help_text, description=help_text)
         if name == selected:
             add_args(sp)
-        sp.set_defaults(func=fn)
+        sp.set_defaults(func=fn, run_command=main)     # pipeline chains sub-commands through main
     return p
 
 
+XLA_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+
+
+def set_xla_flags() -> None:
+    """Add the flag without which ``jit(vmap(scan(mjx.step)))`` froze on a CPU to ``XLA_FLAGS`` (unless set)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_enable_concurrency_optimized_scheduler" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " " + XLA_FLAG).strip()
+
+
 def main(argv: list[str] | None = None) -> int:
+    set_xla_flags()
     argv = sys.argv[1:] if argv is None else list(argv)
     selected = next((a for a in argv if a in COMMANDS), None)
     args = build_parser(selected).parse_args(argv)

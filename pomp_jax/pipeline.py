@@ -78,8 +78,8 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
 
 
 def cmd_pipeline(args: argparse.Namespace) -> int:
-    from pomp_jax.cli import main
-
+    """Run the stages through ``args.run_command`` (the ``pomp`` entry point's ``main``, set by cli.py)."""
+    main = args.run_command
     for stage, argv in stage_commands(args):
         if stage in args.skip:
             print(f"[pipeline] {stage}: skipped (--skip)")

@@ -1,0 +1,82 @@
+"""``pomp prepare SRC... OUT``: argument parsing for the data stage (``motion.dataset.prepare``)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion.dataset import PrepareConfig, PreparedDataset, describe, prepare, read_label_map
+
+
+def _scale(text: str) -> float | None:
+    if text == "auto":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--scale: expected 'auto' or a number of metres per unit, got {text!r}")
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"--scale must be > 0, got {v}")
+    return v
+
+
+def _onto_scale(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--onto-scale: expected 'auto' or a positive number, got {text!r}")
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"--onto-scale must be > 0, got {v}")
+    return v
+
+
+def add_prepare_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("src", nargs="+", help="one or more sources, in order: a folder of .bvh files and/or DeepMimic "
+                   "motion files (JSON with \"Frames\"), one such file, or a .tar/.tar.xz archive of .bvh files")
+    p.add_argument("out", help="output dataset folder (created; re-running resumes)")
+    p.add_argument("--fps", type=float, default=60.0, help="target frame rate (default 60, as the paper)")
+    p.add_argument("--scale", type=_scale, default=None,
+                   help="metres per source length unit, or 'auto' (default: detect from character height)")
+    p.add_argument("--fps-override", type=float, default=None,
+                   help="use this source frame rate instead of the files' Frame Time")
+    p.add_argument("--mirror", action="store_true", help="also write left/right mirrored copies")
+    p.add_argument("--labels", default=None,
+                   help="JSON label map {clip name: {\"content\": ..., \"style\": ...}} (overrides names)")
+    p.add_argument("--label-pattern", default=None,
+                   help="regex on clip names with named groups content/style (default: Bandai-Namco names)")
+    p.add_argument("--limit", type=int, default=None, help="only the first N source clips")
+    p.add_argument("--deepmimic-character", default=None,
+                   help="DeepMimic character file for the DeepMimic motions (default: characters/NAME.txt beside "
+                        "or above the motions folder, e.g. ../characters/humanoid3d.txt)")
+    p.add_argument("--onto", default=None, metavar="REFERENCE",
+                   help="retarget clips of another skeleton onto this training skeleton: a .bvh file or a "
+                        "prepared dataset folder (e.g. OUT itself); see docs/data.md")
+    p.add_argument("--onto-map", default=None, help="skeleton map JSON (default: the shipped maps)")
+    p.add_argument("--onto-scale", type=_onto_scale, default="auto",
+                   help="factor on the retargeted source's positions, or 'auto' (default: stature ratio)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def cmd_prepare(args: argparse.Namespace) -> int:
+    extra = {}
+    if args.label_pattern:
+        try:
+            re.compile(args.label_pattern)
+        except re.error as e:
+            raise PompInputError(f"not a regular expression ({e})", field="--label-pattern") from None
+        extra["label_pattern"] = args.label_pattern
+    cfg = PrepareConfig(target_fps=args.fps, scale=args.scale, fps_override=args.fps_override, mirror=args.mirror,
+                        **extra)
+    label_map = read_label_map(args.labels) if args.labels else None
+    summary = prepare(args.src, args.out, cfg, progress=not args.no_progress, limit=args.limit,
+                      label_map=label_map, deepmimic_character=args.deepmimic_character, onto=args.onto,
+                      onto_map=args.onto_map, onto_scale=args.onto_scale)
+    print(f"prepared {summary.written} clips ({summary.frames} frames), skipped {summary.skipped} already done, "
+          f"{len(summary.failed)} failed, in {summary.seconds:.1f} s")
+    for f in summary.failed:
+        print(f"  FAILED {f['source']}: {f['error']}")
+    print(describe(PreparedDataset(args.out)))
+    return 0
