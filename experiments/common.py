@@ -19,6 +19,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 RESULTS = REPO / "experiments" / "results"
+# batched MJX froze on a CPU without this flag (docs/usage.md); set before any script imports JAX
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
 
 # POMP paper (Tables 1-2), as printed. Runtime in ms (RTX 3090, PyTorch/ONNX), parameter counts as strings.
 PAPER = {
