@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from pomp_jax.errors import PompInputError, check_shape
+from pomp_jax.motion.skeleton import ancestors
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
 TINTS = ((0.85, 0.45, 0.25), (0.25, 0.55, 0.85), (0.35, 0.75, 0.35), (0.8, 0.7, 0.2), (0.65, 0.35, 0.75))
@@ -142,6 +143,13 @@ def render_mujoco(scene: RenderScene, config: VideoConfig = VideoConfig()) -> np
 
 
 # ---------------------------------------------------------------------------------------- matplotlib
+def skeleton_bones(parents: tuple[int, ...], root: int) -> list[tuple[int, int]]:
+    """(joint, parent) pairs to draw: every bone except those ending at a joint above ``root`` (static parents
+    such as Bandai's ``joint_Root``, which stay where the capture put them, not on the body)."""
+    above = set(ancestors(parents, root))
+    return [(j, p) for j, p in enumerate(parents) if p >= 0 and p not in above and j not in above]
+
+
 def render_matplotlib(scene: RenderScene, config: VideoConfig = VideoConfig()) -> np.ndarray:
     """RGB frames (N, H, W, 3) uint8 of a 3D stick figure per character over the terrain (no GL needed)."""
     import matplotlib
@@ -172,7 +180,7 @@ def render_matplotlib(scene: RenderScene, config: VideoConfig = VideoConfig()) -
         gy = np.asarray(height_at(scene.terrain, jnp.asarray(np.stack([gx, gz], -1))), np.float64)
     ax.plot_surface(gx, gz, gy, color=(0.6, 0.65, 0.58), alpha=0.55, linewidth=0.2, edgecolor=(0.4, 0.45, 0.4),
                     shade=True)
-    bones = [(j, p) for j, p in enumerate(scene.parents) if p >= 0]
+    bones = skeleton_bones(scene.parents, scene.root)
     lines = [[ax.plot([], [], [], color=TINTS[i % len(TINTS)], lw=2.5, solid_capstyle="round")[0]
               for _ in bones] for i in range(pos.shape[0])]
     ax.set_axis_off()

@@ -225,3 +225,20 @@ def test_path_following_on_constructed_tracks():
     assert r["cross_track_max_m"] == pytest.approx(0.3, abs=1e-9)
     with pytest.raises(PompInputError, match="2 waypoints"):
         path_following(on, path[:1])
+
+
+def test_skeleton_view_draws_no_bone_to_a_static_parent_above_the_root():
+    """Bandai's joint_Root sits above the simulated root where the capture put it (e.g. the origin): the stick
+    figure must not draw a bone from the body to it. Moving that joint anywhere must not change a pixel."""
+    sk = skeleton_m(above_root=True)
+    root = 1
+    _, _, world = fake_poses(sk, root, 4)
+    far = world.copy()
+    far[:, 0] = [0.0, 0.0, 0.0]                     # static parent left at the origin
+    near = world.copy()
+    near[:, 0] = world[:, root]                     # ... or on the root joint itself
+    cfg = VideoConfig(width=96, height=64, fps=30.0, backend="matplotlib")
+    a, _ = render_frames(RenderScene(far[None], tuple(sk.parents), FPS, root=root), cfg)
+    b, _ = render_frames(RenderScene(near[None], tuple(sk.parents), FPS, root=root), cfg)
+    assert a.std() > 5                              # something was drawn
+    np.testing.assert_array_equal(a, b)
