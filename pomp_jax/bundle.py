@@ -23,13 +23,33 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import dataclass, field
+import tempfile
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from pomp_jax import checkpoint
+from pomp_jax import loop as L
 from pomp_jax.errors import PompInputError
-from pomp_jax.motion.types import Skeleton
+from pomp_jax.kinematic import data as kdata
+from pomp_jax.kinematic.config import KinematicConfig
+from pomp_jax.kinematic.model import kinematic_init
+from pomp_jax.motion import rotations as R
+from pomp_jax.motion.bvh import read_bvh, write_bvh
+from pomp_jax.motion.dataset import PreparedDataset
+from pomp_jax.motion.layout import MotionLayout
+from pomp_jax.motion.types import Clip, Skeleton
+from pomp_jax.outputs import world_positions
+from pomp_jax.phase.losses import save_model
+from pomp_jax.phase.pae import PAEConfig, pae_init
+from pomp_jax.sim.character import build_character, character_mass
+from pomp_jax.sim.colliders import character_spec
+from pomp_jax.sim.dataset_sim import choose_reference_clip, stage_ground_offset
+from pomp_jax.sim.pd import PDConfig, root_bounded_pd
+from pomp_jax.sim.scene import build_model
+from pomp_jax.sim.step import SimConfig, make_sim
 
 FORMAT = "pomp-model"
 VERSION = 1
@@ -60,12 +80,10 @@ class Bundle:
         return None
 
     def character(self):
-        from pomp_jax.sim.character import build_character
         return build_character(self.skeleton, ref_rotations=self.ref_rotations)
 
     def fps(self) -> float:
         """Frame rate of the models: the PAE's, else model.json's ``source.fps``."""
-        from pomp_jax import checkpoint
 
         if self.pae is not None:
             return float(checkpoint.load_meta(self.pae)["pae_config"]["fps"])
@@ -78,7 +96,6 @@ class Bundle:
     def models(self, terrain=None, *, use_dynamics: bool = True, **loop_fields):
         """``loop.LoopModels`` of this folder on ``terrain`` (``sim.terrain.Terrain`` or None: flat), through
         ``loop.load_models`` (which masks inputs the checkpoint was trained without)."""
-        from pomp_jax import loop as L
 
         fps = self.fps()
         sim = self.sim(fps, terrain) if use_dynamics else None
@@ -92,11 +109,6 @@ class Bundle:
         """The MJX simulator of this character at ``fps`` with ``substeps``, the residual root bound and the
         floor ``ground_offset`` m below the dataset's ground (``replay.stage_ground_offset``; 0 when model.json
         has none, as folders written before the field)."""
-        from pomp_jax.sim.pd import PDConfig
-        from pomp_jax.sim.character import character_mass
-        from pomp_jax.sim.pd import root_bounded_pd
-        from pomp_jax.sim.scene import build_model
-        from pomp_jax.sim.step import SimConfig, make_sim
 
         ch = self.character()
         pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, self.root_bound)
@@ -106,7 +118,6 @@ class Bundle:
 
 def load_bundle(path) -> Bundle:
     """Read a model folder (module doc); clear errors name the missing file or field."""
-    from pomp_jax.motion.bvh import read_bvh
 
     path = Path(path)
     mj = path / "model.json"
@@ -146,7 +157,6 @@ def load_bundle(path) -> Bundle:
 def _copy_inference_only(src, dst) -> None:
     """Copy a ``pomp train`` checkpoint without the optimiser state (only parameters ``0/...``, the
     re-estimated Gamma and the meta are read for inference): a third of the size."""
-    from pomp_jax import checkpoint
 
     with np.load(src, allow_pickle=False) as z:
         keep = {k: z[k] for k in z.files if k.startswith("0/") or k.startswith("inference/") or k == "__meta__"}
@@ -169,8 +179,6 @@ def _number(value, path, field_name: str) -> float:
 def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, *, pae=None, substeps: int = 4,
                  root_bound: float = 1.0, ground_offset: float = 0.0, vocab: dict | None = None, source: dict | None = None) -> Path:
     """Write a model folder: copy the checkpoint files, write skeleton.bvh (one frame) and model.json."""
-    from pomp_jax.motion.bvh import write_bvh
-    from pomp_jax.motion.types import Clip
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -197,8 +205,6 @@ def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None,
     """Model folder from a ``pomp pipeline`` dataset (module doc). kinematic / pae: other files than
     DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz. ``extra_source``: more keys for
     model.json's ``source`` record (e.g. the command that trained it, the data's attribution)."""
-    from pomp_jax.motion.dataset import PreparedDataset
-    from pomp_jax.sim.dataset_sim import choose_reference_clip, stage_ground_offset
 
     ds = PreparedDataset(dataset)
     kin = Path(kinematic) if kinematic else Path(dataset) / "models" / f"pomp-{config}.npz"
@@ -220,9 +226,7 @@ def random_kinematic_params(cfg, seed: int = 0) -> dict:
     """Random parameters with ``kinematic_init``'s structure, drawn in numpy (``kinematic_init`` itself takes
     ~20 s to compile on this CPU even for a tiny config): matrices uniform in +-1/sqrt(fan_in) (fan_in = the
     second-to-last axis), layer-norm scales 1, biases 0, the Gamma table 1 (``diffusion.initial_gamma``)."""
-    import jax
 
-    from pomp_jax.kinematic.model import kinematic_init
 
     shapes = jax.eval_shape(lambda k: kinematic_init(k, cfg), jax.random.PRNGKey(0))
     rng = np.random.default_rng(seed)
@@ -249,20 +253,8 @@ def write_random_bundle(out, skeleton: Skeleton, *, fps: float, preset: str = "s
     ``kinematic_changes``), an aligned-PAE stand-in with ``PAEConfig.small``-style kernels. y is
     normalised around the standing reference pose (y_mean) with a small ``y_std``, so the random network's
     targets stay near standing. Its motion means nothing; its shapes and costs are a real model's."""
-    import tempfile
-    from dataclasses import asdict
 
-    import jax
 
-    from pomp_jax import checkpoint
-    from pomp_jax.kinematic import data as kdata
-    from pomp_jax.kinematic.config import KinematicConfig
-    from pomp_jax.motion import rotations as R
-    from pomp_jax.motion.layout import MotionLayout
-    from pomp_jax.outputs import world_positions
-    from pomp_jax.phase.losses import save_model
-    from pomp_jax.phase.pae import PAEConfig, pae_init
-    from pomp_jax.sim.colliders import character_spec
 
     j = skeleton.num_joints
     ref = np.tile([1.0, 0, 0, 0], (j, 1)) if ref_rotations is None else np.asarray(ref_rotations, np.float64)

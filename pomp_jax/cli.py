@@ -1,11 +1,13 @@
 """The ``pomp`` command: a registry of sub-commands, each the ``add_*_arguments`` / ``cmd_*`` pair of a command
 module, imported (by name) only when selected. ``main`` sets the XLA flag batched MJX needs on a CPU
 (``XLA_FLAGS=--xla_cpu_enable_concurrency_optimized_scheduler=false``, docs/usage.md) before any sub-command
-imports JAX."""
+imports JAX, and picks ``MUJOCO_GL`` for the renderer when it is unset (``choose_gl_backend``)."""
 
 from __future__ import annotations
 
 import argparse
+import ctypes.util
+import glob
 import importlib
 import os
 import sys
@@ -69,8 +71,25 @@ def set_xla_flags() -> None:
         os.environ["XLA_FLAGS"] = (flags + " " + XLA_FLAG).strip()
 
 
+def choose_gl_backend() -> str | None:
+    """``MUJOCO_GL`` for MuJoCo's offscreen renderer when unset: ``egl`` where a GPU render node exists, else
+    ``osmesa`` where Mesa's OSMesa library is installed, else ``egl`` where only a (software) ``libEGL`` is,
+    else unset (the renderer then fails to make a context and ``pomp demo`` draws the matplotlib skeleton
+    view). Must run before ``mujoco`` is imported. Returns the value in effect."""
+    if "MUJOCO_GL" not in os.environ:
+        if glob.glob("/dev/dri/renderD*") or os.path.exists("/dev/nvidia0"):
+            os.environ["MUJOCO_GL"] = "egl"
+        elif ctypes.util.find_library("OSMesa"):
+            os.environ["MUJOCO_GL"] = "osmesa"
+            os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+        elif ctypes.util.find_library("EGL"):
+            os.environ["MUJOCO_GL"] = "egl"
+    return os.environ.get("MUJOCO_GL")
+
+
 def main(argv: list[str] | None = None) -> int:
     set_xla_flags()
+    choose_gl_backend()
     argv = sys.argv[1:] if argv is None else list(argv)
     selected = next((a for a in argv if a in COMMANDS), None)
     args = build_parser(selected).parse_args(argv)

@@ -20,14 +20,24 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")          # headless GL for mujoco.Renderer; must precede `import mujoco`
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from pomp_jax.errors import PompInputError  # noqa: E402
+from pomp_jax import loop as L
+from pomp_jax.bundle import load_bundle
+from pomp_jax.controls import Controls, stack_controls
+from pomp_jax.errors import PompInputError
+from pomp_jax.outputs import path_following, rollout_metrics, world_positions, write_metrics_json, write_motion_bvh
+from pomp_jax.realtime import HostLoop
+from pomp_jax.render import BACKENDS, RenderScene, VideoConfig, mp4_available, render_frames, write_png, write_video
+from pomp_jax.sim.perturb import impulse
+from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
+from pomp_jax.sim.scene import build_model
+from pomp_jax.sim.terrain import KINDS, TerrainConfig, make_terrain
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "assets" / "default_model"
 DEFAULT_PATH = ((0.0, 0.0), (0.0, 5.0), (3.0, 8.0), (6.0, 5.0), (6.0, -1.0))
@@ -97,7 +107,6 @@ def path_controls(path, speeds: np.ndarray, fps: float, gait: np.ndarray, style:
     """``controls.Controls`` following the polyline ``path`` (W, 2) with a per-frame speed (F,) m/s: the
     desired position after frame t is at arc length sum(speeds[:t]) / fps; velocity = tangent * speed
     there, zero after the end; facing = the tangent. gait (F, n_gait), style (F, n_style) one-hots."""
-    from pomp_jax.controls import Controls
 
     w = np.asarray(path, np.float64)
     seg = np.diff(w, axis=0)
@@ -119,7 +128,6 @@ def path_controls(path, speeds: np.ndarray, fps: float, gait: np.ndarray, style:
 
 def demo_controls(opts: DemoOptions, layout, fps: float, bundle, offsets: np.ndarray):
     """Batched Controls (B, F, ...) for B characters whose paths are ``opts.path`` shifted by offsets (B, 2)."""
-    from pomp_jax.controls import stack_controls
 
     f = opts.frames
     run_start = int(round(opts.run_from * f))
@@ -143,7 +151,6 @@ def demo_controls(opts: DemoOptions, layout, fps: float, bundle, offsets: np.nda
 def make_demo_terrain(opts: DemoOptions, offsets: np.ndarray):
     """The generated terrain (``sim.terrain.make_terrain``) covering the path with 2 m to spare, flat
     within reach of the start positions; None for "flat"."""
-    from pomp_jax.sim.terrain import TerrainConfig, make_terrain
 
     if opts.terrain == "flat":
         return None
@@ -156,13 +163,7 @@ def make_demo_terrain(opts: DemoOptions, offsets: np.ndarray):
 # ------------------------------------------------------------------------------------------------- run
 def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     """Run the demo (module doc) and write its outputs; returns what was written and measured."""
-    import jax
-    import jax.numpy as jnp
 
-    from pomp_jax import loop as L
-    from pomp_jax.bundle import load_bundle
-    from pomp_jax.outputs import path_following, rollout_metrics, world_positions, write_metrics_json, write_motion_bvh
-    from pomp_jax.sim.perturb import impulse
 
     t_start = time.perf_counter()
     if opts.compile_cache is not None:      # JAX's persistent cache: a rerun with the same shapes skips compiling
@@ -218,7 +219,6 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
 
     frame_ms = None
     if host_physics:     # C MuJoCo between the loop's two jitted stages (pomp_jax.realtime)
-        from pomp_jax.realtime import HostLoop
 
         host = HostLoop(models, b)
         state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
@@ -318,17 +318,13 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
 
 def _write_demo_video(opts: DemoOptions, bundle, models, terrain, arrays: dict, out_dir: Path):
     """Render and write the video; (path, backend)."""
-    from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_video
-    from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
 
     mj = qpos = None
     if opts.renderer != "matplotlib":
         if models.sim is not None:
             mj, pm = models.sim.meta.mj_model, models.sim.meta.pose_map
         else:                               # kinematic only: the C model of the same character, for drawing
-            from pomp_jax.sim.scene import build_model
 
-            from dataclasses import replace
 
             ch = bundle.character()
             mj = build_model(ch, terrain)
@@ -342,7 +338,6 @@ def _write_demo_video(opts: DemoOptions, bundle, models, terrain, arrays: dict, 
     frames, backend = render_frames(scene, VideoConfig(width=opts.width, height=opts.height, fps=opts.video_fps,
                                                        backend=opts.renderer))
     if opts.stills > 0:                    # evenly spaced frames as PNG (docs figures)
-        from pomp_jax.render import write_png
 
         for k, i in enumerate(np.linspace(0, len(frames) - 1, opts.stills).round().astype(int)):
             write_png(out_dir / f"still_{k}.png", frames[i])
@@ -368,8 +363,6 @@ def default_compile_cache() -> Path:
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
-    from pomp_jax.render import BACKENDS
-    from pomp_jax.sim.terrain import KINDS
 
     d = DemoOptions()
     p.add_argument("--model", type=Path, default=DEFAULT_MODEL,

@@ -29,10 +29,16 @@ import json
 import math
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from pomp_jax.errors import PompInputError, check_shape
+from pomp_jax.eval import metrics as M
+from pomp_jax.motion.bvh import write_bvh
+from pomp_jax.motion.skeleton import fk_clip
 from pomp_jax.motion.types import Clip, Skeleton
+from pomp_jax.sim.colliders import character_spec
+from pomp_jax.sim.terrain import height_at
 
 FALL_FRACTION = 0.5
 TOE_H, ANKLE_H = 0.025, 0.033
@@ -42,7 +48,6 @@ TOE_H, ANKLE_H = 0.025, 0.033
 def world_positions(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """World joint positions (F, J, 3) of poses as the loop defines them (FK with the skeleton's offsets,
     then shifted so joint ``root`` is at root_pos (F, 3)); one jitted FK per topology (``fk_clip``)."""
-    from pomp_jax.motion.skeleton import fk_clip
 
     rot = np.asarray(rotations, np.float64)
     offs = np.asarray(skeleton.offsets, np.float64)
@@ -55,7 +60,6 @@ def motion_clip(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: 
                 name: str = "pomp_demo") -> Clip:
     """A ``Clip`` of simulated poses: root_pos (F, 3) canonical world position of joint ``root`` (metres),
     rotations (F, J, 4) local quaternions (w, x, y, z). Joint 0's translation places ``root`` at root_pos."""
-    from pomp_jax.motion.skeleton import fk_clip
 
     j = skeleton.num_joints
     rot = np.asarray(rotations, np.float64)
@@ -91,7 +95,6 @@ def write_motion_bvh(path, skeleton: Skeleton, root: int, root_pos: np.ndarray, 
                      fps: float, name: str | None = None) -> Path:
     """Write the simulated motion (see ``motion_clip``) as BVH: position + rotation channels on joint 0,
     rotations on the others; returns the path."""
-    from pomp_jax.motion.bvh import write_bvh
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -104,7 +107,6 @@ def write_motion_bvh(path, skeleton: Skeleton, root: int, root_pos: np.ndarray, 
 # --------------------------------------------------------------------------------------------- metrics
 def foot_joints(skeleton: Skeleton) -> tuple[list[int], list[int]]:
     """(toe joints, ankle joints) of the character's foot colliders (``sim.colliders.character_spec``)."""
-    from pomp_jax.sim.colliders import character_spec
 
     spec = character_spec(skeleton)
     toes, ankles = [], []
@@ -160,9 +162,7 @@ def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleto
     (rest) pose's world joint positions on flat ground y = 0 (gives each joint's standing height); terrain:
     ``sim.terrain.Terrain`` or None (flat y = 0); seconds: wall time of the rollout (compile excluded).
     """
-    import jax.numpy as jnp
 
-    from pomp_jax.eval import metrics as M
 
     pos = np.asarray(positions, np.float32)
     check_shape("positions", pos, (None, None, skeleton.num_joints, 3))
@@ -182,7 +182,6 @@ def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleto
     if terrain is None:
         ground = np.zeros(pos.shape[:3], np.float32)
     else:
-        from pomp_jax.sim.terrain import height_at
         ground = np.asarray(height_at(terrain, jnp.asarray(pos[..., [0, 2]])), np.float32)
     fp = jnp.asarray(pos[:, :, feet])
     th = jnp.asarray(ground[:, :, feet])

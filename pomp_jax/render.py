@@ -6,7 +6,7 @@
   terrain heightfield or plane), one ``MjData`` per character; characters after the first are added to the
   scene with ``mjv_addGeoms`` and tinted. Needs an OpenGL platform: set ``MUJOCO_GL=egl`` (headless EGL;
   Mesa's software EGL works on a CPU-only machine) or ``osmesa`` BEFORE ``mujoco`` is first imported
-  (``pomp demo`` sets ``egl`` when the variable is unset). Where no GL context can be made the
+  (the ``pomp`` entry point picks one when the variable is unset: ``cli.choose_gl_backend``). Where no GL context can be made the
   ``"auto"`` backend falls back to:
 - ``"matplotlib"``: a 3D stick figure (bones from the skeleton's parents) over the terrain surface.
 
@@ -21,10 +21,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from pomp_jax.errors import PompInputError, check_shape
 from pomp_jax.motion.skeleton import ancestors
+from pomp_jax.sim.character import C2M
+from pomp_jax.sim.terrain import height_at
 
 BACKENDS = ("auto", "mujoco", "matplotlib")
 TINTS = ((0.85, 0.45, 0.25), (0.25, 0.55, 0.85), (0.35, 0.75, 0.35), (0.8, 0.7, 0.2), (0.65, 0.35, 0.75))
@@ -91,7 +94,6 @@ def render_mujoco(scene: RenderScene, config: VideoConfig = VideoConfig()) -> np
     """RGB frames (N, H, W, 3) uint8 with ``mujoco.Renderer``; raises when no GL context can be created."""
     import mujoco
 
-    from pomp_jax.sim.character import C2M
 
     if scene.qpos is None or scene.mj_model is None:
         raise PompInputError("the MuJoCo backend needs qpos and mj_model", field="qpos")
@@ -174,9 +176,7 @@ def render_matplotlib(scene: RenderScene, config: VideoConfig = VideoConfig()) -
     if scene.terrain is None:
         gy = np.zeros_like(gx)
     else:
-        import jax.numpy as jnp
 
-        from pomp_jax.sim.terrain import height_at
         gy = np.asarray(height_at(scene.terrain, jnp.asarray(np.stack([gx, gz], -1))), np.float64)
     ax.plot_surface(gx, gz, gy, color=(0.6, 0.65, 0.58), alpha=0.55, linewidth=0.2, edgecolor=(0.4, 0.45, 0.4),
                     shade=True)
