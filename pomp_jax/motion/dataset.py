@@ -1,7 +1,6 @@
 """A staged, resumable dataset folder: ``pomp prepare SRC OUT`` (its reader is ``motion/prepared.py``).
 
 Layout of a prepared dataset ``OUT/``::
-
     manifest.json      format version, prepare config, skeleton, label vocabularies, one record per clip
                        (source, sha256, frames, labels, split, file), failures, and the stages run so far
     clips/NAME.npz     the clip's motion variables (see ``features.PREPARE_KEYS``), no pickle
@@ -20,6 +19,7 @@ retargeted onto it (``motion/onto.py``) and its IK residual is recorded in its m
 from __future__ import annotations
 
 import hashlib
+import math
 import json
 import os
 import re
@@ -41,6 +41,7 @@ from pomp_jax.motion.canonical import canonicalize, mirror, resample, root_joint
 from pomp_jax.motion.deepmimic import (find_deepmimic_character, is_deepmimic_motion, parse_deepmimic,
                                        read_deepmimic_character)
 from pomp_jax.motion.features import FeatureConfig, foot_joints, left_right_pairs, motion_features
+from pomp_jax.motion.limits import DEFAULT_LIMITS, InputLimits
 from pomp_jax.motion.prepared import FORMAT_VERSION, PreparedDataset, describe, split_of
 from pomp_jax.motion.skeleton import fk_clip_full
 
@@ -131,7 +132,6 @@ _MOTION_SUFFIXES = (".txt", ".json")
 
 
 def _deepmimic_item(p: Path, data: bytes, character: str | Path | None, src: Path) -> SourceItem:
-
     if character is not None:
         return SourceItem(p.stem, str(p), data, "deepmimic", str(character))
     found, tried = find_deepmimic_character(p, roots=(src,) if src.is_dir() else ())
@@ -145,7 +145,6 @@ def iter_sources(src: str | Path, *, deepmimic_character: str | Path | None = No
     holding a JSON object with ``"Frames"``; other text files, such as DeepMimic character files or CMU's
     ``_gait.txt`` sidecars, are passed over). A DeepMimic motion's character is ``deepmimic_character`` or
     found by :func:`~pomp_jax.motion.deepmimic.find_deepmimic_character`."""
-
     src = Path(src)
     if not src.exists():
         raise PompInputError("source not found; expected a folder of .bvh or DeepMimic motion files, or a "
@@ -205,24 +204,26 @@ def source_digest(item: SourceItem) -> str:
 
 @lru_cache(maxsize=8)
 def _deepmimic_character(path: str, mtime: float):
-
     return read_deepmimic_character(path)
 
 
-def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | None = None):
+def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | None = None,
+                        limits: InputLimits = DEFAULT_LIMITS):
     """Parse, canonicalise (metres, Y up, forward +Z, ground at y = 0) and resample one source clip.
+
+    limits: largest input accepted, checked while parsing and on the resampled frame count.
 
     DeepMimic motions are read on their character (``item.character``), always in metres (``cfg.scale`` and
     ``cfg.fps_override`` are for BVH files), turned from their +X forward to +Z, and labelled by
     :func:`deepmimic_labels_from_name` unless ``cfg.label_pattern`` is not the default."""
 
     if item.kind == "deepmimic":
-
         if item.character is None:
             raise PompInputError("no DeepMimic character file found (looked for " + ", ".join(item.tried) +
                                  "); pass --deepmimic-character PATH", path=item.origin)
         char = _deepmimic_character(item.character, os.path.getmtime(item.character))
-        clip = canonicalize(parse_deepmimic(item.data, char, source=item.origin), forward="+x", scale=1.0)
+        clip = canonicalize(parse_deepmimic(item.data, char, source=item.origin, limits=limits), forward="+x",
+                            scale=1.0)
         if cfg.label_pattern == BANDAI_NAME.pattern:
             labels = deepmimic_labels_from_name(item.name, Path(item.character).stem)
         else:
@@ -232,10 +233,14 @@ def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | 
             text = item.data.decode("utf-8")
         except UnicodeDecodeError:
             text = item.data.decode("latin-1")
-        clip = parse_bvh(text, source=item.origin, fps=cfg.fps_override)
+        clip = parse_bvh(text, source=item.origin, fps=cfg.fps_override, limits=limits)
         clip = canonicalize(clip, scale=cfg.scale)
         labels = labels_from_name(item.name, cfg.label_pattern)
     if abs(clip.fps - cfg.target_fps) > 1e-6:
+        n = max(clip.num_frames - 1, 0) / clip.fps * cfg.target_fps
+        limits.check_frames(math.floor(n + 1e-9) + 1 if math.isfinite(n) else math.inf, item.origin,
+                            what=f"frames after resampling {clip.num_frames} frames at {clip.fps:g} fps to "
+                                 f"{cfg.target_fps:g} fps")
         clip = resample(clip, cfg.target_fps)
     labels.update((label_map or {}).get(item.name, {}))
     return clip.replace(name=item.name, labels=labels)
@@ -243,7 +248,6 @@ def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | 
 
 def clip_features(clip, cfg: PrepareConfig) -> dict[str, np.ndarray]:
     """Motion variables of a canonical clip (FK, skeleton roles, features)."""
-
     sk = clip.skeleton
     grot, gpos = fk_clip_full(clip)
     return motion_features(clip, grot, gpos, root=root_joint(sk, clip.translations),
@@ -282,7 +286,7 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
             cfg: PrepareConfig = PrepareConfig(), *, progress: bool = True, limit: int | None = None,
             flush_every: int = 25, label_map: dict[str, dict[str, str]] | None = None,
             deepmimic_character: str | Path | None = None, onto=None, onto_map=None,
-            onto_scale: float | str = "auto") -> PrepareSummary:
+            onto_scale: float | str = "auto", limits: InputLimits = DEFAULT_LIMITS) -> PrepareSummary:
     """Turn the clips of ``src`` (one source or several, in order) into a prepared dataset in ``out``
     (resumable; see module doc).
 
@@ -293,15 +297,14 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
         retargeted onto it and record ``retarget`` (map, scale, IK residual in mm) in the manifest.
     onto_map: a skeleton map (``onto.SkeletonMap`` or JSON path) instead of the shipped ones.
     onto_scale: "auto" (stature ratio) or a number multiplying the source's positions.
+    limits: largest input accepted; a clip beyond them is recorded as failed within seconds.
     """
-
     sources = [src] if isinstance(src, (str, Path)) else list(src)
     if not sources:
         raise PompInputError("no source given; expected at least one folder, file or archive")
     out = Path(out)
     ref = smap = None
     if onto is not None:
-
         ref = onto if isinstance(onto, onto_mod.OntoReference) else onto_mod.load_reference(onto, scale=cfg.scale)
         if onto_map is not None:
             smap = onto_map if isinstance(onto_map, onto_mod.SkeletonMap) else onto_mod.read_skeleton_map(onto_map)
@@ -351,7 +354,7 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
                 bar.update(1)
                 continue
             try:
-                results = _prepare_one(item, cfg, manifest, label_map, onto_opts)
+                results = _prepare_one(item, cfg, manifest, label_map, onto_opts, limits)
             except (PompInputError, ValueError, KeyError) as e:  # a bad clip never stops the batch
                 failures[item.name] = {"source": item.origin, "sha256": digest, "error": str(e)}
                 summary.failed.append(failures[item.name])
@@ -385,20 +388,18 @@ def _same_topology(a, b) -> bool:
     return (tuple(a.names), tuple(a.parents)) == (tuple(b.names), tuple(b.parents))
 
 
-def _prepare_one(item: SourceItem, cfg: PrepareConfig, manifest: dict, label_map: dict | None, onto_opts=None):
-
-    clip = load_canonical_clip(item, cfg, label_map)
+def _prepare_one(item: SourceItem, cfg: PrepareConfig, manifest: dict, label_map: dict | None, onto_opts=None,
+                 limits: InputLimits = DEFAULT_LIMITS):
+    clip = load_canonical_clip(item, cfg, label_map, limits)
     extra: dict = {}
     if onto_opts is not None and not _same_topology(clip.skeleton, onto_opts[0].skeleton):
-
         ref, smap, scale = onto_opts
         res = onto_mod.retarget_onto(clip, ref, smap, scale=scale)
         extra["retarget"] = {"onto": ref.source, "source_joints": clip.skeleton.num_joints, **res.summary()}
         clip = res.clip
     sk_rec = _skeleton_record(clip.skeleton)
-    if manifest["skeleton"] is None:
-        manifest["skeleton"] = sk_rec
-    elif (manifest["skeleton"]["names"], manifest["skeleton"]["parents"]) != (sk_rec["names"], sk_rec["parents"]):
+    known = manifest["skeleton"]
+    if known is not None and (known["names"], known["parents"]) != (sk_rec["names"], sk_rec["parents"]):
         raise DatasetError("skeleton differs from the dataset's (joint names or hierarchy); pass --onto REFERENCE "
                            "(e.g. this dataset's folder) to retarget it onto the dataset's skeleton, or prepare "
                            "clips of another skeleton into another folder", path=item.origin)
@@ -406,6 +407,8 @@ def _prepare_one(item: SourceItem, cfg: PrepareConfig, manifest: dict, label_map
     if cfg.mirror:
         m = mirror(clip).replace(name=item.name + "_mirror")
         out.append((m.name, clip_features(m, cfg), m, extra))
+    if known is None:  # the dataset's skeleton is the first clip's that prepares
+        manifest["skeleton"] = sk_rec
     return out
 
 

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MotionFormatError
+from .limits import DEFAULT_LIMITS, InputLimits
+from .rotations import quat_slerp
 from .types import Clip, Skeleton
 
 __all__ = ["DeepMimicCharacter", "read_deepmimic_character", "read_deepmimic", "parse_deepmimic",
@@ -92,6 +94,8 @@ def _load_json(path: Path, text: str | bytes | None = None):
         return json.loads(text)
     except json.JSONDecodeError as e:
         raise MotionFormatError(f"invalid JSON: {e.msg}", path=path, line=e.lineno) from None
+    except RecursionError:
+        raise MotionFormatError("JSON nested too deeply; expected an object of rows of numbers", path=path) from None
 
 
 def _number(v, path, field) -> float:
@@ -157,8 +161,6 @@ def _axis_angle_quat(axis: int, angle: np.ndarray) -> np.ndarray:
 
 def _resample_keyframes(times: np.ndarray, rotations: np.ndarray, translations: np.ndarray, fps: float):
     """Sample keyframes at ``times`` (F,) uniformly at k / fps (slerp / lerp), k = 0..floor(T fps)."""
-    from .rotations import quat_slerp
-
     n = int(np.floor(times[-1] * fps + 1e-9)) + 1
     t = np.arange(n) / fps
     i1 = np.clip(np.searchsorted(times, t, side="right"), 1, len(times) - 1)
@@ -170,13 +172,14 @@ def _resample_keyframes(times: np.ndarray, rotations: np.ndarray, translations: 
 
 
 def read_deepmimic(motion_path: str | Path, character_path: str | Path | DeepMimicCharacter, *,
-                   fps: float | None = None) -> Clip:
+                   fps: float | None = None, limits: InputLimits = DEFAULT_LIMITS) -> Clip:
     """Read a DeepMimic motion file on its character into a Clip (see :func:`parse_deepmimic`)."""
-    return parse_deepmimic(None, character_path, source=motion_path, fps=fps)
+    return parse_deepmimic(None, character_path, source=motion_path, fps=fps, limits=limits)
 
 
 def parse_deepmimic(text: str | bytes | None, character_path: str | Path | DeepMimicCharacter, *,
-                    source: str | Path = "<string>", fps: float | None = None) -> Clip:
+                    source: str | Path = "<string>", fps: float | None = None,
+                    limits: InputLimits = DEFAULT_LIMITS) -> Clip:
     """Parse a DeepMimic motion (JSON text, or None to read the file ``source``) on its character into a Clip
     (metres, Y up, the character faces +X).
 
@@ -184,7 +187,8 @@ def parse_deepmimic(text: str | bytes | None, character_path: str | Path | DeepM
     60 fps). Rows are keyframes lasting ``dt``; where the dts differ by more than 1% (humanoid3d_roll) the
     keyframes are re-sampled uniformly at ``fps`` (slerp / lerp), otherwise rows are frames as they are. Quaternions are normalised (the files
     store 6 decimals) and made sign-continuous over frames.
-    Raises MotionFormatError naming the file and the field (``Frames[i][k]``) for malformed input.
+    Raises MotionFormatError naming the file and the field (``Frames[i][k]``) for malformed input or input
+    beyond ``limits`` (joints, frames as stored and after the keyframe resampling).
     """
     char = character_path if isinstance(character_path, DeepMimicCharacter) else \
         read_deepmimic_character(character_path)
@@ -193,6 +197,8 @@ def parse_deepmimic(text: str | bytes | None, character_path: str | Path | DeepM
     frames = raw.get("Frames") if isinstance(raw, dict) else None
     if not isinstance(frames, list) or not frames:
         raise MotionFormatError("no frames; expected a non-empty list of rows", path=path, field="Frames")
+    limits.check_joints(char.skeleton.num_joints, str(char.path), field="Skeleton.Joints")
+    limits.check_frames(len(frames), str(path), field="Frames", what="rows")
     width = char.num_params
     for i, row in enumerate(frames):
         if not isinstance(row, list) or len(row) != width:
@@ -266,6 +272,8 @@ def parse_deepmimic(text: str | bytes | None, character_path: str | Path | DeepM
     rotations = rotations * sign[..., None]
     labels = {"loop": raw.get("Loop")} if isinstance(raw.get("Loop"), str) else {}
     if not uniform:  # keyframes with varying durations (humanoid3d_roll): sample uniformly at fps
+        limits.check_frames(math.floor(float(np.sum(seg)) * fps + 1e-9) + 1 if math.isfinite(float(np.sum(seg)) * fps)
+                            else math.inf, str(path), field="Frames", what="frames after resampling the keyframes")
         rotations, translations = _resample_keyframes(np.concatenate([[0.0], np.cumsum(seg)]), rotations,
                                                       translations, float(fps))
     return Clip(skeleton=sk, rotations=rotations, translations=translations, fps=float(fps), name=path.stem,

@@ -154,7 +154,8 @@ def left_right_pairs(names) -> list[tuple[int, int]]:
                 raise ValueError(f"cannot tell which of {names[a]!r} and {names[b]!r} is the left joint")
             pairs.append((a, b) if la else (b, a))
     if not pairs:
-        raise ValueError(f"no left/right joint pairs found by name in ({', '.join(names)})")
+        shown = ", ".join(names[:40]) + (f", ... ({len(names)} joints)" if len(names) > 40 else "")
+        raise ValueError(f"no left/right joint pairs found by name in ({shown})")
     return pairs
 
 

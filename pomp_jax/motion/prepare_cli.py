@@ -7,6 +7,7 @@ import re
 
 from pomp_jax.errors import PompInputError
 from pomp_jax.motion.dataset import PrepareConfig, PreparedDataset, describe, prepare, read_label_map
+from pomp_jax.motion.limits import DEFAULT_LIMITS, InputLimits
 
 
 def _scale(text: str) -> float | None:
@@ -57,6 +58,17 @@ def add_prepare_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--onto-map", default=None, help="skeleton map JSON (default: the shipped maps)")
     p.add_argument("--onto-scale", type=_onto_scale, default="auto",
                    help="factor on the retargeted source's positions, or 'auto' (default: stature ratio)")
+    d = DEFAULT_LIMITS
+    p.add_argument("--max-joints", type=int, default=d.max_joints,
+                   help=f"fail a clip with more joints (default {d.max_joints})")
+    p.add_argument("--max-depth", type=int, default=d.max_depth,
+                   help=f"fail a clip whose hierarchy is nested deeper (default {d.max_depth})")
+    p.add_argument("--max-channels", type=int, default=d.max_channels,
+                   help=f"fail a clip with more channels in all (default {d.max_channels})")
+    p.add_argument("--max-line-chars", type=int, default=d.max_line_chars,
+                   help=f"fail a BVH file with a longer line (default {d.max_line_chars})")
+    p.add_argument("--max-frames", type=int, default=d.max_frames,
+                   help=f"fail a clip with more frames, as stored or after resampling (default {d.max_frames})")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -70,10 +82,15 @@ def cmd_prepare(args: argparse.Namespace) -> int:
         extra["label_pattern"] = args.label_pattern
     cfg = PrepareConfig(target_fps=args.fps, scale=args.scale, fps_override=args.fps_override, mirror=args.mirror,
                         **extra)
+    try:
+        limits = InputLimits(max_joints=args.max_joints, max_depth=args.max_depth, max_channels=args.max_channels,
+                             max_line_chars=args.max_line_chars, max_frames=args.max_frames)
+    except ValueError as e:
+        raise PompInputError(str(e), field="--max-*") from None
     label_map = read_label_map(args.labels) if args.labels else None
     summary = prepare(args.src, args.out, cfg, progress=not args.no_progress, limit=args.limit,
                       label_map=label_map, deepmimic_character=args.deepmimic_character, onto=args.onto,
-                      onto_map=args.onto_map, onto_scale=args.onto_scale)
+                      onto_map=args.onto_map, onto_scale=args.onto_scale, limits=limits)
     print(f"prepared {summary.written} clips ({summary.frames} frames), skipped {summary.skipped} already done, "
           f"{len(summary.failed)} failed, in {summary.seconds:.1f} s")
     for f in summary.failed:

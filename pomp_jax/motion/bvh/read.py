@@ -1,7 +1,6 @@
-"""BVH (Biovision Hierarchy) reading and writing. See docs/bvh.md for the supported format and errors.
+"""BVH (Biovision Hierarchy) reading: ``parse_bvh(text, ...)`` / ``read_bvh(path, ...)`` -> Clip.
 
-- ``parse_bvh(text, ...)`` / ``read_bvh(path, ...)`` -> :class:`~pomp_jax.motion.types.Clip`;
-- ``format_bvh(clip, ...)`` / ``write_bvh(path, clip, ...)`` -> BVH text / file.
+See docs/bvh.md for the supported format and errors.
 
 Reading follows the CHANNELS line of every joint (any rotation order, position channels on any joint, joints
 with no or only some channels). A joint's local rotation is the product of its rotation channels in the listed
@@ -18,17 +17,16 @@ from __future__ import annotations
 import math
 import re
 import warnings
-from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
 from pomp_jax.errors import MotionFormatError
 from pomp_jax.motion import rotations as rot
+from pomp_jax.motion.limits import DEFAULT_LIMITS, InputLimits
 from pomp_jax.motion.types import Clip, Skeleton
 
-__all__ = ["parse_bvh", "read_bvh", "format_bvh", "write_bvh", "CHANNEL_NAMES", "DEFAULT_ROOT_CHANNELS",
-           "DEFAULT_JOINT_CHANNELS"]
+__all__ = ["parse_bvh", "read_bvh", "CHANNEL_NAMES", "DEFAULT_ROOT_CHANNELS", "DEFAULT_JOINT_CHANNELS"]
 
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL = {n.lower(): n for n in CHANNEL_NAMES}
@@ -144,9 +142,12 @@ def _parse_channels(vals: list[str], err, what: str) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _parse_header(lines: list[str], src: str) -> _Header:
+def _parse_header(lines: list[str], src: str, limits: InputLimits = DEFAULT_LIMITS) -> _Header:
     h = _Header()
     cur = _Cursor(lines)
+    names: dict[str, int] = {}
+    depth = [0]                       # joints open on the stack
+    ncols = [0]
 
     def err(msg: str, line: int | None = None):
         raise MotionFormatError(msg, path=src, line=cur.line if line is None else line)
@@ -174,14 +175,19 @@ def _parse_header(lines: list[str], src: str) -> _Header:
         cur.next()
         if name in ("{", "}"):
             err(f"{kind} without a name; expected '{kind} <name>'")
-        if name in h.names:
-            first = h.open_lines[h.names.index(name)]
+        if name in names:
+            first = h.open_lines[names[name]]
             err(f"duplicate joint name {_short(name)} (first defined at line {first}); expected unique names")
+        limits.check_joints(len(h.names) + 1, src, line=cur.line)
+        if depth[0] > limits.max_depth:
+            err(f"{kind} {_short(name)} is nested {depth[0]} levels deep; expected at most {limits.max_depth} "
+                "(raise --max-depth to accept it)")
         line = cur.line
         brace = cur.next()
         if brace != "{":
             err(f"found {_short(brace) if brace is not None else 'end of file'} after {kind} {name}; "
                 "expected '{'")
+        names[name] = len(h.names)
         h.names.append(name)
         h.parents.append(parent)
         h.offsets.append(None)
@@ -189,6 +195,7 @@ def _parse_header(lines: list[str], src: str) -> _Header:
         h.channels.append(())
         h.open_lines.append(line)
         stack.append(("joint", len(h.names) - 1))
+        depth[0] += 1
 
     open_joint("ROOT", -1)
     seen_channels: set[int] = set()
@@ -224,6 +231,10 @@ def _parse_header(lines: list[str], src: str) -> _Header:
                 err(f"second CHANNELS line in {what}; expected one per joint")
             seen_channels.add(j)
             h.channels[j] = _parse_channels(cur.rest_of_line(), err, what)
+            ncols[0] += len(h.channels[j])
+            if ncols[0] > limits.max_channels:
+                err(f"more than {limits.max_channels} channels in all; expected at most {limits.max_channels} "
+                    "(raise --max-channels to accept it)")
         elif up == "JOINT":
             if top[0] == "end":
                 err(f"JOINT inside {what}; expected OFFSET or '}}'")
@@ -241,6 +252,8 @@ def _parse_header(lines: list[str], src: str) -> _Header:
             stack.append(("end", j, line, []))
         elif tok == "}":
             stack.pop()
+            if top[0] == "joint":
+                depth[0] -= 1
             if top[0] == "end":
                 if not top[3]:
                     err(f"{what} (opened at line {top[2]}) has no OFFSET; expected 'OFFSET x y z'")
@@ -293,6 +306,7 @@ def _parse_header(lines: list[str], src: str) -> _Header:
     h.frames, h.frames_line = int(val), i + 1
     if h.frames < 0:
         err(f"negative frame count {h.frames}; expected a count >= 0", line=i + 1)
+    limits.check_frames(h.frames, src, line=i + 1, what="frames declared by 'Frames:'")
     i = next_nonblank(i + 1)
     if i >= len(lines):
         err("file ends after Frames:; expected 'Frame Time: <seconds>'", line=len(lines))
@@ -392,7 +406,20 @@ def _row_line(lines: list[str], h: _Header, frame: int) -> int:
     return h.data_start
 
 
-def parse_bvh(text: str | bytes, *, source: str = "<string>", scale: float = 1.0, fps: float | None = None) -> Clip:
+def _check_line_lengths(text: str, lines: list[str], src: str, limits: InputLimits) -> None:
+    """MotionFormatError naming the first line longer than ``limits.max_line_chars``."""
+    if len(text) <= limits.max_line_chars:
+        return
+    lengths = np.fromiter(map(len, lines), np.int64, len(lines))
+    over = np.nonzero(lengths > limits.max_line_chars)[0]
+    if over.size:
+        i = int(over[0])
+        raise MotionFormatError(f"line of {int(lengths[i])} characters; expected at most {limits.max_line_chars} "
+                                "(raise --max-line-chars to accept it)", path=src, line=i + 1)
+
+
+def parse_bvh(text: str | bytes, *, source: str = "<string>", scale: float = 1.0, fps: float | None = None,
+              limits: InputLimits = DEFAULT_LIMITS) -> Clip:
     """Parse BVH text into a :class:`Clip`.
 
     Args:
@@ -401,6 +428,8 @@ def parse_bvh(text: str | bytes, *, source: str = "<string>", scale: float = 1.0
         source: file name used in error messages and as ``Clip.source``; the clip name is its stem.
         scale: multiplies every length (OFFSETs, End Sites and position channels), e.g. 0.01 for cm -> m.
         fps: frames per second overriding the header's ``Frame Time`` (e.g. 60 for the CMU Daz clips).
+        limits: largest input accepted (joints, depth, channels, line length, frames); beyond it a
+            MotionFormatError names the line, before any slow work.
 
     Returns a Clip with ``rotations`` (F, J, 4) unit quaternions (w, x, y, z), sign-continuous along frames
     with w >= 0 in the first frame, ``translations`` (F, J, 3), and a Skeleton that keeps each joint's
@@ -419,7 +448,8 @@ def parse_bvh(text: str | bytes, *, source: str = "<string>", scale: float = 1.0
     if text.startswith("\ufeff"):
         text = text[1:]
     lines = text.splitlines()
-    h = _parse_header(lines, src)
+    _check_line_lengths(text, lines, src, limits)
+    h = _parse_header(lines, src, limits)
     if fps is None:
         if h.frame_time <= 0:
             raise MotionFormatError(f"frame time {h.frame_time}; expected a positive number of seconds "
@@ -515,10 +545,10 @@ def _stem(src: str) -> str:
     return Path(tail).stem
 
 
-def read_bvh(path, *, scale: float = 1.0, fps: float | None = None) -> Clip:
+def read_bvh(path, *, scale: float = 1.0, fps: float | None = None, limits: InputLimits = DEFAULT_LIMITS) -> Clip:
     """Read a BVH file (UTF-8, falling back to Latin-1). See :func:`parse_bvh`."""
     p = Path(path)
-    return parse_bvh(_decode(p.read_bytes()), source=str(p), scale=scale, fps=fps)
+    return parse_bvh(_decode(p.read_bytes()), source=str(p), scale=scale, fps=fps, limits=limits)
 
 
 def _decode(raw: bytes) -> str:
@@ -526,172 +556,3 @@ def _decode(raw: bytes) -> str:
         return raw.decode("utf-8")
     except UnicodeDecodeError:
         return raw.decode("latin-1")
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Writing
-
-
-def _validate_layout(chans, joint: str) -> tuple[str, ...]:
-    if isinstance(chans, str):
-        chans = chans.split()
-    out: list[str] = []
-    for c in chans:
-        canon = _CANONICAL.get(str(c).lower())
-        if canon is None:
-            raise ValueError(f"joint {joint}: unknown channel {c!r}; expected one of {', '.join(CHANNEL_NAMES)}")
-        if canon in out:
-            raise ValueError(f"joint {joint}: channel {canon} listed twice")
-        out.append(canon)
-    return tuple(out)
-
-
-def _default_layout(clip: Clip, j: int, translations: np.ndarray, offsets: np.ndarray) -> tuple[str, ...]:
-    if clip.skeleton.parents[j] < 0:
-        return DEFAULT_ROOT_CHANNELS
-    if translations.shape[0] and np.max(np.abs(translations[:, j] - offsets[j])) > 1e-9 * max(
-            1.0, float(np.max(np.abs(offsets[j])))):
-        return DEFAULT_ROOT_CHANNELS
-    return DEFAULT_JOINT_CHANNELS
-
-
-def _resolve_layout(clip: Clip, channels, translations, offsets) -> list[tuple[str, ...]]:
-    sk = clip.skeleton
-    J = sk.num_joints
-    if channels is None or isinstance(channels, Mapping):
-        base = sk.channels if sk.channels is not None and len(sk.channels) == J else None
-        layout = [tuple(base[j]) if base is not None else _default_layout(clip, j, translations, offsets)
-                  for j in range(J)]
-        if isinstance(channels, Mapping):
-            unknown = set(channels) - set(sk.names)
-            if unknown:
-                raise ValueError(f"channels given for unknown joints {sorted(unknown)}")
-            for name, ch in channels.items():
-                layout[sk.names.index(name)] = ch
-    else:
-        layout = list(channels)
-        if len(layout) != J:
-            raise ValueError(f"channels: {len(layout)} entries for {J} joints; expected one per joint")
-    return [_validate_layout(ch, sk.names[j]) for j, ch in enumerate(layout)]
-
-
-def format_bvh(clip: Clip, *, channels=None, precision: int = 6) -> str:
-    """BVH text for ``clip``.
-
-    Args:
-        channels: the channel layout to write. ``None`` (default): the clip's own ``skeleton.channels`` (as read),
-            or where the skeleton has none, ``DEFAULT_ROOT_CHANNELS`` (XYZ position + ZYX rotation) on the root
-            and on every joint whose translation differs from its offset, and ``DEFAULT_JOINT_CHANNELS`` (ZYX
-            rotation) on the others. A sequence with one channel list per joint, or a mapping
-            ``{joint name: channels}`` overriding some joints, selects another layout.
-        precision: digits after the decimal point for every number (angles in degrees, lengths in the clip's
-            units). 6 reproduces rotations to about 1e-8 rad and lengths to 5e-7 units.
-
-    Rotations are written as Euler angles in each joint's channel order (BVH convention, see
-    :mod:`pomp_jax.motion.rotations`); a joint with fewer than 3 rotation channels stores only rotations about
-    those axes, and a translation axis without a position channel is written as the joint's OFFSET (anything
-    else is dropped). The Frame Time is ``1/fps`` with full precision. Joints are written depth-first with
-    children in index order, so a skeleton in that order (as read by ``parse_bvh``) keeps its joint indices.
-    """
-    sk = clip.skeleton
-    J = sk.num_joints
-    if J == 0:
-        raise ValueError("clip has no joints; expected at least a root")
-    roots = [j for j, p in enumerate(sk.parents) if p < 0]
-    if len(roots) != 1 or roots[0] != 0:
-        raise ValueError(f"BVH needs exactly one root joint at index 0; found roots {roots}")
-    if any(not (0 <= p < j) for j, p in enumerate(sk.parents) if j):
-        raise ValueError("parents must be in topological order (parents[j] < j)")
-    bad = [n for n in sk.names if not n or any(ch.isspace() for ch in n) or n in ("{", "}")]
-    if bad:
-        raise ValueError(f"joint names {bad!r} cannot be written to BVH (empty or containing whitespace)")
-    rotations = np.asarray(clip.rotations, dtype=np.float64)
-    translations = np.asarray(clip.translations, dtype=np.float64)
-    offsets = np.asarray(sk.offsets, dtype=np.float64).reshape(J, 3)
-    for what, arr in (("rotations", rotations), ("translations", translations), ("offsets", offsets)):
-        if not np.isfinite(arr).all():
-            raise ValueError(f"clip {clip.name!r}: {what} contain NaN or inf; cannot write BVH")
-    if not (clip.fps > 0 and math.isfinite(clip.fps)):
-        raise ValueError(f"clip {clip.name!r}: fps {clip.fps}, expected a positive number")
-    layout = _resolve_layout(clip, channels, translations, offsets)
-    p = int(precision)
-    if p < 0:
-        raise ValueError(f"precision {precision}: expected >= 0")
-
-    def num(x: float) -> str:
-        s = f"{x:.{p}f}"
-        return "0" if p == 0 and s in ("-0", "0") else s
-
-    # hierarchy
-    children: list[list[int]] = [[] for _ in range(J)]
-    for j, par in enumerate(sk.parents):
-        if par >= 0:
-            children[par].append(j)
-    ends: list[list[tuple[float, float, float]]] = [[] for _ in range(J)]
-    for par, off in sk.end_sites:
-        ends[par].append(off)
-    out: list[str] = ["HIERARCHY"]
-    order: list[int] = []
-
-    # iterative depth-first emission (deep hierarchies must not hit the recursion limit)
-    todo: list[tuple] = [("open", 0, 0)]
-    while todo:
-        item = todo.pop()
-        if item[0] == "open":
-            _, j, depth = item
-            ind = "\t" * depth
-            out.append(f"{ind}{'ROOT' if depth == 0 else 'JOINT'} {sk.names[j]}")
-            out.append(f"{ind}{{")
-            out.append(f"{ind}\tOFFSET {' '.join(num(v) for v in offsets[j])}")
-            out.append(f"{ind}\tCHANNELS {len(layout[j])}" + "".join(" " + c for c in layout[j]))
-            order.append(j)
-            todo.append(("close", j, depth))
-            for c in reversed(children[j]):
-                todo.append(("open", c, depth + 1))
-        else:
-            _, j, depth = item
-            ind = "\t" * depth
-            for off in ends[j]:
-                out.append(f"{ind}\tEnd Site")
-                out.append(f"{ind}\t{{")
-                out.append(f"{ind}\t\tOFFSET {' '.join(num(v) for v in off)}")
-                out.append(f"{ind}\t}}")
-            out.append(f"{ind}}}")
-
-    # motion
-    F = rotations.shape[0]
-    cols: list[np.ndarray] = []
-    euler: dict[int, tuple[str, np.ndarray]] = {}
-    groups: dict[str, list[int]] = {}
-    for j in range(J):
-        axes = "".join(c[0] for c in layout[j] if c.endswith("rotation"))
-        if axes:
-            groups.setdefault(_complete_order(axes), []).append(j)
-    for full, js in groups.items():
-        ang = np.rad2deg(rot.quat_to_euler(rotations[:, js], full))     # (F, Jg, 3)
-        for g, j in enumerate(js):
-            euler[j] = (full, ang[:, g])
-    for j in order:
-        for c in layout[j]:
-            if c.endswith("position"):
-                cols.append(translations[:, j, _AXIS[c[0]]])
-            else:
-                full, ang = euler[j]
-                cols.append(ang[:, full.index(c[0])])
-    out.append("MOTION")
-    out.append(f"Frames: {F}")
-    out.append(f"Frame Time: {1.0 / clip.fps!r}")
-    if cols:
-        data = np.stack(cols, axis=1)
-        data = np.where(np.abs(data) < 0.5 * 10.0 ** -p, 0.0, data)   # no "-0.000000"
-        fmt = " ".join([f"%.{p}f"] * data.shape[1])
-        out.extend(fmt % tuple(row) for row in data.tolist())
-    return "\n".join(out) + "\n"
-
-
-def write_bvh(path, clip: Clip, *, channels=None, precision: int = 6) -> Path:
-    """Write ``clip`` to ``path`` as BVH (see :func:`format_bvh`); returns the path."""
-    text = format_bvh(clip, channels=channels, precision=precision)
-    p = Path(path)
-    p.write_text(text, encoding="utf-8", newline="\n")
-    return p
