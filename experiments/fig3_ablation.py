@@ -64,8 +64,10 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
 
     from pomp_jax import loop as L
     from pomp_jax.controls import joystick_controls
-    from pomp_jax.eval.evaluate import (EvalConfig, collider_penetration, foot_metrics, foot_rest_heights,
-                                        load_generator)
+    from pomp_jax.eval.clips import foot_rest_heights
+    from pomp_jax.eval.config import EvalConfig
+    from pomp_jax.eval.generators import load_generator
+    from pomp_jax.eval.scoring import collider_penetration, foot_metrics
     from pomp_jax.motion.features import foot_joints
 
     dyn, pem = VARIANTS[variant]

@@ -78,7 +78,7 @@ def low_pass(world: np.ndarray, sigma_s: float, fps: float) -> np.ndarray:
 
 def statue(clip: dict) -> np.ndarray:
     """World positions of the clip's mean root-frame pose carried along its root path and heading."""
-    from pomp_jax.eval.evaluate import clip_world_positions
+    from pomp_jax.eval.clips import clip_world_positions
 
     pos = np.asarray(clip["positions"], np.float64)
     return clip_world_positions(dict(clip, positions=np.broadcast_to(pos.mean(0), pos.shape)))
@@ -87,7 +87,7 @@ def statue(clip: dict) -> np.ndarray:
 def in_place(clip: dict) -> np.ndarray:
     """World positions with the root path removed (root-frame pose turned by the clip's heading, at the
     origin): the pose motion without the root translation."""
-    from pomp_jax.eval.evaluate import clip_world_positions
+    from pomp_jax.eval.clips import clip_world_positions
 
     return clip_world_positions(dict(clip, root_position=np.zeros_like(np.asarray(clip["root_position"]))))
 
@@ -101,7 +101,7 @@ def mirrored(world: np.ndarray, perm: np.ndarray) -> np.ndarray:
 def clip_worlds(ds, names: list[str]) -> list[np.ndarray]:
     """Full-length world positions (F_i, J, 3) of each clip, moved to start at the origin (as
     ``evaluate.clip_controls``)."""
-    from pomp_jax.eval.evaluate import clip_world_positions
+    from pomp_jax.eval.clips import clip_world_positions
 
     out = []
     for n in names:
@@ -116,7 +116,7 @@ def clip_worlds(ds, names: list[str]) -> list[np.ndarray]:
 
 def crop(seqs: list[np.ndarray], frames: int, warmup: int) -> tuple[np.ndarray, np.ndarray]:
     """(B, frames, J, 3) positions padded with each sequence's last frame, and the metric mask (B, frames):
-    frames inside the sequence after ``warmup`` frames (``evaluate._metric_mask``)."""
+    frames inside the sequence after ``warmup`` frames (``eval.clips.metric_mask``)."""
     b, j = len(seqs), seqs[0].shape[1]
     world = np.zeros((b, frames, j, 3), np.float32)
     mask = np.zeros((b, frames), bool)
@@ -131,7 +131,8 @@ class Scale:
     """The evaluated clips of a split and the scoring arithmetic of ``evaluate``'s FMD block."""
 
     def __init__(self, ds, scorer, split: str, characters: int | None, frames: int | None):
-        from pomp_jax.eval.evaluate import EvalConfig, _metric_mask, clip_controls, select_eval_clips
+        from pomp_jax.eval.clips import clip_controls, metric_mask, select_eval_clips
+        from pomp_jax.eval.config import EvalConfig
         from pomp_jax.motion.canonical import mirror_pairs, root_joint
         from pomp_jax.motion.features import FeatureConfig, across_pairs, left_right_pairs
 
@@ -142,7 +143,7 @@ class Scale:
         # clip_controls reads only these layout fields; no model is needed for the mocap
         lay = SimpleNamespace(n_gait=0, n_style=0, num_joints=sk.num_joints)
         self.batch = clip_controls(ds, self.names, frames, self.cfg, lay)
-        self.mask = _metric_mask(self.batch, self.cfg.warmup_s)
+        self.mask = metric_mask(self.batch, self.cfg.warmup_s)
         self.frames = int(self.batch.mask.shape[1])
         self.warmup = int(round(self.cfg.warmup_s * self.fps))
         self.root = root_joint(sk)
@@ -160,7 +161,7 @@ class Scale:
             raise AssertionError("the clips rebuilt from the dataset differ from evaluate.clip_controls' mocap")
 
     def windows(self, world: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        from pomp_jax.eval.evaluate import motion_windows
+        from pomp_jax.eval.scoring import motion_windows
 
         return motion_windows(world, mask, self.fps, self.root, self.pairs, self.scorer.window,
                               self.scorer.stride, self.smooth, self.scorer.joints)
@@ -246,7 +247,7 @@ def generated_windows(sc: "Scale", spec: str, dynamics: bool, seed: int) -> dict
     generated (Table 1's windows), and low-passed in time (0.05 s, 0.1 s) under the same mask."""
     from dataclasses import replace
 
-    from pomp_jax.eval.evaluate import evaluate
+    from pomp_jax.eval.scoring import evaluate
     from pomp_jax.kinematic.train import load_model
 
     name, path = spec.split("=", 1) if "=" in spec else (Path(spec).stem, spec)
@@ -344,7 +345,7 @@ def figure(rows: dict, gen: dict[str, float], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     from pomp_jax.errors import PompInputError
-    from pomp_jax.eval.evaluate import load_fmd_scorer
+    from pomp_jax.eval.scoring import load_fmd_scorer
     from pomp_jax.eval.report import markdown_table
     from pomp_jax.motion.dataset import PreparedDataset
 

@@ -1,6 +1,6 @@
 """Table 1: motion quality and cost of PFNN, POMP-MoE (standard MoE encoder) and POMP (Ortho-MoE).
 
-For each model, ``pomp_jax.eval.evaluate`` rolls out one character per clip of the split, steered by the
+For each model, ``pomp_jax.eval.scoring.evaluate`` rolls out one character per clip of the split, steered by the
 clip's own root path and labels, and measures FMD (1 s windows, the ``pomp fmd-encoder`` network), MANN foot
 skating, runtime per frame and parameter count. With a style head in the encoder it also counts the styles
 reproduced: every character is rerun with each style label in turn, the encoder's style head classifies the
@@ -34,7 +34,7 @@ MODELS = ("pfnn", "pomp-moe", "pomp")
 
 def style_count(ckpt, ds, cfg, scorer, gen, log=print) -> dict:
     """Styles reproduced (see module doc): {"styles": "k/n", "reproduced", "per_style_accuracy"}."""
-    from pomp_jax.eval.evaluate import evaluate
+    from pomp_jax.eval.scoring import evaluate
 
     names = ds.vocab.get("style", [])
     per, ok = {}, []
@@ -70,8 +70,11 @@ def figure(rows: dict, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from pomp_jax.eval.evaluate import EvalConfig, evaluate, jsonable, load_fmd_scorer, load_generator, \
-        foot_rest_heights, make_terrain_for, select_eval_clips
+    from pomp_jax.eval.clips import foot_rest_heights, select_eval_clips
+    from pomp_jax.eval.config import EvalConfig
+    from pomp_jax.eval.generators import load_generator, make_terrain_for
+    from pomp_jax.eval.report import jsonable
+    from pomp_jax.eval.scoring import evaluate, load_fmd_scorer
     from pomp_jax.errors import PompInputError
     from pomp_jax.eval.metrics import format_param_count
     from pomp_jax.eval.report import markdown_table

@@ -1,6 +1,6 @@
 """Table 2: foot penetration on generated complex terrains: PFNN, POMP without the dynamic module (DM), POMP.
 
-Every character follows a clip's root path and labels (``pomp_jax.eval.evaluate``) over a terrain of
+Every character follows a clip's root path and labels (``pomp_jax.eval.scoring.evaluate``) over a terrain of
 ``sim.terrain.make_terrain`` (``--terrains``, one seed each); penetration is the share of frames with a foot
 joint more than 1 cm below its standing height over the terrain under it, also the mean depth; collider
 penetration is the share of frames with one of the simulated character's foot colliders, dressed on the pose
@@ -51,7 +51,9 @@ def figure(per_terrain: dict, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from pomp_jax.eval.evaluate import EvalConfig, evaluate, jsonable
+    from pomp_jax.eval.config import EvalConfig
+    from pomp_jax.eval.report import jsonable
+    from pomp_jax.eval.scoring import evaluate
     from pomp_jax.eval.report import markdown_table
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

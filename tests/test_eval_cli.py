@@ -15,7 +15,11 @@ import pytest
 from conftest import persistent_xla_cache  # noqa: E402
 
 from pomp_jax.errors import PompInputError
-from pomp_jax.eval import evaluate as EV
+from pomp_jax.eval import clips as C
+from pomp_jax.eval import rollouts as RO
+from pomp_jax.eval.config import EvalConfig
+from pomp_jax.eval.generators import PFNNSpec, dataset_character, load_generator
+from pomp_jax.eval.scoring import foot_metrics
 from pomp_jax.eval.smoke import smoke_dataset, smoke_encoder, smoke_models
 
 
@@ -83,9 +87,9 @@ def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(sm
     assert np.isfinite(x_std[pos]).sum() > 0
     np.testing.assert_array_equal(x_std[pos][~expect], stored[pos][~expect])
 
-    cfg = EV.EvalConfig()
-    names = EV.select_eval_clips(ds, "test", None)
-    batch = EV.clip_controls(ds, names, None, cfg, lay)
+    cfg = EvalConfig()
+    names = C.select_eval_clips(ds, "test", None)
+    batch = C.clip_controls(ds, names, None, cfg, lay)
     f = batch.mask.shape[1]
     # integrating the desired velocity over the horizon reproduces the clip's own root path
     hz = int(round(cfg.horizon_s * ds.fps))
@@ -102,26 +106,26 @@ def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(sm
     from pomp_jax.motion.features import foot_joints
     feet = foot_joints(ds.skeleton())
     heel = np.array(["toe" not in ds.skeleton().names[j].lower() for j in feet])
-    rest = EV.foot_rest_heights(ds, names)
-    m = EV.foot_metrics(batch.world, batch.mask, ds.fps, feet, rest, heel)
+    rest = C.foot_rest_heights(ds, names)
+    m = foot_metrics(batch.world, batch.mask, ds.fps, feet, rest, heel)
     assert m["penetration"] == 0.0 and 0 < m["foot_skating"] < 5
     sunk = batch.world.copy()
     sunk[..., 1] -= 0.05
-    m2 = EV.foot_metrics(sunk, batch.mask, ds.fps, feet, rest, heel)
+    m2 = foot_metrics(sunk, batch.mask, ds.fps, feet, rest, heel)
     assert m2["penetration"] == 1.0 and 0.01 < m2["penetration_mean_depth_m"] < 0.06
     assert m2["penetration_max_depth_m"] >= 0.05
 
 
 def test_contact_phase_jumps_at_touch_downs():
-    spec = EV.PFNNSpec("contacts", (0, 1), (True, False), (0.0, 0.0))
-    ph = EV.PFNNPhase(jnp.zeros(()), jnp.asarray(0.1), jnp.asarray(-1.0), jnp.zeros(()), jnp.zeros(2, bool),
+    spec = PFNNSpec("contacts", (0, 1), (True, False), (0.0, 0.0))
+    ph = RO.PFNNPhase(jnp.zeros(()), jnp.asarray(0.1), jnp.asarray(-1.0), jnp.zeros(()), jnp.zeros(2, bool),
                       jnp.zeros(2))
 
-    class S(NamedTuple):                                    # the fields _contact_phase_update reads
+    class S(NamedTuple):                                    # the fields contact_phase_update reads
         frame: jax.Array
         world_positions: jax.Array
 
-    step = jax.jit(lambda p, s, gp: EV._contact_phase_update(spec, p, s, gp, 30.0))
+    step = jax.jit(lambda p, s, gp: RO.contact_phase_update(spec, p, s, gp, 30.0))
 
     up = jnp.array([[0.0, 0.5, 0.0], [0.3, 0.5, 0.0]])     # both feet in the air
     left_down = up.at[0, 1].set(0.0)
@@ -159,7 +163,6 @@ def test_eval_config_sets_the_loops_phase_filter(smoke):
     """``EvalConfig.phase_smoothing`` (``pomp eval --phase-smoothing``) reaches the loop; None keeps the loop's
     default; out of [0, 1) is refused by name."""
     from pomp_jax import loop as L
-    from pomp_jax.eval.evaluate import EvalConfig, load_generator
 
     ds, paths, _ = smoke
     with pytest.raises(PompInputError, match="phase_smoothing"):
@@ -171,8 +174,6 @@ def test_eval_config_sets_the_loops_phase_filter(smoke):
 
 
 def test_kinematic_only_generators_start_in_the_dataset_characters_standing_pose(smoke):
-    from pomp_jax.eval.evaluate import EvalConfig, dataset_character, load_generator
-
     ds, paths, _ = smoke
     ch = dataset_character(ds)
     for kind in ("pomp", "pfnn"):

@@ -1,4 +1,5 @@
-"""FMD encoder: shapes, masks, input features, and a tiny encoder separating two synthetic classes."""
+"""FMD encoder: shapes, masks, input features, a tiny encoder separating two synthetic classes, and
+``pomp fmd-encoder``."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import jax.numpy as jnp
 
 from pomp_jax.errors import DatasetError, PompInputError, ShapeError
 from pomp_jax.eval import fmd_encoder as E
+from pomp_jax.eval.fmd_train import accuracy, train_encoder
 from pomp_jax.eval.metrics import fmd, parameter_count
 
 TINY = E.FMDEncoderConfig(in_dim=6, heads=(2,), channels=(16, 16), kernel=3, embed_dim=8)
@@ -77,24 +79,25 @@ def test_root_frame_features_invariant_to_world_yaw_and_translation():
     pos2 = pos @ rot.T + np.array([3.0, 0.0, -2.0], np.float32)
     f2 = E.root_frame_features(jnp.asarray(pos2), jnp.asarray(yaw + a), fps)
     np.testing.assert_allclose(np.asarray(f1), np.asarray(f2), atol=1e-4)
-    # heading_yaw convention: forward +X is yaw +pi/2 (rotating +Z by +pi/2 about +Y gives +X).
-    assert float(E.heading_yaw(jnp.array([1.0, 0.0, 0.0]))) == pytest.approx(np.pi / 2)
     # Velocities are in m/s: a root moving at 1.5 m/s along its heading (+Z) shows vz = 1.5.
     lin = np.zeros((t, 1, 3), np.float32)
     lin[:, 0, 2] = 1.5 * np.arange(t) / fps
     f3 = E.root_frame_features(jnp.asarray(lin), jnp.zeros(t), fps)
     np.testing.assert_allclose(np.asarray(f3[:, 5]), 1.5, rtol=1e-4)
+    # yaw convention: +pi/2 faces +X (rotating +Z by +pi/2 about +Y gives +X), so motion along +X is forward
+    along_x = lin[..., [2, 1, 0]]
+    f4 = E.root_frame_features(jnp.asarray(along_x), np.full(t, np.pi / 2), fps)
+    np.testing.assert_allclose(np.asarray(f4[:, 3:6]), np.asarray(f3[:, 3:6]), atol=1e-5)
 
 
-def test_sliding_windows_and_normalization():
-    feats = jnp.arange(50 * 2, dtype=jnp.float32).reshape(50, 2)
-    w = E.sliding_windows(feats, 20, 10)
-    assert w.shape == (4, 20, 2)
-    np.testing.assert_array_equal(np.asarray(w[1, 0]), np.asarray(feats[10]))
+def test_normalization_stats_per_feature_with_a_std_floor():
+    w = jnp.stack([jnp.arange(40, dtype=jnp.float32).reshape(4, 10), jnp.full((4, 10), 3.0)], axis=-1)
     mean, std = E.normalization_stats(w)
     assert mean.shape == (2,) and std.shape == (2,)
+    np.testing.assert_allclose(np.asarray(mean), [19.5, 3.0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(std), [np.std(np.arange(40)), 1e-3], rtol=1e-5)  # constant: the floor
     with pytest.raises(ShapeError):
-        E.sliding_windows(feats[:5], 20, 10)
+        E.normalization_stats(w[0])
 
 
 def test_tiny_encoder_separates_two_classes_and_fmd_sees_the_difference(tmp_path):
@@ -102,7 +105,7 @@ def test_tiny_encoder_separates_two_classes_and_fmd_sees_the_difference(tmp_path
     x_train, y_train = _two_class_windows(rng, 256)
     x_test, y_test = _two_class_windows(rng, 200)
     mean, std = E.normalization_stats(x_train)
-    params, hist = E.train_encoder(np.asarray(x_train), np.asarray(y_train), TINY, epochs=40, batch_size=64,
+    params, hist = train_encoder(np.asarray(x_train), np.asarray(y_train), TINY, epochs=40, batch_size=64,
                                    learning_rate=3e-3, seed=0)
     assert len(hist) == 40 and hist[-1]["loss"] < 0.5 and hist[-1]["loss"] < hist[0]["loss"]
     emb, logits = E.apply(params, TINY, x_test)
@@ -125,7 +128,7 @@ def test_tiny_encoder_separates_two_classes_and_fmd_sees_the_difference(tmp_path
     E.save_encoder(path, params, TINY, {"note": "tiny"})
     loaded, cfg, meta = E.load_encoder(path)
     assert cfg == TINY and meta["note"] == "tiny"
-    assert E.accuracy(loaded, TINY, np.asarray(x_test), np.asarray(y_test))[0] == pytest.approx(acc)
+    assert accuracy(loaded, TINY, np.asarray(x_test), np.asarray(y_test))[0] == pytest.approx(acc)
     for a, b in zip(jax.tree_util.tree_leaves(loaded), jax.tree_util.tree_leaves(params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -203,17 +206,14 @@ def _write_prepared_dataset(root, fps=20.0):
     (root / "manifest.json").write_text(json.dumps(manifest))
 
 
-def test_cmd_fmd_encoder_trains_and_saves(tmp_path, capsys):
-    import argparse
+def test_pomp_fmd_encoder_trains_and_saves(tmp_path, capsys):
+    from pomp_jax.cli import main
 
     ds = tmp_path / "ds"
     _write_prepared_dataset(ds)
-    parser = argparse.ArgumentParser()
-    E.add_fmd_encoder_arguments(parser)
     out = tmp_path / "enc.npz"
-    args = parser.parse_args([str(ds), str(out), "--epochs", "3", "--batch-size", "32", "--channels", "8",
-                              "--kernel", "3", "--embed-dim", "4", "--stride-seconds", "0.25"])
-    assert E.cmd_fmd_encoder(args) == 0
+    assert main(["fmd-encoder", str(ds), str(out), "--epochs", "3", "--batch-size", "32", "--channels", "8",
+                 "--kernel", "3", "--embed-dim", "4", "--stride-seconds", "0.25"]) == 0
     params, cfg, meta = E.load_encoder(out)
     assert cfg.in_dim == 12 and cfg.heads == (2, 2) and cfg.channels == (8,) and cfg.embed_dim == 4
     assert cfg.joints == (1, 2)                          # the static joint_Root above the Hips is left out
@@ -238,7 +238,7 @@ def test_body_joints_leave_out_scene_nodes_above_the_root_motion_joint():
 
 
 def test_encoder_joints_select_the_same_features_in_dataset_and_generated_windows():
-    from pomp_jax.eval.evaluate import motion_windows
+    from pomp_jax.eval.scoring import motion_windows
 
     with pytest.raises(PompInputError, match="joints"):
         E.FMDEncoderConfig(in_dim=12, heads=(2,), joints=(1, 2, 3))

@@ -329,7 +329,7 @@ def test_real_mocap_feet_skate_little_and_drifting_feet_skate(data_root):
 
 
 def test_foot_collider_clearance_dresses_poses_in_the_simulated_characters_feet():
-    """The collider penetration of ``evaluate``: the same pose lowered by 3 cm is 3 cm lower; the floor offset
+    """The collider penetration of ``scoring.evaluate``: the same pose lowered by 3 cm is 3 cm lower; the floor offset
     raises it; penetration counts the frames with a foot collider more than the tolerance below ground."""
     import sys
     from pathlib import Path
@@ -337,7 +337,7 @@ def test_foot_collider_clearance_dresses_poses_in_the_simulated_characters_feet(
     sys.path.insert(0, str(Path(__file__).parent))
     from sim_helpers import tiny_skeleton
 
-    from pomp_jax.eval.evaluate import collider_metrics, foot_collider_clearance
+    from pomp_jax.eval.scoring import collider_metrics, foot_collider_clearance
     from pomp_jax.sim.character import build_character
 
     sk = tiny_skeleton()
@@ -369,7 +369,7 @@ def test_foot_collider_clearance_on_a_step_reads_the_terrain_under_each_corner()
     sys.path.insert(0, str(Path(__file__).parent))
     from sim_helpers import tiny_skeleton
 
-    from pomp_jax.eval.evaluate import foot_collider_clearance
+    from pomp_jax.eval.scoring import foot_collider_clearance
     from pomp_jax.sim.character import build_character
     from pomp_jax.sim.terrain import TerrainConfig, make_terrain
 

@@ -13,18 +13,16 @@ classifier over short windows and use its penultimate activations. Here:
 - heads: one linear classifier per label set (e.g. content and style), softmax cross-entropy; a label of
   -1 means "unknown" and is ignored.
 
-Everything is plain JAX: ``init(key, cfg, ...) -> params`` (a dict), ``apply``/``embed`` pure functions,
-``make_train_step`` returns a jitted AdamW (optax) step.
+Everything is plain JAX: ``init(key, cfg, ...) -> params`` (a dict), ``apply`` / ``embed`` / ``loss_fn``
+pure functions. Training: ``eval.fmd_train``; the command: ``eval.fmd_cli``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +31,7 @@ import optax
 
 from pomp_jax import checkpoint, nn
 from pomp_jax.errors import DatasetError, PompInputError, ShapeError, check_shape
+from pomp_jax.motion.features import finite_difference, rotate_y
 
 Array = jax.Array
 Params = dict
@@ -81,25 +80,16 @@ def window_frames(fps: float, seconds: float = 1.0) -> int:
 
 # -------------------------------------------------------------------------------- input features
 
-def heading_yaw(forward) -> np.ndarray:
-    """Yaw (rad) about +Y that turns +Z into the horizontal ``forward`` direction (..., 3)
-    (``features.motion_features``'s convention). Host-side numpy."""
-    f = np.asarray(forward, np.float64)
-    return np.arctan2(f[..., 0], f[..., 2])
-
-
 def root_frame_features(joint_positions, root_yaw, fps, root_index: int = 0) -> np.ndarray:
     """Per-frame encoder input (T, J*6) float32 from global joint positions (T, J, 3), metres, Y up.
 
-    root_yaw: (T,) heading of the character (rad about +Y; 0 = facing +Z; see ``heading_yaw``).
+    root_yaw: (T,) heading of the character (rad about +Y; 0 = facing +Z, +pi/2 = facing +X).
     Positions: relative to the root projected on the ground (x, z of the root; y stays absolute
     height), rotated into the heading frame. Velocities: backward differences * fps (m/s), rotated into
     the heading frame; frame 0 repeats frame 1's velocity. The same arithmetic as the dataset's
     ``positions`` / ``velocities`` (``features.rotate_y``, ``features.finite_difference``), so windows of
     generated motion and ``dataset_windows`` are comparable. Host-side numpy (float64 math).
     """
-    from pomp_jax.motion.features import finite_difference, rotate_y
-
     gp = np.asarray(joint_positions, np.float64)
     check_shape("joint_positions", gp, (None, None, 3))
     t, j, _ = gp.shape
@@ -111,18 +101,6 @@ def root_frame_features(joint_positions, root_yaw, fps, root_index: int = 0) -> 
     pos = rotate_y(gp - root[:, None, :], -yaw[:, None])
     vel = rotate_y(finite_difference(gp, float(fps)), -yaw[:, None])
     return np.concatenate([pos.reshape(t, j * 3), vel.reshape(t, j * 3)], axis=-1).astype(np.float32)
-
-
-def sliding_windows(features: Array, window: int, stride: int) -> Array:
-    """(F, D) -> (N, window, D) windows starting every ``stride`` frames (the tail that does not fill a
-    window is dropped). Host-side helper (shapes depend on F)."""
-    check_shape("features", features, (None, None))
-    f = features.shape[0]
-    if f < window:
-        raise ShapeError(f"{f} frames, shorter than one window of {window}", field="features")
-    starts = jnp.arange(0, f - window + 1, stride)
-    idx = starts[:, None] + jnp.arange(window)[None, :]
-    return features[idx]
 
 
 def normalization_stats(windows: Array, mask: Array | None = None, eps: float = 1e-3
@@ -217,33 +195,6 @@ def loss_fn(params: Params, cfg: FMDEncoderConfig, x: Array, labels: Array, mask
     return total, aux
 
 
-def decay_mask(params: Params) -> Params:
-    """Weight decay only on conv/dense kernels (not biases, layer norms or the frozen input stats)."""
-    def mask_for(path, _leaf):
-        names = [getattr(p, "key", None) for p in path]
-        return names[-1] == "w" and "norm" not in names
-    return jax.tree_util.tree_map_with_path(mask_for, params)
-
-
-def make_optimizer(learning_rate: float | optax.Schedule = 1e-3, weight_decay: float = 1e-4
-                   ) -> optax.GradientTransformation:
-    """AdamW with decay on kernels only; the frozen ``norm`` entries get zero gradient and no decay."""
-    return optax.adamw(learning_rate, weight_decay=weight_decay, mask=decay_mask)
-
-
-def make_train_step(cfg: FMDEncoderConfig, optimizer: optax.GradientTransformation) -> Callable:
-    """Jitted ``step(params, opt_state, key, x, labels, mask) -> (params, opt_state, metrics)``."""
-
-    @jax.jit
-    def step(params, opt_state, key, x, labels, mask=None):
-        (_, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-            params, cfg, x, labels, mask, key=key, train=True)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, aux
-
-    return step
-
-
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def predict(params: Params, cfg: FMDEncoderConfig, x: Array, mask: Array | None = None) -> Array:
     """Predicted class per head: (B, n_heads) int."""
@@ -267,7 +218,7 @@ def embed_in_batches(params: Params, cfg: FMDEncoderConfig, windows: Array, batc
     return jnp.concatenate(out, axis=0)[:n]
 
 
-# ------------------------------------------------------------------------------- data and training
+# ------------------------------------------------------------------------------------------------ data
 
 def dataset_windows(ds, split: str | None = "train", *, seconds: float = 1.0, stride_seconds: float = 0.5,
                     keys: tuple[str, ...] = ("positions", "velocities"),
@@ -311,62 +262,6 @@ def num_classes(labels: np.ndarray) -> tuple[int, ...]:
     return tuple(max(2, int(np.max(labels[:, i])) + 1) for i in range(labels.shape[1]))
 
 
-def accuracy(params: Params, cfg: FMDEncoderConfig, windows: np.ndarray, labels: np.ndarray,
-             batch_size: int = 512) -> list[float]:
-    """Per-head accuracy over labelled windows (labels -1 excluded); NaN for a head with no labels."""
-    preds = []
-    for i in range(0, len(windows), batch_size):
-        preds.append(np.asarray(predict(params, cfg, jnp.asarray(windows[i:i + batch_size]))))
-    pred = np.concatenate(preds)
-    out = []
-    for h in range(labels.shape[1]):
-        known = labels[:, h] >= 0
-        out.append(float(np.mean(pred[known, h] == labels[known, h])) if known.any() else float("nan"))
-    return out
-
-
-def train_encoder(windows: np.ndarray, labels: np.ndarray, cfg: FMDEncoderConfig, *, epochs: int = 20,
-                  batch_size: int = 256, learning_rate: float = 1e-3, weight_decay: float = 1e-4,
-                  seed: int = 0, val: tuple[np.ndarray, np.ndarray] | None = None,
-                  progress: bool = False, checkpoint_path: str | Path | None = None) -> tuple[Params, list[dict]]:
-    """Train the encoder on windows (N, T, D) with labels (N, n_heads); input statistics from ``windows``.
-
-    Runs ``pomp_jax.training.fit`` (AdamW with cosine warm restarts, exact resume from ``checkpoint_path``);
-    the frozen input statistics are excluded from the update. Returns (params, history) with one record per
-    epoch (``loss``, ``accuracy_<i>`` of the last batch, ``val_error_head0`` = 1 - validation accuracy of the
-    first head when ``val`` is given) and, on the last record, ``val_accuracy`` of every head.
-    """
-    from pomp_jax.optim import OptimConfig
-    from pomp_jax.training import TrainConfig, fit
-
-    check_shape("windows", windows, (None, None, cfg.in_dim))
-    check_shape("labels", labels, (windows.shape[0], len(cfg.heads)))
-    mean, std = normalization_stats(jnp.asarray(windows))
-    params = init(jax.random.PRNGKey(seed), cfg, mean, std)
-    trainable = jax.tree_util.tree_map_with_path(
-        lambda path, _: "norm" not in [getattr(p, "key", None) for p in path], params)
-
-    def train_loss(p, batch, key):
-        return loss_fn(p, cfg, batch["x"], batch["labels"], None, key=key, train=True)
-
-    def val_error(p, batch):  # fit minimises; report 1 - accuracy of the first head as the validation loss
-        _, logits = apply(p, cfg, batch["x"])
-        return 1.0 - jnp.mean(jnp.argmax(logits[0], -1) == batch["labels"][:, 0])
-
-    tcfg = TrainConfig(epochs=epochs, batch_size=batch_size, seed=seed, progress=progress,
-                       optim=OptimConfig(lr=learning_rate, weight_decay=weight_decay))
-    val_data = None if val is None else {"x": np.asarray(val[0]), "labels": np.asarray(val[1])}
-    res = fit(train_loss, params, {"x": np.asarray(windows), "labels": np.asarray(labels)}, tcfg,
-              val_data=val_data, eval_fn=val_error if val is not None else None,
-              checkpoint_path=checkpoint_path, trainable=trainable)
-    history = [{"epoch": h["epoch"], "loss": h["train_loss"],
-                **({"val_error_head0": h["val_loss"]} if val is not None else {}),
-                **{k: v for k, v in h.items() if k.startswith("accuracy_")}} for h in res.history]
-    if val is not None and history:
-        history[-1]["val_accuracy"] = accuracy(res.params, cfg, *val)
-    return res.params, history
-
-
 def save_encoder(path: str | Path, params: Params, cfg: FMDEncoderConfig, meta: dict | None = None) -> None:
     """Atomic checkpoint (``pomp_jax.checkpoint``) with the config in the metadata."""
     m = dict(meta or {})
@@ -389,61 +284,7 @@ def load_encoder(path: str | Path) -> tuple[Params, FMDEncoderConfig, dict]:
     return params, cfg, meta
 
 
-# ------------------------------------------------------------------------------------------------ CLI
-
-def add_fmd_encoder_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``pomp fmd-encoder DATASET OUT``."""
-    parser.add_argument("dataset", help="prepared dataset folder (pomp prepare)")
-    parser.add_argument("out", help="checkpoint to write (.npz)")
-    parser.add_argument("--seconds", type=float, default=1.0, help="window length in seconds (default 1)")
-    parser.add_argument("--stride-seconds", type=float, default=0.25, help="window stride in seconds")
-    parser.add_argument("--epochs", type=int, default=20)
-    parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--weight-decay", type=float, default=1e-4)
-    parser.add_argument("--embed-dim", type=int, default=128)
-    parser.add_argument("--channels", type=int, nargs="+", default=[128, 128, 256],
-                        help="conv widths (default 128 128 256)")
-    parser.add_argument("--kernel", type=int, default=5, help="conv kernel in frames (odd)")
-    parser.add_argument("--seed", type=int, default=0)
-
-
-def cmd_fmd_encoder(args: argparse.Namespace) -> int:
-    """Train the FMD encoder on a prepared dataset's train split (content and style heads), report the
-    validation accuracy, save the checkpoint."""
-    from pomp_jax.motion.canonical import body_joints
-    from pomp_jax.motion.dataset import PreparedDataset
-
-    ds = PreparedDataset(args.dataset)
-    sk = ds.skeleton()
-    joints = tuple(body_joints(sk))
-    left_out = [sk.names[j] for j in range(len(sk.names)) if j not in joints]
-    if left_out:
-        print(f"features of {len(joints)} body joints; left out (above the root-motion joint): {left_out}")
-    x, y = dataset_windows(ds, "train", seconds=args.seconds, stride_seconds=args.stride_seconds, joints=joints)
-    try:
-        val = dataset_windows(ds, "val", seconds=args.seconds, stride_seconds=args.stride_seconds, joints=joints)
-    except DatasetError:
-        val = None
-    vocab = ds.vocab
-    heads = tuple(max(2, len(vocab.get(k, [])), h) for k, h in zip(("content", "style"), num_classes(y)))
-    cfg = FMDEncoderConfig(in_dim=x.shape[2], heads=heads, channels=tuple(args.channels),
-                           kernel=args.kernel, embed_dim=args.embed_dim, window_seconds=args.seconds,
-                           joints=joints)
-    print(f"{len(x)} training windows of {x.shape[1]} frames x {x.shape[2]} features; heads {heads}")
-    params, hist = train_encoder(x, y, cfg, epochs=args.epochs, batch_size=args.batch_size,
-                                 learning_rate=args.lr, weight_decay=args.weight_decay, seed=args.seed,
-                                 val=val, progress=True)
-    save_encoder(args.out, params, cfg, {"dataset": str(args.dataset), "history": hist, "fps": ds.fps})
-    last = hist[-1]
-    print(f"saved {args.out}: loss {last['loss']:.4f}" +
-          (f", val accuracy (content, style) {last['val_accuracy']}" if "val_accuracy" in last else ""))
-    return 0
-
-
 __all__ = [
-    "FMDEncoderConfig", "window_frames", "heading_yaw", "root_frame_features", "sliding_windows",
-    "normalization_stats", "init", "embed", "apply", "loss_fn", "decay_mask", "make_optimizer",
-    "make_train_step", "predict", "embed_in_batches", "dataset_windows", "num_classes", "accuracy",
-    "train_encoder", "save_encoder", "load_encoder", "add_fmd_encoder_arguments", "cmd_fmd_encoder",
+    "FMDEncoderConfig", "window_frames", "root_frame_features", "normalization_stats", "init", "embed", "apply",
+    "loss_fn", "predict", "embed_in_batches", "dataset_windows", "num_classes", "save_encoder", "load_encoder",
 ]

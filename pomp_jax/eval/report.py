@@ -1,4 +1,4 @@
-"""Markdown tables from metric results (used to generate docs/results.md).
+"""Markdown tables from metric results (docs/results.md) and ``pomp eval``'s table and JSON.
 
 ``results`` maps a row name (a model, a run) to a dict of metric name -> value. Values may be Python or
 NumPy/JAX scalars, ints, strings, bools, or None (shown as an em dash).
@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 from typing import Any, Mapping, Sequence
+
+from pomp_jax.eval.metrics import format_param_count
 
 # Default formats for the metric names used in pomp_jax.eval (value -> cell text).
 DEFAULT_FORMATS: dict[str, str] = {
@@ -72,4 +74,28 @@ def markdown_table(results: Mapping[str, Mapping[str, Any]], *, columns: Sequenc
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["DEFAULT_FORMATS", "format_value", "markdown_table"]
+ROW_KEYS = ("fmd", "foot_skating", "penetration", "collider_penetration", "floating", "root_path_error_m",
+            "success_rate", "mpjpe_mm", "runtime_ms", "n_params")
+HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "penetration": "penetration",
+           "collider_penetration": "collider pen.", "floating": "floating",
+           "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
+           "runtime_ms": "ms/frame", "n_params": "params"}
+
+
+def result_table(res: dict) -> str:
+    """Markdown table of an ``evaluate`` result: the model row, the mocap reference row and (datasets with
+    ``pomp simulate``'s slots) the replayed mocap's row."""
+    row = {k: res.get(k) for k in ROW_KEYS}
+    row["n_params"] = format_param_count(res["n_params"])
+    rows = {res["model"]: row, "mocap (same clips)": dict(res["mocap"], fmd=res.get("fmd_mocap"))}
+    if res.get("replay") is not None:
+        rows["replayed mocap (simulator)"] = dict(res["replay"], fmd=res.get("fmd_replay"))
+    return markdown_table(rows, columns=list(ROW_KEYS), headers=HEADERS)
+
+
+def jsonable(res: dict) -> dict:
+    """The result without private entries (keys starting with _)."""
+    return {k: v for k, v in res.items() if not k.startswith("_")}
+
+
+__all__ = ["DEFAULT_FORMATS", "ROW_KEYS", "HEADERS", "format_value", "markdown_table", "result_table", "jsonable"]

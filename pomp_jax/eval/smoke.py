@@ -3,18 +3,30 @@
 ``smoke_dataset`` writes procedural walks / turns / runs (``motion.synthetic.synthetic_walk``) in two
 styles under Bandai-style names chosen so that the hash split gives train, validation and test clips, and
 prepares them at 30 fps. ``smoke_models`` trains POMP, POMP-MoE and PFNN of a few thousand parameters on it
-(``--no-phase``; untrained by default, or a few
-epochs), ``smoke_encoder`` a tiny FMD encoder. Nothing here is a result: numbers from
-these models only show that the pipeline runs.
+(``--no-phase``; untrained by default, or a few epochs), ``smoke_encoder`` a tiny FMD encoder. Nothing here
+is a result: numbers from these models only show that the pipeline runs.
 """
 
 from __future__ import annotations
 
+import json
+from dataclasses import asdict
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from pomp_jax import checkpoint
 from pomp_jax.errors import PompInputError
+from pomp_jax.eval.fmd_encoder import dataset_windows, init, save_encoder
+from pomp_jax.eval.fmd_train import dataset_encoder_config, train_encoder
+from pomp_jax.kinematic import data as kdata
+from pomp_jax.kinematic.diffusion import initial_gamma
+from pomp_jax.kinematic.train import TrainOptions, init_params, model_config, n_params, train_model
+from pomp_jax.motion.bvh import write_bvh
+from pomp_jax.motion.canonical import body_joints
+from pomp_jax.motion.dataset import PreparedDataset, PrepareConfig, prepare, split_of
+from pomp_jax.motion.synthetic import synthetic_walk
 
 # A tiny model config (kinematic.train.TrainOptions.model_changes), as tests/test_kinematic_cli.py's.
 TINY = (("gate_hidden", (8,)), ("expert_hidden", 16), ("d_w", 16), ("den_hidden", 16), ("time_dim", 8),
@@ -28,8 +40,6 @@ STYLES = ("normal", "happy")
 def smoke_names(per_split: dict[str, int] | None = None) -> dict[str, str]:
     """{clip name: split} with ``per_split`` clips per split ({"train": 6, "val": 1, "test": 3} default),
     cycling through contents and styles."""
-    from pomp_jax.motion.dataset import split_of
-
     want = dict(per_split or {"train": 6, "val": 1, "test": 3})
     got: dict[str, str] = {}
     counts = {k: 0 for k in want}
@@ -48,10 +58,6 @@ def smoke_names(per_split: dict[str, int] | None = None) -> dict[str, str]:
 
 def smoke_dataset(root: str | Path, seconds: float = 3.0, per_split: dict[str, int] | None = None):
     """Prepared dataset (30 fps) of synthetic clips under ``root``/ds (reused if already there)."""
-    from pomp_jax.motion.bvh import write_bvh
-    from pomp_jax.motion.dataset import PreparedDataset, PrepareConfig, prepare
-    from pomp_jax.motion.synthetic import synthetic_walk
-
     root = Path(root)
     out = root / "ds"
     if (out / "manifest.json").exists():
@@ -71,15 +77,6 @@ def untrained_checkpoint(ds, model: str, path: str | Path, seed: int = 0,
     """A ``pomp train``-format checkpoint of a randomly initialised model (``_numpy_init``: host-side, no
     compile) with the training split's real normalisation and pair metadata (``--no-phase``): everything
     ``load_model`` and the evaluation read. For plumbing tests and ``--smoke`` runs only."""
-    import json
-    from dataclasses import asdict
-
-    import jax
-
-    from pomp_jax import checkpoint
-    from pomp_jax.kinematic import data as kdata
-    from pomp_jax.kinematic.train import init_params, model_config, n_params
-
     pcfg = kdata.PairsConfig(use_phase=False)
     train = kdata.build_pairs(ds, "train", pcfg)
     norm = kdata.normalisation(train.x, train.y, pcfg.std_floor)
@@ -98,18 +95,13 @@ def _numpy_init(shapes, cfg, seed: int) -> dict:
     """Random parameters of the tree ``shapes`` drawn on the host (no XLA compile): kernels normal with
     variance 1 / fan-in (a conv's fan-in includes its kernel), biases 0, layer-norm scales 1, and the
     Analytic-DPM Gamma table at its initial value."""
-    import jax
-    import numpy as np
-
     rng = np.random.default_rng(seed)
 
     def leaf(path, sd):
         names = [str(getattr(k, "key", getattr(k, "idx", ""))) for k in path]
         shape = tuple(sd.shape)
         if names[-1] == "gamma":
-            from pomp_jax.kinematic import diffusion
-
-            return np.asarray(diffusion.initial_gamma(cfg), sd.dtype)
+            return np.asarray(initial_gamma(cfg), sd.dtype)
         if names[-1] in ("b", "bias"):
             return np.zeros(shape, sd.dtype)
         if names[-1] == "scale":
@@ -127,9 +119,6 @@ def smoke_models(ds, out_dir: str | Path, models=("pomp", "pomp-moe", "pfnn"), e
     """Tiny models (``--no-phase``): ``epochs`` = 0 writes untrained checkpoints (``untrained_checkpoint``,
     seconds), > 0 trains them with ``pomp train`` (a compile of minutes on a 2-core CPU). Existing files
     are kept. Returns {model: path}."""
-    from pomp_jax.kinematic.data import PairsConfig
-    from pomp_jax.kinematic.train import TrainOptions, train_model
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {}
@@ -140,7 +129,7 @@ def smoke_models(ds, out_dir: str | Path, models=("pomp", "pomp-moe", "pfnn"), e
                 untrained_checkpoint(ds, m, path)
             else:
                 opts = TrainOptions(model=m, epochs=epochs, batch_size=batch_size, progress=False,
-                                    gamma_frames=64, checkpoint_every_steps=0, pairs=PairsConfig(use_phase=False),
+                                    gamma_frames=64, checkpoint_every_steps=0, pairs=kdata.PairsConfig(use_phase=False),
                                     model_changes=TINY_PFNN if m == "pfnn" else TINY)
                 train_model(ds.path, path, opts, log=log)
         paths[m] = path
@@ -151,25 +140,19 @@ def smoke_encoder(ds, path: str | Path, epochs: int = 0, seconds: float = 1.0) -
     """A tiny FMD encoder (16-wide convolutions) with the train split's input statistics; ``epochs`` = 0
     leaves it untrained (random features: FMD is still a distance, it just means less), > 0 trains it as
     ``pomp fmd-encoder`` does."""
-    import jax
-
-    from pomp_jax.eval import fmd_encoder as E
-    from pomp_jax.motion.canonical import body_joints
-
     path = Path(path)
     if path.exists():
         return path
     joints = tuple(body_joints(ds.skeleton()))
-    x, y = E.dataset_windows(ds, "train", seconds=seconds, stride_seconds=0.25, joints=joints)
-    heads = tuple(max(2, len(ds.vocab.get(k, [])), h) for k, h in zip(("content", "style"), E.num_classes(y)))
-    cfg = E.FMDEncoderConfig(in_dim=x.shape[2], heads=heads, channels=(16,), kernel=3, embed_dim=8,
-                             window_seconds=seconds, joints=joints)
+    x, y = dataset_windows(ds, "train", seconds=seconds, stride_seconds=0.25, joints=joints)
+    cfg = dataset_encoder_config(ds, x, y, channels=(16,), kernel=3, embed_dim=8, window_seconds=seconds,
+                                 joints=joints)
     if epochs > 0:
-        params, hist = E.train_encoder(x, y, cfg, epochs=epochs, batch_size=64)
+        params, hist = train_encoder(x, y, cfg, epochs=epochs, batch_size=64)
     else:
         mean, std = x.reshape(-1, x.shape[2]).mean(0), np.maximum(x.reshape(-1, x.shape[2]).std(0), 1e-3)
-        params, hist = E.init(jax.random.PRNGKey(0), cfg, mean, std), []
-    E.save_encoder(path, params, cfg, {"dataset": str(ds.path), "history": hist, "fps": ds.fps, "smoke": True})
+        params, hist = init(jax.random.PRNGKey(0), cfg, mean, std), []
+    save_encoder(path, params, cfg, {"dataset": str(ds.path), "history": hist, "fps": ds.fps, "smoke": True})
     return path
 
 

@@ -200,7 +200,7 @@ def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrai
     params, kcfg, meta = load_kinematic(kinematic_path)
     if not isinstance(kcfg, KinematicConfig):
         raise PompInputError("the closed loop runs the POMP kinematic module, not PFNN "
-                             "(pomp_jax.eval.evaluate has a kinematic PFNN rollout)", path=kinematic_path)
+                             "(pomp_jax.eval.rollouts has a kinematic PFNN rollout)", path=kinematic_path)
     pae = {}
     if pae_path is not None:
         p, c, s, _ = load_pae(pae_path)

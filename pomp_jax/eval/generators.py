@@ -1,0 +1,145 @@
+"""The models ``pomp eval`` rolls out, loaded for a prepared dataset: POMP / POMP-MoE (the closed loop,
+``pomp_jax.loop``) and PFNN (kinematic only), with the dataset's simulated character, floor and simulator."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pomp_jax.errors import PompInputError
+from pomp_jax.eval.config import MODELS_WITH_LOOP, EvalConfig
+from pomp_jax.kinematic.train import load_model, n_params
+from pomp_jax.loop import load_models, make_models
+from pomp_jax.motion.canonical import root_joint
+from pomp_jax.motion.features import foot_joints, is_left
+from pomp_jax.phase.cli import default_model_path
+from pomp_jax.sim.character import build_character, character_mass
+from pomp_jax.sim.dataset_sim import choose_reference_clip, stage_ground_offset
+from pomp_jax.sim.pd import PDConfig, root_bounded_pd
+from pomp_jax.sim.replayer import SimulateConfig
+from pomp_jax.sim.scene import build_model
+from pomp_jax.sim.step import SimConfig, make_sim
+from pomp_jax.sim.terrain import TerrainConfig, make_terrain
+
+
+@dataclass(frozen=True)
+class PFNNSpec:
+    """Static (hashable) part of the PFNN rollout: phase mode ("pae" | "contacts"), the foot joints, which
+    are left, and their standing heights (m) for the contact-phase estimator."""
+
+    mode: str
+    feet: tuple[int, ...]
+    feet_left: tuple[bool, ...]
+    foot_rest: tuple[float, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class Generator:
+    """A loaded model ready to roll out: kind ("pomp" | "pomp-moe" | "pfnn"), the LoopModels (for PFNN:
+    built by ``loop.make_models`` with the PFNN parameters and config, kinematic only), the checkpoint meta,
+    the trainable parameter count and (PFNN) the ``PFNNSpec``."""
+
+    kind: str
+    models: object
+    meta: dict
+    n_params: int
+    pfnn: PFNNSpec | None = None
+
+    @property
+    def pfnn_phase(self) -> str | None:
+        return None if self.pfnn is None else self.pfnn.mode
+
+
+def _masked_norm(meta: dict) -> dict:
+    """The checkpoint's normalisation with inputs trained as zeros (phase / impulses) masked (x_std = inf,
+    as ``loop.load_models``)."""
+    norm, lay = dict(meta["normalisation"]), meta["layout"]
+    pairs = meta.get("pairs", {})
+    x_std = np.array(norm["x_std"], np.float32)
+    for k, src in (("phase_in", pairs.get("phase")), ("impulses", pairs.get("impulses"))):
+        if src == "zeros":
+            x_std[lay.x_slices[k]] = np.inf
+    norm["x_std"] = x_std
+    return norm
+
+
+def _simulate_stage(ds) -> dict:
+    return ds.manifest.get("stages", {}).get("simulate", {}).get("config", {})
+
+
+def dataset_character(ds):
+    """The dataset's simulated character: bone lengths and standing pose of its reference clip (frame 0 of
+    the walk ``pomp simulate`` uses; ``sim.dataset_sim.choose_reference_clip``)."""
+    ref = ds.clip(choose_reference_clip(ds, _simulate_stage(ds).get("reference_clip")),
+                  ["local_rotations", "local_translations"])
+    sk = ds.skeleton().replace(offsets=np.asarray(ref["local_translations"][0], np.float64))
+    return build_character(sk, ref_rotations=np.asarray(ref["local_rotations"][0], np.float64))
+
+
+def dataset_ground_offset(ds) -> float:
+    """Depth (m) of the simulator floor below the dataset's ground that ``pomp simulate`` replayed ``ds``
+    with (``sim.dataset_sim.stage_ground_offset`` of its simulate stage; 0 without one)."""
+    return stage_ground_offset(ds.manifest.get("stages", {}).get("simulate"))
+
+
+def dataset_sim(ds, terrain=None, substeps: int | None = None, root_bound: float | None = None):
+    """A ``sim.step.Sim`` for the dataset's character (``dataset_character``) on ``terrain`` (None: flat
+    plane), at the dataset's fps, with the simulate stage's substeps and residual root bound and its floor
+    ``dataset_ground_offset`` below the dataset's ground: the simulator the training data came from.
+    substeps / root_bound override the stage's."""
+    stage = _simulate_stage(ds)
+    substeps = int(stage.get("substeps", SimulateConfig.substeps)) if substeps is None else int(substeps)
+    root_bound = float(stage.get("root_bound", SimulateConfig.root_bound)) if root_bound is None else root_bound
+    ch = dataset_character(ds)
+    pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, root_bound)
+    return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps, pd=pd,
+                                           ground_offset=dataset_ground_offset(ds)))
+
+
+def make_terrain_for(cfg: EvalConfig):
+    """``sim.terrain.make_terrain`` of cfg.terrain (None for "flat")."""
+    if cfg.terrain == "flat":
+        return None
+    return make_terrain(cfg.terrain_seed, TerrainConfig(kind=cfg.terrain))
+
+
+def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_path=None, sim=None,
+                   terrain=None, foot_rest: np.ndarray | None = None) -> Generator:
+    """Load a ``pomp train`` checkpoint (POMP, POMP-MoE or PFNN) for rolling out on dataset ``ds``.
+
+    POMP / POMP-MoE: ``loop.load_models`` (with ``sim`` when cfg.use_dynamics, default ``dataset_sim``;
+    ``pae_path`` default DATASET/models/pae_aligned.npz when cfg.use_phase_module and the file exists).
+    PFNN: kinematic only; ``foot_rest`` (n_feet,) m: the feet's standing heights for its contact phase.
+    """
+    params, kcfg, meta = load_model(checkpoint_path)
+    kind = meta["model"]
+    sk = ds.skeleton()
+    if meta["layout"].num_joints != sk.num_joints:
+        raise PompInputError(f"checkpoint has {meta['layout'].num_joints} joints, dataset {ds.path} has "
+                             f"{sk.num_joints}", path=checkpoint_path)
+    if kind in MODELS_WITH_LOOP:
+        if cfg.use_dynamics and sim is None:
+            sim = dataset_sim(ds, terrain, cfg.substeps)
+        if pae_path is None and cfg.use_phase_module:
+            cand = default_model_path(ds.path, True)
+            pae_path = cand if cand.exists() else None
+        kw = {} if cfg.use_dynamics else {"skeleton": sk, "character": dataset_character(ds)}
+        if cfg.phase_smoothing is not None:
+            kw["phase_smoothing"] = float(cfg.phase_smoothing)
+        models = load_models(checkpoint_path, pae_path, sim=sim if cfg.use_dynamics else None, terrain=terrain,
+                             fps=float(ds.fps), use_dynamics=cfg.use_dynamics,
+                             use_phase_module=cfg.use_phase_module and pae_path is not None, **kw)
+        return Generator(kind, models, meta, n_params(kind, params))
+    models = make_models(params, kcfg, _masked_norm(meta), meta["layout"], fps=float(ds.fps), skeleton=sk,
+                         terrain=terrain, use_dynamics=False, use_phase_module=False, root=root_joint(sk),
+                         character=dataset_character(ds))
+    feet = foot_joints(sk)
+    rest = np.zeros(len(feet)) if foot_rest is None else np.asarray(foot_rest, np.float64)
+    spec = PFNNSpec(meta["pairs"].get("pfnn_phase", "contacts"), tuple(int(f) for f in feet),
+                    tuple(bool(is_left(sk.names[f])) for f in feet), tuple(float(v) for v in rest))
+    return Generator(kind, models, meta, n_params(kind, params), spec)
+
+
+__all__ = ["PFNNSpec", "Generator", "dataset_character", "dataset_ground_offset", "dataset_sim",
+           "make_terrain_for", "load_generator"]
