@@ -8,7 +8,7 @@ import numpy as np
 
 from pomp_jax.errors import PompInputError, check_shape
 from pomp_jax.kinematic.config import KinematicConfig
-from pomp_jax.kinematic.train import load_model as load_kinematic
+from pomp_jax.kinematic.io import load_model as load_kinematic
 from pomp_jax.loop.geometry import world_positions
 from pomp_jax.loop.types import LoopConfig, LoopModels
 from pomp_jax.motion.canonical import root_joint
@@ -16,7 +16,7 @@ from pomp_jax.motion.features import across_pairs, left_right_pairs
 from pomp_jax.motion.layout import MotionLayout
 from pomp_jax.motion.skeleton import forward_kinematics
 from pomp_jax.motion.types import Skeleton
-from pomp_jax.phase.losses import load_model as load_pae
+from pomp_jax.phase.io import load_model as load_pae
 from pomp_jax.phase.pae import PAEConfig
 from pomp_jax.phase.window import InferenceWindowConfig
 from pomp_jax.phase.window import STD_FLOOR as PAE_STD_FLOOR
@@ -162,9 +162,7 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
         for k in ("mean", "std"):
             check_shape(f"pae_stats[{k!r}]", np.asarray(pae_stats[k]), (3 * j,))
         if window is None:
-            # "fade": the residual correction ramps out over the K artificial frames, so the window joins the
-            # target frames without a step (docs/phase.md: on the val and train splits it scored a better FMD
-            # and path error than "hold" at equal tracking success)
+            # "fade": the residual correction ramps out over the K artificial frames (docs/phase.md)
             window = InferenceWindowConfig(fps=fps, window_seconds=pae_cfg.window_seconds, mode="fade")
     if layout.trajectory_samples < 3:
         raise PompInputError("the loop needs at least 3 trajectory samples", field="layout")

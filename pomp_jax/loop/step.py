@@ -21,9 +21,10 @@ from pomp_jax.motion.layout import assemble, split
 from pomp_jax.phase.window import inference_window, phase_variables
 from pomp_jax.sim.clearance import blend_poses, on_ground
 from pomp_jax.sim.contacts import impulses_in_root_frame
-from pomp_jax.sim.faults import guarded_step
+from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.perturb import Pull, Pushes, residual_scale
 from pomp_jax.sim.pose import Pose, qpos_to_pose, root_world_rotation
+from pomp_jax.sim.runner import MJXRunner
 from pomp_jax.sim.step import sim_init
 from pomp_jax.sim.terrain import height_at, terrain_features
 
@@ -277,17 +278,18 @@ def ramp_target(models: LoopModels, state: LoopState, target: Pose) -> Pose:
 
 def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tuple[LoopState, StepOutputs]:
     """One frame of the closed loop for ONE character (module doc). Pure; vmap / scan / jit it.
-    ``kinematic_stage`` -> PD + MJX step (``guarded_step``, behind stop_gradient, toward the conditioned
+    ``kinematic_stage`` -> PD + MJX step (``sim.runner.MJXRunner``, behind stop_gradient, toward the conditioned
     target) -> ``feedback_stage``; ``pomp_jax.realtime`` runs the same two stages around C MuJoCo instead."""
     cfg = models.config
     ks = kinematic_stage(models, state, controls_t)
     if cfg.use_dynamics:
-        sim_state, fed, impulses, failed = guarded_step(
-            models.sim, state.sim, ramp_target(models, state, ks.target), state.pushes, state.pull, cfg.faults,
-            terrain=models.terrain, lift_targets=cfg.lift_targets, track_velocity=cfg.track_velocity,
-            interpolate_targets=cfg.interpolate_targets,
+        runner = MJXRunner(models.sim, models.terrain,
+                           SetPoint(cfg.lift_targets, cfg.track_velocity, cfg.interpolate_targets), cfg.faults)
+        sim_state, o = runner.step_one(
+            state.sim, ramp_target(models, state, ks.target), state.pushes, state.pull,
             root_scale=residual_scale(state.pushes, state.sim.frame, cfg.push_recover_frames,
                                       cfg.push_residual_scale))
+        fed, impulses, failed = o.pose, o.impulses, o.failed
     else:
         sim_state, fed = None, ks.target
         impulses, failed = jnp.zeros((cfg.layout.num_colliders, 3)), jnp.zeros((), bool)

@@ -31,28 +31,18 @@ _FUTURE = ("decode", "hold")
 class LoopConfig:
     """Static configuration of the loop (hashable; the static half of ``LoopModels``).
 
-    fps: animation frame rate (the simulator's, the PAE's and the dataset's). root: skeleton index of the
-    root joint (the simulated root). pairs: (left, right) joint pairs whose summed difference defines the
-    facing (``features.across_pairs``). trajectory_spacing_s: seconds between trajectory samples (1/6).
-    use_dynamics / use_phase_module: ablation switches (module doc). future_targets: "decode" | "hold".
-    anchor: "tracked" | "simulated" | "kinematic" (module doc, step 6). kinematic_steps: DDIM steps (None: the model
-    config's sample_steps). Simulator set-point conditioning (module doc, step 5): lift_targets (start on
-    and lift targets out of the terrain), track_velocity "root" | "all" | "none" (what the PD damps toward:
-    the set point's velocity or rest), ramp_seconds (0: no start ramp),
-    interpolate_targets (the set point moves from the previous frame's target over the substeps, as
-    ``pomp simulate`` tracks the mocap). ``realtime.HostLoop`` reads the same four fields by default.
-    Push schedule (both loops): from the first frame of a non-zero push until ``push_recover_s`` after its last
-    the residual root limits are ``push_residual_scale`` times the simulator's (``perturb.residual_scale``; the
-    perturbed training episodes' protocol: full bound until the bump, ``free_root_bound`` 0.3 of it after),
-    so small pushes are absorbed and large ones knock the character down; 1.0 turns it off.
-    phase_blend w in [0, 1]: with the phase module, p_i = w (PEM phase) + (1 - w) (the kinematic module's own
-    predicted phase, as without the module); 1 (default): the PEM alone, as the paper (docs/phase.md measures
-    0.5 and 0.75: better FMD and tracking, more foot skating).
-    phase_smoothing beta in [0, 1): with the phase module, a phase-locked filter on the PEM's centre-window
-    parameters (module doc, step 7): each channel's shift is advanced by its frequency over the frame and
-    moved (1 - beta) of the way to the PEM's; amplitude and frequency are low-passed with the same gain.
-    0: the PEM alone, as the paper; 0.75 (default, chosen on the val split and checked on train, docs/phase.md):
-    the loop's phase then changes from frame to frame about as much as the training data's.
+    fps: animation frame rate (the simulator's, the PAE's and the dataset's). root: skeleton index of the root
+    joint. pairs: (left, right) joint pairs whose summed difference defines the facing. trajectory_spacing_s:
+    seconds between trajectory samples. use_dynamics / use_phase_module: ablation switches. future_targets:
+    "decode" | "hold"; anchor: "kinematic" | "simulated" | "tracked" (package doc, steps 6-7). kinematic_steps:
+    DDIM steps (None: the model config's). input_clip: bound on normalised inputs (standard deviations).
+    Simulator set point (step 5; ``realtime.HostLoop`` reads the same fields): lift_targets, track_velocity
+    ("root" | "all" | "none": what the PD damps toward), ramp_seconds (start blend), interpolate_targets (the set
+    point moves from the previous target over the substeps). Push schedule: from the first frame of a push until
+    ``push_recover_s`` after its last, the residual root limits are ``push_residual_scale`` times the
+    simulator's (``perturb.residual_scale``). phase_blend w in [0, 1]: p_i = w PEM + (1 - w) the predicted phase.
+    phase_smoothing beta in [0, 1): the phase-locked filter's gain (0: the paper's PEM output as it is).
+    Measured effects of each choice: docs/phase.md, docs/usage.md.
     """
 
     layout: MotionLayout
