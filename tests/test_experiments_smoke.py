@@ -1,6 +1,7 @@
 """The experiments' --smoke modes (tiny synthetic dataset, tiny untrained models; kinematic only, so no MJX
-compile) and experiments/make_results.py on their JSON. All in one process and one work folder, so the
-dataset, the checkpoints and the compiled rollouts are shared."""
+compile) and experiments/make_results.py on their JSON. One work folder per test process (module fixtures), so
+the dataset, the checkpoints and the compiled rollouts are shared by this module's tests; a test that reads
+Table 1's JSON asks for the ``tables`` fixture that writes it, so the tests pass alone and in any order."""
 
 from __future__ import annotations
 
@@ -18,8 +19,8 @@ EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 @pytest.fixture(scope="module", autouse=True)
 def compile_cache(tmp_path_factory):
-    """The persistent XLA cache shared with tests/test_eval_cli.py."""
-    with persistent_xla_cache(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"):
+    """A persistent XLA cache for this module's repeated compiles (its own folder: no test reads another's files)."""
+    with persistent_xla_cache(tmp_path_factory.mktemp("xla-cache")):
         yield
 
 
@@ -34,10 +35,18 @@ def work(tmp_path_factory):
     return tmp_path_factory.mktemp("expsmoke")
 
 
-def test_table1_and_table2_smoke(work):
+@pytest.fixture(scope="module")
+def tables(work):
+    """Tables 1 and 2 in --smoke mode, written into ``work`` (table1.json, table2.json)."""
     # the smoke encoder twice: the mean over "both encoders" must be the one encoder's FMD
     t1 = _script("table1_quality").main(["--smoke", "--work", str(work), "--models", "pfnn,pomp",
                                          "--more-fmd-encoders", str(work / "models" / "fmd_encoder.npz")])
+    t2 = _script("table2_penetration").main(["--smoke", "--work", str(work), "--models", "pfnn"])
+    return t1, t2
+
+
+def test_table1_and_table2_smoke(tables, work):
+    t1, t2 = tables
     saved = json.loads((work / "table1.json").read_text())
     assert saved["smoke"] is True and set(saved["rows"]) == {"PFNN", "POMP", "mocap (same clips)"}
     for m in ("PFNN", "POMP"):
@@ -47,12 +56,11 @@ def test_table1_and_table2_smoke(work):
     assert saved["details"]["pomp"]["n_params"] > 0 and "--smoke" in saved["command"]
     assert (work / "table1.png").stat().st_size > 0 and "| PFNN |" in saved["table"]
 
-    t2 = _script("table2_penetration").main(["--smoke", "--work", str(work), "--models", "pfnn"])
     assert t2["terrains"] == ["bumps"] and "PFNN (bumps)" in t2["rows"] and "POMP (bumps)" not in t2["rows"]
     assert 0.0 <= t2["rows"]["PFNN (bumps)"]["penetration"] <= 1.0 and (work / "table2.png").exists()
 
 
-def test_fig3_fig4_and_results_page(work):
+def test_fig3_fig4_and_results_page(tables, work):
     f3 = _script("fig3_ablation").main(["--smoke", "--work", str(work)])
     (run,) = f3["runs"]
     assert run["variant"] == "w/o DM" and run["frames"] == 80 and len(run["root_z"]) == 80
@@ -115,9 +123,9 @@ def test_compare_replays_reads_two_simulate_records(tmp_path):
         mod.compare(tmp_path / "bare", tmp_path / "new")
 
 
-def test_fmd_scale_smoke(work):
-    """experiments/fmd_scale.py on the smoke data: identity is Table 1's mocap row (when table1 --smoke ran in
-    this work folder), degradations score above it, and the JSON / plot are written."""
+def test_fmd_scale_smoke(tables, work):
+    """experiments/fmd_scale.py on the smoke data: identity is Table 1's mocap row (table1 --smoke in this work
+    folder), degradations score above it, and the JSON / plot are written."""
     mod = _script("fmd_scale")
     res = mod.main(["--smoke", "--work", str(work)])
     rows = res["rows"]
@@ -127,8 +135,7 @@ def test_fmd_scale_smoke(work):
                  "in place (root path removed)", "time-reversed"):
         assert rows[name]["fmd"] > ident["fmd"], name
     assert rows["speed 0.5x"]["windows"] >= ident["windows"]         # slower playback: the clip lasts longer
-    if (work / "table1.json").exists():
-        assert res["identity_check"]["matches"], res["identity_check"]
+    assert res["identity_check"]["matches"], res["identity_check"]
     saved = json.loads((work / "fmd_scale.json").read_text())
     assert saved["smoke"] and "| identity (Table 1 mocap row) |" in saved["table"]
     assert (work / "fmd_scale.png").stat().st_size > 0
