@@ -9,6 +9,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -94,11 +95,26 @@ def hardware() -> dict[str, Any]:
             "device": str(jax.devices()[0].device_kind), "python": platform.python_version()}
 
 
+def code_commit() -> dict[str, Any]:
+    """The code state a result came from: ``git rev-parse HEAD`` of this checkout and whether tracked files
+    differ from it (None where git or the repository is missing)."""
+    def git(*a: str) -> str | None:
+        try:
+            return subprocess.run(["git", "-C", str(REPO), *a], capture_output=True, text=True, timeout=10,
+                                  check=True).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return None
+
+    head = git("rev-parse", "HEAD")
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": head, "dirty": None if status is None else bool(status)}
+
+
 def run_record(args: argparse.Namespace, argv: list[str] | None, script: str) -> dict[str, Any]:
-    """Provenance of a run: command line, smoke flag, hardware, date."""
+    """Provenance of a run: command line, smoke flag, hardware, date, code commit."""
     cmd = " ".join([".venv/bin/python", f"experiments/{script}"] + list(sys.argv[1:] if argv is None else argv))
     return {"command": cmd, "smoke": bool(getattr(args, "smoke", False)), "hardware": hardware(),
-            "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"), "code": code_commit()}
 
 
 def write_json(res: Any, path: str | Path | None, echo: bool = True) -> str:
@@ -107,8 +123,11 @@ def write_json(res: Any, path: str | Path | None, echo: bool = True) -> str:
     if echo:
         print(text)
     if path:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(text)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)                       # atomic: an interrupted run leaves the old file whole
     return text
 
 
