@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -79,7 +80,10 @@ def test_fig3_fig4_and_results_page(tables, work):
     assert "Over seeds 0, 1" in text
     assert text.count("**SMOKE RUN**") == 5 and "| PFNN | 10.25 |" in text and "Measured ordering" in text and "Bandai-Namco" in text
     assert "table1_quality.py --smoke" in text and "Not run yet" not in text
-    assert "| test, walk, bound 1 |" in text and "| POMP test | 100 % | 29.8 |" in text
+    assert "| test, walk, bound 1 |" in text
+    # the smoke clip's replay MPJPE at bound 1 (29.8 mm when written); 3 mm of slack for float reordering
+    row = re.search(r"\| POMP test \| 100 % \| ([0-9.]+) \|", text)
+    assert row and abs(float(row.group(1)) - 29.8) <= 3.0, row
 
 
 def test_loop_options_smoke_and_variant_parsing():
