@@ -26,9 +26,8 @@ from pomp_jax.eval.smoke import smoke_dataset, smoke_encoder, smoke_models
 
 @pytest.fixture(scope="module", autouse=True)
 def compile_cache(tmp_path_factory):
-    """A persistent XLA cache shared with tests/test_experiments_smoke.py (same programs: model init, the
-    rollouts, the metrics)."""
-    with persistent_xla_cache(tmp_path_factory.getbasetemp().parent / "pomp-eval-xla"):
+    """A persistent XLA cache for this module's repeated compiles (its own folder: no test reads another's files)."""
+    with persistent_xla_cache(tmp_path_factory.mktemp("xla-cache")):
         yield
 
 
@@ -72,7 +71,7 @@ def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(sm
     assert models.config.root == ds.skeleton().index("Hips")      # the data pipeline's root, not joint 0
     # loop.mask_static_inputs: pose columns masked exactly where the training std sat at the floor or the
     # joint is above the root (a static parent of the hips); the others stay as trained
-    from pomp_jax.kinematic.train import load_model
+    from pomp_jax.kinematic.io import load_model
 
     stored = np.asarray(load_model(paths["pomp"])[2]["normalisation"]["x_std"])
     pos = lay.x_slices["positions"]

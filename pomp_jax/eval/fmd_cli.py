@@ -9,7 +9,7 @@ from pomp_jax.errors import DatasetError
 from pomp_jax.eval.fmd_encoder import dataset_windows, save_encoder
 from pomp_jax.eval.fmd_train import dataset_encoder_config, train_encoder
 from pomp_jax.motion.canonical import body_joints
-from pomp_jax.motion.dataset import PreparedDataset
+from pomp_jax.motion.prepared import PreparedDataset
 
 
 def add_fmd_encoder_arguments(parser: argparse.ArgumentParser) -> None:

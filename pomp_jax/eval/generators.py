@@ -9,11 +9,11 @@ import numpy as np
 
 from pomp_jax.errors import PompInputError
 from pomp_jax.eval.config import MODELS_WITH_LOOP, EvalConfig
-from pomp_jax.kinematic.train import load_model, n_params
+from pomp_jax.kinematic.io import load_model, n_params
 from pomp_jax.loop import load_models, make_models
 from pomp_jax.motion.canonical import root_joint
 from pomp_jax.motion.features import foot_joints, is_left
-from pomp_jax.phase.cli import default_model_path
+from pomp_jax.phase.io import default_model_path
 from pomp_jax.sim.character import build_character, character_mass
 from pomp_jax.sim.dataset_sim import choose_reference_clip, stage_ground_offset
 from pomp_jax.sim.pd import PDConfig, root_bounded_pd

@@ -29,7 +29,7 @@ from pomp_jax.eval.generators import (Generator, dataset_character, dataset_grou
                                       make_terrain_for)
 from pomp_jax.eval.rollouts import run_generation
 from pomp_jax.motion.canonical import root_joint
-from pomp_jax.motion.dataset import PreparedDataset
+from pomp_jax.motion.prepared import PreparedDataset
 from pomp_jax.motion.features import (FeatureConfig, across_pairs, facing_directions, foot_joints,
                                       left_right_pairs)
 from pomp_jax.sim.clearance import collider_geom_ids, geom_clearance

@@ -25,7 +25,8 @@ from pomp_jax.kinematic.diffusion import initial_gamma
 from pomp_jax.kinematic.train import TrainOptions, init_params, model_config, n_params, train_model
 from pomp_jax.motion.bvh import write_bvh
 from pomp_jax.motion.canonical import body_joints
-from pomp_jax.motion.dataset import PreparedDataset, PrepareConfig, prepare, split_of
+from pomp_jax.motion.dataset import PrepareConfig, prepare
+from pomp_jax.motion.prepared import PreparedDataset, split_of
 from pomp_jax.motion.synthetic import synthetic_walk
 
 # A tiny model config (kinematic.train.TrainOptions.model_changes), as tests/test_kinematic_cli.py's.
