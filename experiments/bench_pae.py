@@ -19,10 +19,23 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from pomp_jax.nn import count_params
-from pomp_jax.phase import (PAEConfig, default_optimizer, make_pae_loss, make_train_step, pae_apply, pae_init,
-                            phase_variables)
+from pomp_jax.optim import OptimConfig, make_optimizer
+from pomp_jax.phase import PAEConfig, make_pae_loss, pae_apply, pae_init, phase_variables
+
+
+def _train_step(loss_fn, optimizer):
+    """One jitted optimiser step of a training-style loss (what ``training.fit`` runs per batch)."""
+
+    @jax.jit
+    def step(params, opt_state, batch):
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, None)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, dict(aux, loss=loss)
+
+    return step
 
 
 def _timed(fn, *args, repeats: int) -> tuple[float, float]:
@@ -58,8 +71,8 @@ def main(argv: list[str] | None = None) -> dict:
               "latent_channels": cfg.latent_channels, "params": count_params(params)}
 
     # Training: one jitted AdamWR step of the stage-1 loss.
-    opt = default_optimizer(steps_per_epoch=100)
-    step = make_train_step(make_pae_loss(cfg), opt)
+    opt = make_optimizer(OptimConfig(), steps_per_epoch=100)
+    step = _train_step(make_pae_loss(cfg), opt)
     state = opt.init(params)
     batch = {"x": jnp.asarray(rng.standard_normal((args.train_batch, T, D)), jnp.float32)}
     t0 = time.perf_counter()

@@ -28,7 +28,7 @@ from pomp_jax.export import check_onnx, export_kinematic_onnx  # noqa: E402
 
 def load(args):
     if args.model is not None:
-        from pomp_jax.kinematic.train import load_model
+        from pomp_jax.kinematic.io import load_model
 
         path = Path(args.model)
         if path.is_dir():

@@ -33,10 +33,11 @@ from common import write_json  # noqa: E402
 
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.motion.features import foot_joints  # noqa: E402
-from pomp_jax.phase.cli import dataset_source, default_model_path  # noqa: E402
+from pomp_jax.phase.data import dataset_source  # noqa: E402
+from pomp_jax.phase.io import default_model_path  # noqa: E402
 from pomp_jax.phase.evaluate import (clip_phase_parameters, foot_cycle_frequencies, foot_sides,  # noqa: E402
                                      phase_sign_fraction, reconstruction_error)
-from pomp_jax.phase.losses import load_model  # noqa: E402
+from pomp_jax.phase.io import load_model  # noqa: E402
 from pomp_jax.phase.pae import pae_apply  # noqa: E402
 from pomp_jax.phase.window import normalise, velocity_windows  # noqa: E402
 

@@ -248,7 +248,7 @@ def generated_windows(sc: "Scale", spec: str, dynamics: bool, seed: int) -> dict
     from dataclasses import replace
 
     from pomp_jax.eval.scoring import evaluate
-    from pomp_jax.kinematic.train import load_model
+    from pomp_jax.kinematic.io import load_model
 
     name, path = spec.split("=", 1) if "=" in spec else (Path(spec).stem, spec)
     kind = load_model(path)[2]["model"]

@@ -24,9 +24,10 @@ from common import write_json  # noqa: E402
 
 from pomp_jax.errors import DatasetError  # noqa: E402
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
-from pomp_jax.phase.cli import dataset_source, default_model_path  # noqa: E402
+from pomp_jax.phase.data import dataset_source  # noqa: E402
+from pomp_jax.phase.io import default_model_path  # noqa: E402
 from pomp_jax.phase.evaluate import amplitude_gap  # noqa: E402
-from pomp_jax.phase.losses import load_model  # noqa: E402
+from pomp_jax.phase.io import load_model  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict:

@@ -42,7 +42,7 @@ from pomp_jax.motion.dataset import PreparedDataset
 from pomp_jax.motion.layout import MotionLayout
 from pomp_jax.motion.types import Clip, Skeleton
 from pomp_jax.outputs import world_positions
-from pomp_jax.phase.losses import save_model
+from pomp_jax.phase.io import save_model
 from pomp_jax.phase.pae import PAEConfig, pae_init
 from pomp_jax.sim.character import build_character, character_mass
 from pomp_jax.sim.colliders import character_spec

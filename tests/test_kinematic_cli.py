@@ -12,7 +12,8 @@ import pytest
 
 from pomp_jax import checkpoint
 from pomp_jax.kinematic import data as kd
-from pomp_jax.kinematic.train import TrainOptions, load_model, train_model
+from pomp_jax.kinematic.io import load_model
+from pomp_jax.kinematic.train import TrainOptions, train_model
 from conftest import first_tar_members, persistent_xla_cache
 from test_kinematic_data import make_dataset, pick_names  # noqa: E402  (rootdir-relative, as sim_helpers)
 

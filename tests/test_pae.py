@@ -15,13 +15,14 @@ import optax
 import pytest
 
 from pomp_jax.errors import ShapeError
-from pomp_jax.phase import (PAEConfig, fft_parameters, init_aligned, make_align_loss, make_pae_loss,
-                            make_train_step, mocap_amplitudes, normalise, pae_apply, pae_decode, pae_encode,
-                            pae_init, phase_variables, velocity_stats, velocity_windows)
 from pomp_jax.optim import OptimConfig
-from pomp_jax.phase import fit_aligned, fit_pae
+from pomp_jax.phase import (PAEConfig, fft_parameters, init_aligned, make_align_loss, make_pae_loss,
+                            mocap_amplitudes, normalise, pae_apply, pae_decode, pae_encode, pae_init,
+                            phase_variables, velocity_stats, velocity_windows)
 from pomp_jax.phase.pae import phase_shift
-from pomp_jax.training import TrainConfig
+from pomp_jax.training import TrainConfig, fit
+
+from pae_helpers import adam_step
 
 FPS = 30.0
 J = 4
@@ -52,7 +53,7 @@ def trained():
     x = jnp.asarray(windows[30:170:3])
     params = pae_init(jax.random.PRNGKey(0), cfg, 3 * J)
     opt = optax.adam(3e-3)
-    step = make_train_step(make_pae_loss(cfg), opt)
+    step = adam_step(make_pae_loss(cfg), opt)
     init = params
     state = opt.init(params)
     losses = []
@@ -212,10 +213,11 @@ def test_alignment_loss_decreases(trained):
     np.testing.assert_allclose(float(aux_pre["amplitude"]),
                                np.mean((np.asarray(encode_jit(stage1, cfg, batch["sim"])["a"]) - a_k) ** 2),
                                rtol=1e-4)
-    # stage 2 through pomp_jax.training.fit (AdamWR, lr raised for a short run), targets precomputed
+    # stage 2 as `pomp train-pae --align` runs it: training.fit (AdamWR, lr raised for a short run) on the
+    # aligned-PAE initialised from stage 1, amplitude targets precomputed by the frozen stage-1 encoder
     tcfg = TrainConfig(epochs=60, batch_size=len(frames), progress=False,
                        optim=OptimConfig(lr=2e-3, first_period_epochs=30))
-    result = fit_aligned(stage1, cfg, sim_w, mocap_w, tcfg)
+    result = fit(make_align_loss(cfg, None), init_aligned(stage1), {"sim": sim_w, "amp_target": a_k}, tcfg)
     params = result.params
     assert result.global_step == 60 and len(result.history) == 60
     l_post, aux_post = loss_jit(params, batch)
@@ -248,13 +250,15 @@ def test_determinism(trained):
 
 
 def test_fit_pae_through_training_loop(trained, tmp_path):
-    """Stage 1 through pomp_jax.training.fit: trains, validates and writes its checkpoint.
-    (Resuming is the training loop's own feature and is tested with it.)"""
+    """Stage 1 as `pomp train-pae` runs it (training.fit on make_pae_loss): trains, validates and writes its
+    checkpoint. (Resuming is the training loop's own feature and is tested with it.)"""
     cfg = trained["cfg"]
     x = np.asarray(trained["windows"][30:62:2])                  # 16 windows
     ckpt = tmp_path / "pae.npz"
     tcfg = TrainConfig(epochs=3, batch_size=8, progress=False, optim=OptimConfig(lr=3e-3))
-    r = fit_pae(trained["init"], cfg, x, tcfg, val_windows=x[:8], checkpoint_path=ckpt)
+    loss_fn = make_pae_loss(cfg)
+    r = fit(loss_fn, trained["init"], {"x": x}, tcfg, val_data={"x": x[:8]}, eval_fn=lambda p, b: loss_fn(p, b)[0],
+            checkpoint_path=ckpt)
     assert ckpt.exists() and r.global_step == 6 and len(r.history) == 3
     assert np.isfinite(r.history[-1]["val_loss"])
     assert r.history[-1]["train_loss"] < r.history[0]["train_loss"]

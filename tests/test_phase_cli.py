@@ -18,7 +18,8 @@ from pomp_jax.motion.bvh import write_bvh
 from pomp_jax.motion.dataset import PrepareConfig, PreparedDataset, prepare, split_of
 from pomp_jax.motion.synthetic import synthetic_walk
 from pomp_jax.phase import cli as phase_cli
-from pomp_jax.phase.losses import load_model
+from pomp_jax.phase import data as phase_data
+from pomp_jax.phase.io import load_model
 from pomp_jax.phase.window import velocity_windows
 
 FPS = 30.0
@@ -65,7 +66,7 @@ def trained(tmp_path_factory):
 def test_window_source_matches_velocity_windows(trained):
     ds = PreparedDataset(trained)
     params, cfg, stats, _ = load_model(trained / "models" / "pae.npz")
-    src = phase_cli.dataset_source(ds, cfg, stats, "train", stride=4)
+    src = phase_data.dataset_source(ds, cfg, stats, "train", stride=4)
     names = ds.clip_names("train")
     assert len(src) == sum(len(range(0, ds.manifest["clips"][n]["frames"], 4)) for n in names)
     idx = np.array([0, 1, len(src) // 2, len(src) - 1])
@@ -92,7 +93,7 @@ def test_train_pae_writes_model_in_dataset(trained):
 def test_resume_after_interruption_gives_identical_parameters(trained, tmp_path, monkeypatch):
     out = tmp_path / "resumed.npz"
     calls = {"n": 0}
-    real_take = phase_cli.WindowSource.take
+    real_take = phase_data.WindowSource.take
 
     def interrupting_take(self, indices):
         calls["n"] += 1
@@ -100,11 +101,11 @@ def test_resume_after_interruption_gives_identical_parameters(trained, tmp_path,
             raise KeyboardInterrupt
         return real_take(self, indices)
 
-    monkeypatch.setattr(phase_cli.WindowSource, "take", interrupting_take)
+    monkeypatch.setattr(phase_data.WindowSource, "take", interrupting_take)
     with pytest.raises(KeyboardInterrupt):
         main(["train-pae", str(trained), *TRAIN, "--out", str(out)])
     assert out.with_suffix(".train.npz").exists() and not out.exists()
-    monkeypatch.setattr(phase_cli.WindowSource, "take", real_take)
+    monkeypatch.setattr(phase_data.WindowSource, "take", real_take)
     assert main(["train-pae", str(trained), *TRAIN, "--out", str(out)]) == 0
     a, _, _, _ = load_model(trained / "models" / "pae.npz")
     b, _, _, _ = load_model(out)

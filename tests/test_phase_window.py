@@ -11,6 +11,8 @@ from pomp_jax.errors import PompInputError, ShapeError
 from pomp_jax.phase import (InferenceWindowConfig, PAEConfig, denormalise, inference_window, normalise,
                             pae_encode, pae_init, phase_variables, velocity_stats, velocity_windows)
 
+from pae_helpers import adam_step
+
 
 def ramp_clip(frames: int, joints: int) -> np.ndarray:
     """Velocity of frame f, joint j, axis k = 1000 f + 10 j + k: every entry tells where it came from."""
@@ -172,7 +174,7 @@ def test_real_walk_windows_overfit(data_root):
     import optax
 
     from pomp_jax.motion.bvh import read_bvh
-    from pomp_jax.phase import make_pae_loss, make_train_step
+    from pomp_jax.phase import make_pae_loss
 
     clip = read_bvh(data_root / "cmu" / "daz43-60fps" / "16_12_60fps.bvh", fps=60.0)
     keep = [j for j, n in enumerate(clip.skeleton.names)
@@ -186,7 +188,7 @@ def test_real_walk_windows_overfit(data_root):
     x = jnp.asarray(w[5:95:12][:8])
     params = pae_init(jax.random.PRNGKey(0), cfg, x.shape[-1])
     opt = optax.adam(3e-3)
-    step = make_train_step(make_pae_loss(cfg), opt)
+    step = adam_step(make_pae_loss(cfg), opt)
     state = opt.init(params)
     losses = []
     for _ in range(400):
@@ -218,18 +220,25 @@ class _FakeDataset:
 
 
 def test_dataset_glue_model_file_and_clip_features(tmp_path):
-    from pomp_jax.phase.losses import dataset_windows, load_model, paired_windows, save_model
+    from pomp_jax.phase.data import dataset_source
+    from pomp_jax.phase.io import load_model, save_model
     from pomp_jax.phase.window import clip_phase_features
 
     ds = _FakeDataset()
     cfg = PAEConfig.small(30.0)
-    w, names = dataset_windows(ds, cfg, "train", stride=2)
-    assert names == ["a", "b"] and w.shape == (20 + 13, 61, 9)
+    unit = {"mean": np.zeros(9, np.float32), "std": np.ones(9, np.float32)}
+    src = dataset_source(ds, cfg, unit, "train", stride=2)           # the windows `pomp train-pae` trains on
+    w = src.take(np.arange(len(src)))["x"]
+    assert w.shape == (20 + 13, 61, 9)
+    np.testing.assert_array_equal(w[:20], velocity_windows(ds.data["a"]["velocities"], 30.0, cfg.window_seconds,
+                                                           frames=np.arange(0, 40, 2)))
     np.testing.assert_array_equal(w[20, 30], ds.data["b"]["velocities"][0].reshape(9))   # no crossing
     np.testing.assert_array_equal(w[20, 0], ds.data["b"]["velocities"][0].reshape(9))    # own edge pad
-    sim, mocap = paired_windows(ds, cfg, "train", stride=1)
+    paired = dataset_source(ds, cfg, unit, "train", 1, {"sim": "sim_velocities", "mocap": "velocities"},
+                            drop_failed=True)
     n_ok = sum(int((~d["sim_failed"]).sum()) for d in ds.data.values())
-    assert sim.shape == mocap.shape == (n_ok, 61, 9)
+    b = paired.take(np.arange(len(paired)))
+    assert len(paired) == n_ok and b["sim"].shape == b["mocap"].shape == (n_ok, 61, 9)
 
     params = pae_init(jax.random.PRNGKey(3), cfg, 9)
     stats = velocity_stats([d["velocities"] for d in ds.data.values()])

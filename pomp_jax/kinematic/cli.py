@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+from pomp_jax.kinematic.data import PairsConfig
+from pomp_jax.kinematic.train import TrainOptions, train_model
+
 
 def _positive(text: str) -> int:
     v = int(text)
@@ -45,10 +48,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true")
 
 
-def options_from_args(args: argparse.Namespace):
-    from pomp_jax.kinematic.data import PairsConfig
-    from pomp_jax.kinematic.train import TrainOptions
-
+def options_from_args(args: argparse.Namespace) -> TrainOptions:
+    """TrainOptions from the parsed arguments."""
     pairs = PairsConfig(use_phase=not args.no_phase, pose_source=args.pose_source,
                         trajectory_target=args.trajectory_target, pfnn_phase=args.pfnn_phase,
                         perturbed_share=args.perturbed_share)
@@ -59,7 +60,5 @@ def options_from_args(args: argparse.Namespace):
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from pomp_jax.kinematic.train import train_model
-
     train_model(args.dataset, args.out, options_from_args(args))
     return 0

@@ -5,12 +5,12 @@ split, ``pomp_jax.training.fit`` (AdamW, cosine warm restarts 10 epochs x2, lr =
 dropout 0.3: paper section 4.1), then (POMP) a Monte-Carlo re-estimate of Analytic-DPM's Gamma on training
 frames, stored in the same checkpoint. The checkpoint ``out`` (.npz) holds (params, optimiser state) and a
 JSON meta with the model kind, preset, model config, layout, normalisation, the pair sources (phase, pose
-source, impulses), step and history; ``load_model`` reads it back for inference.
+source, impulses), step and history; ``kinematic.io.load_model`` reads it back for inference.
 
 Resume: rerunning with the same arguments (or more --epochs) continues from ``out`` exactly (see
 ``training.fit``): the Gamma re-estimated after training is stored beside the training state, under the key
 ``inference/gamma``, so the training chain of a resumed run still sees the Gamma it was trained with, and a
-1 + 1 epoch run equals a 2-epoch run. ``load_model`` puts the re-estimated Gamma into ``params["state"]``.
+1 + 1 epoch run equals a 2-epoch run.
 """
 
 from __future__ import annotations
@@ -28,10 +28,13 @@ from pomp_jax import checkpoint
 from pomp_jax.errors import PompInputError
 from pomp_jax.kinematic import data as kdata
 from pomp_jax.kinematic.config import KinematicConfig, PFNNConfig
-from pomp_jax.kinematic.model import (count_params, kinematic_estimate_gamma, kinematic_init, make_eval_fn,
-                                      make_loss_fn, trainable_mask)
-from pomp_jax.kinematic.pfnn import pfnn_apply, pfnn_init, pfnn_loss
+from pomp_jax.kinematic.io import default_out, init_params, n_params, store_inference_gamma
+from pomp_jax.kinematic.model import kinematic_estimate_gamma, make_eval_fn, make_loss_fn, trainable_mask
+from pomp_jax.kinematic.pfnn import pfnn_apply, pfnn_loss
 from pomp_jax.motion.layout import MotionLayout
+from pomp_jax.motion.prepared import PreparedDataset
+from pomp_jax.optim import OptimConfig
+from pomp_jax.training import TrainConfig, fit
 
 MODELS = ("pomp", "pomp-moe", "pfnn")
 PRESETS = ("small", "paper")
@@ -77,18 +80,6 @@ def model_config(model: str, preset: str, layout: MotionLayout, dropout: float =
     return KinematicConfig.from_layout(layout, preset, encoder_kind=kind, dropout=dropout, **changes)
 
 
-def init_params(model: str, cfg, key: jax.Array) -> dict:
-    if model == "pfnn":
-        return jax.jit(pfnn_init, static_argnums=1)(key, cfg)
-    return jax.jit(kinematic_init, static_argnums=1)(key, cfg)
-
-
-def n_params(model: str, params: dict) -> int:
-    """Trainable parameters (the Gamma table of POMP is not counted)."""
-    from pomp_jax import nn
-    return nn.count_params(params) if model == "pfnn" else count_params(params)
-
-
 def pfnn_eval_fn(cfg: PFNNConfig):
     """eval_fn(params, batch) -> MSE of PFNN's prediction (no dropout)."""
     def eval_fn(params, batch):
@@ -96,59 +87,9 @@ def pfnn_eval_fn(cfg: PFNNConfig):
     return eval_fn
 
 
-def default_out(dataset: str | Path, model: str, preset: str) -> Path:
-    return Path(dataset) / "models" / f"{model}-{preset}.npz"
-
-
-def _config_from_meta(meta: dict):
-    mc = dict(meta["model_config"])
-    if meta["model"] == "pfnn":
-        return PFNNConfig(**mc)
-    for k in ("gate_slice", "gate_hidden"):
-        if mc.get(k) is not None:
-            mc[k] = tuple(mc[k])
-    return KinematicConfig(**mc)
-
-
-def load_model(path: str | Path) -> tuple[dict, KinematicConfig | PFNNConfig, dict]:
-    """(params, model config, meta) of a ``pomp train`` checkpoint; meta["normalisation"] as float32 arrays,
-    meta["layout"] as a MotionLayout."""
-    meta = checkpoint.load_meta(path)
-    if "model_config" not in meta:
-        raise PompInputError("not a `pomp train` checkpoint (no model_config in its meta)", path=path)
-    cfg = _config_from_meta(meta)
-    like = jax.eval_shape(lambda: init_params(meta["model"], cfg, jax.random.PRNGKey(0)))
-    like = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), like)
-    (params,), _ = checkpoint.load(path, (like,))
-    if meta["model"] != "pfnn":
-        with np.load(path, allow_pickle=False) as z:
-            if INFERENCE_GAMMA in z.files:
-                params = dict(params, state={"gamma": z[INFERENCE_GAMMA]})
-    meta = dict(meta, normalisation=kdata.norm_from_meta(meta["normalisation"]),
-                layout=MotionLayout(**meta["layout"]))
-    return params, cfg, meta
-
-
-INFERENCE_GAMMA = "inference/gamma"
-
-
-def _store_inference_gamma(path: Path, gamma, meta: dict) -> None:
-    """Add the re-estimated Gamma (key ``inference/gamma``) and a new meta to a fit checkpoint, atomically;
-    the training state (params, opt_state) is left as fit wrote it."""
-    with np.load(path, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    arrays[INFERENCE_GAMMA] = np.asarray(gamma)
-    arrays["__meta__"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    checkpoint.atomic_write_npz(path, arrays)
-
-
 def train_model(dataset: str | Path, out: str | Path | None = None, opts: TrainOptions = TrainOptions(),
                 log=print) -> dict:
     """Train; returns {"params", "cfg", "history", "meta", "n_params", "out"}. See the module doc."""
-    from pomp_jax.motion.dataset import PreparedDataset
-    from pomp_jax.optim import OptimConfig
-    from pomp_jax.training import TrainConfig, fit
-
     ds = PreparedDataset(dataset)
     out = default_out(dataset, opts.model, opts.preset) if out is None else Path(out)
     pcfg = opts.pairs
@@ -221,7 +162,7 @@ def train_model(dataset: str | Path, out: str | Path | None = None, opts: TrainO
                                     with_estimates=True)
         saved["gamma"] = {"estimated_on_train_frames": int(len(idx)), "points": np.asarray(points).tolist(),
                           "raw": [float(v) for v in np.asarray(raw)]}
-        _store_inference_gamma(out, params["state"]["gamma"], saved)
+        store_inference_gamma(out, params["state"]["gamma"], saved)
         log(f"Analytic-DPM Gamma re-estimated on {len(idx)} training frames: "
             + ", ".join(f"n={int(p)}: {float(v):.3f}" for p, v in zip(np.asarray(points), np.asarray(raw))))
     log(f"saved {out} (step {res.global_step})")

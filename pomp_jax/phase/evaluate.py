@@ -22,6 +22,7 @@ import numpy as np
 from scipy.ndimage import binary_closing, binary_opening
 
 from pomp_jax.errors import PompInputError, check_shape
+from pomp_jax.phase.losses import mocap_amplitudes
 from pomp_jax.phase.pae import PAEConfig, Params, pae_apply
 from pomp_jax.phase.window import encode_frames, normalise, velocity_windows
 
@@ -108,8 +109,6 @@ def amplitude_gap(stage1: Params, aligned: Params, cfg: PAEConfig, src, batch_si
     """On a WindowSource with keys "sim" and "mocap" (normalised by the stage-1 stats): mean |a_sim - a^k|
     per channel with the stage-1 encoder on the sim window ('before') and the aligned-PAE ('after'),
     a^k = stage-1 amplitudes of the mocap window; also the mean a^k for scale."""
-    from pomp_jax.phase.losses import mocap_amplitudes
-
     if not {"sim", "mocap"} <= set(src.keys):
         raise PompInputError(f"source needs keys sim and mocap, has {src.keys}", field="src")
     before, after, ref, n = 0.0, 0.0, 0.0, 0

@@ -213,10 +213,5 @@ def pae_apply(params: Params, cfg: PAEConfig, x: jax.Array) -> dict[str, jax.Arr
     return {k: v[0] for k, v in out.items()} if single else out
 
 
-def reconstruction_loss(params: Params, cfg: PAEConfig, x: jax.Array) -> jax.Array:
-    """Eq. (6): mean squared error between x (B, T, D) and its reconstruction."""
-    return jnp.mean(jnp.square(pae_apply(params, cfg, x)["reconstruction"] - x))
-
-
 __all__ = ["PAEConfig", "pae_init", "pae_apply", "pae_encode", "pae_decode", "phase_shift",
-           "parameterised_latent", "phase_encoding", "reconstruction_loss", "input_channels_of"]
+           "parameterised_latent", "phase_encoding", "input_channels_of"]
