@@ -35,8 +35,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from pomp_jax.errors import DatasetError, PompInputError
-from pomp_jax.motion.layout import MotionLayout
+from pomp_jax.motion.features import foot_joints, is_left
+from pomp_jax.motion.layout import MotionLayout, assemble
 from pomp_jax.motion.rotations import TWO_PI
+from pomp_jax.sim.colliders import character_spec
 
 DEFAULT_COLLIDERS = 15
 DEFAULT_PHASE_CHANNELS = 5
@@ -202,8 +204,6 @@ def pfnn_phase_from_contacts(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 
 def foot_sides(ds) -> tuple[np.ndarray, np.ndarray]:
     """Masks over the ``contacts`` columns (the skeleton's foot joints): (left, right)."""
-    from pomp_jax.motion.features import foot_joints, is_left
-
     sk = ds.skeleton()
     feet = foot_joints(sk)
     left = np.array([is_left(sk.names[j]) for j in feet])
@@ -260,8 +260,6 @@ def clip_pairs(clip: dict[str, np.ndarray], layout: MotionLayout, sources: dict,
     y_parts = {"phase_out": ph_out, "positions": clip["positions"][i], "velocities": clip["velocities"][i],
                "rot6d": clip["rot6d"][i], "root_vel": clip["root_velocity"][i],
                "traj_pos": clip["traj_positions"][t][:, fut], "traj_dir": clip["traj_directions"][t][:, fut]}
-    from pomp_jax.motion.layout import assemble
-
     if sources["pfnn_phase"] == "pae":
         phase = pfnn_phase_from_pae(clip["phase_input"], layout)[p]
     else:
@@ -287,8 +285,6 @@ def character_colliders(ds) -> int:
     """N_b of the dataset's simulated character (its family file's collider list), for datasets without
     impulses yet; ``DEFAULT_COLLIDERS`` when the skeleton cannot be mapped to a character."""
     try:
-        from pomp_jax.sim.colliders import character_spec
-
         return len(character_spec(ds.skeleton()).colliders)
     except (PompInputError, ValueError, KeyError, StopIteration):
         return DEFAULT_COLLIDERS

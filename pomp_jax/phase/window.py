@@ -171,6 +171,14 @@ def wrap_cycles(s: jax.Array) -> jax.Array:
     return jnp.mod(s + 0.5, 1.0) - 0.5
 
 
+def shifted_phase(s: jax.Array, f: jax.Array, tau: jax.Array) -> jax.Array:
+    """Phase shift of the window centred tau seconds away: s(tau) = s - f tau (cycles, not wrapped).
+
+    s, f: (..., C) shift (cycles) and frequency (Hz) of the centre window; tau: (S,) seconds -> (..., S, C).
+    """
+    return s[..., None, :] - f[..., None, :] * tau[:, None]
+
+
 def phase_variables(params: Params, cfg: PAEConfig, window_or_batch: jax.Array) -> dict[str, jax.Array]:
     """Phase variables of the POMP motion representation from one window per character.
 
@@ -191,7 +199,7 @@ def phase_variables(params: Params, cfg: PAEConfig, window_or_batch: jax.Array) 
     enc = pae_encode(params, cfg, x[None] if single else x)
     tau = cfg.sample_offsets()                                             # (S,)
     a, f, b = enc["a"], enc["f"], enc["b"]
-    s = wrap_cycles(enc["s"][:, None, :] - f[:, None, :] * tau[None, :, None])   # (B, S, C)
+    s = wrap_cycles(shifted_phase(enc["s"], f, tau))                      # (B, S, C)
     pe = phase_encoding(a[:, None, :], s)                                  # (B, S, C, 2)
     S = cfg.trajectory_samples
     first_future = (S - 1) // 2
