@@ -100,7 +100,7 @@ def mirrored(world: np.ndarray, perm: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------------- the clips
 def clip_worlds(ds, names: list[str]) -> list[np.ndarray]:
     """Full-length world positions (F_i, J, 3) of each clip, moved to start at the origin (as
-    ``evaluate.clip_controls``)."""
+    ``eval.clips.clip_controls``)."""
     from pomp_jax.eval.clips import clip_world_positions
 
     out = []
@@ -158,7 +158,7 @@ class Scale:
         self.content = [ds.manifest["clips"][n].get("labels", {}).get("content") for n in self.names]
         again, _ = crop(self.worlds, self.frames, self.warmup)
         if not np.allclose(again, self.batch.world, atol=1e-4):
-            raise AssertionError("the clips rebuilt from the dataset differ from evaluate.clip_controls' mocap")
+            raise AssertionError("the clips rebuilt from the dataset differ from eval.clips.clip_controls' mocap")
 
     def windows(self, world: np.ndarray, mask: np.ndarray) -> np.ndarray:
         from pomp_jax.eval.scoring import motion_windows
