@@ -14,7 +14,7 @@ from pomp_jax.loop.types import LoopConfig, LoopModels
 from pomp_jax.motion.canonical import root_joint
 from pomp_jax.motion.features import across_pairs, left_right_pairs
 from pomp_jax.motion.layout import MotionLayout
-from pomp_jax.motion.skeleton import forward_kinematics
+from pomp_jax.motion.skeleton import ancestors, forward_kinematics
 from pomp_jax.motion.types import Skeleton
 from pomp_jax.phase.io import load_model as load_pae
 from pomp_jax.phase.pae import PAEConfig
@@ -66,7 +66,7 @@ def mask_static_inputs(norm: dict, layout: MotionLayout, skeleton: Skeleton, roo
       root-frame values mean different things in training and in the loop.
     """
     cols = [layout.x_slices[key].start + 3 * a + k for key in ("positions", "velocities")
-            for a in _ancestors(skeleton, root) for k in range(3)]
+            for a in ancestors(skeleton.parents, root) for k in range(3)]
     return dict(norm, x_std=static_to_inf(norm["x_std"], std_floor, cols))
 
 
@@ -76,16 +76,6 @@ def static_to_inf(std, std_floor: float, columns: list[int]) -> np.ndarray:
     out[out <= std_floor * (1.0 + 1e-4)] = np.inf
     out[np.asarray(columns, np.int64)] = np.inf
     return out
-
-
-def _ancestors(skeleton: Skeleton, root: int) -> list[int]:
-    """Joints above ``root`` (its parent first)."""
-    parents = np.asarray(skeleton.parents)
-    anc, j = [], int(parents[root])
-    while j >= 0:
-        anc.append(j)
-        j = int(parents[j])
-    return anc
 
 
 def mask_static_window(pae_stats: dict, skeleton: Skeleton, root: int,
@@ -100,7 +90,7 @@ def mask_static_window(pae_stats: dict, skeleton: Skeleton, root: int,
       about 40 % of the data's amplitude (docs/phase.md).
 
     ``std`` itself is kept for denormalising the PAE decoder's output (``future_targets``)."""
-    cols = [3 * a + k for a in _ancestors(skeleton, root) for k in range(3)]
+    cols = [3 * a + k for a in ancestors(skeleton.parents, root) for k in range(3)]
     return dict(pae_stats, input_std=static_to_inf(pae_stats["std"], std_floor, cols))
 
 

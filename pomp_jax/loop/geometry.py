@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from pomp_jax.motion.rotations import TWO_PI
 from pomp_jax.motion.skeleton import forward_kinematics
 from pomp_jax.motion.types import Skeleton
 from pomp_jax.sim.pose import Pose
@@ -28,7 +29,7 @@ def heading(yaw: jax.Array) -> jax.Array:
 
 
 def wrap_angle(a: jax.Array) -> jax.Array:
-    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+    return jnp.mod(a + jnp.pi, TWO_PI) - jnp.pi
 
 
 def advance_root(pos: jax.Array, yaw: jax.Array, d: jax.Array, fps: float) -> tuple[jax.Array, jax.Array]:

@@ -7,8 +7,9 @@ import jax
 import jax.numpy as jnp
 
 from pomp_jax.loop.types import LoopConfig, LoopModels
-from pomp_jax.phase.pae import TWO_PI, pae_decode, phase_encoding
-from pomp_jax.phase.window import wrap_cycles
+from pomp_jax.motion.rotations import TWO_PI
+from pomp_jax.phase.pae import pae_decode, phase_encoding
+from pomp_jax.phase.window import shifted_phase, wrap_cycles
 
 
 def phase_from_prediction(cfg: LoopConfig, phase_out: jax.Array) -> jax.Array:
@@ -20,17 +21,17 @@ def phase_from_prediction(cfg: LoopConfig, phase_out: jax.Array) -> jax.Array:
     s0 = safe_atan2(pe_y, pe_x) / TWO_PI
     half = s_n // 2
     tau = -jnp.arange(half, 0, -1, dtype=jnp.float32) * cfg.trajectory_spacing_s        # past samples, s
-    s = s0[None] - f[None] * tau[:, None]                                              # (half, C)
-    past = jnp.stack([a * jnp.cos(TWO_PI * s), a * jnp.sin(TWO_PI * s)], axis=-1)      # (half, C, 2)
+    s = shifted_phase(s0, f, tau)                                                      # (half, C)
+    past = phase_encoding(jnp.broadcast_to(a, s.shape), s)                             # (half, C, 2)
     return jnp.concatenate([past, fut[:, :, :2]]).reshape(-1)
 
 
 def phase_from_params(params: jax.Array, offsets: jax.Array) -> jax.Array:
     """p (2 C S) from the centre window's per-channel (a, f Hz, s cycles) (C, 3) at sample offsets (S,) s:
     s(tau) = s - f tau, pe = (a cos 2 pi s, a sin 2 pi s) (``phase.window.phase_variables``; the shift is not
-    wrapped first, as the results were measured: the closed loop amplifies float rounding)."""
+    wrapped)."""
     a, f, s = params[:, 0], params[:, 1], params[:, 2]
-    shifts = s[None] - f[None] * offsets[:, None]                                   # (S, C)
+    shifts = shifted_phase(s, f, offsets)                                           # (S, C)
     return phase_encoding(jnp.broadcast_to(a, shifts.shape), shifts).reshape(-1)
 
 
