@@ -47,8 +47,7 @@ TOE_H, ANKLE_H = 0.025, 0.033
 # ------------------------------------------------------------------------------------------------- BVH
 def world_positions(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """World joint positions (F, J, 3) of poses as the loop defines them (FK with the skeleton's offsets,
-    then shifted so joint ``root`` is at root_pos (F, 3)); one jitted FK per topology (``fk_clip``)."""
-
+    then shifted so joint ``root`` is at root_pos (F, 3)); float64 NumPy FK (``fk_clip``)."""
     rot = np.asarray(rotations, np.float64)
     offs = np.asarray(skeleton.offsets, np.float64)
     trans = np.broadcast_to(offs, rot.shape[:-1] + (3,))
@@ -60,7 +59,6 @@ def motion_clip(skeleton: Skeleton, root: int, root_pos: np.ndarray, rotations: 
                 name: str = "pomp_demo") -> Clip:
     """A ``Clip`` of simulated poses: root_pos (F, 3) canonical world position of joint ``root`` (metres),
     rotations (F, J, 4) local quaternions (w, x, y, z). Joint 0's translation places ``root`` at root_pos."""
-
     j = skeleton.num_joints
     rot = np.asarray(rotations, np.float64)
     check_shape("rotations", rot, (None, j, 4))
