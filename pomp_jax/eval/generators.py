@@ -10,7 +10,7 @@ import numpy as np
 from pomp_jax.errors import PompInputError
 from pomp_jax.eval.config import MODELS_WITH_LOOP, EvalConfig
 from pomp_jax.kinematic.io import load_model, n_params
-from pomp_jax.loop import load_models, make_models
+from pomp_jax.loop import load_models, make_models, mask_untrained_inputs
 from pomp_jax.motion.canonical import root_joint
 from pomp_jax.motion.features import foot_joints, is_left
 from pomp_jax.phase.io import default_model_path
@@ -49,19 +49,6 @@ class Generator:
     @property
     def pfnn_phase(self) -> str | None:
         return None if self.pfnn is None else self.pfnn.mode
-
-
-def _masked_norm(meta: dict) -> dict:
-    """The checkpoint's normalisation with inputs trained as zeros (phase / impulses) masked (x_std = inf,
-    as ``loop.load_models``)."""
-    norm, lay = dict(meta["normalisation"]), meta["layout"]
-    pairs = meta.get("pairs", {})
-    x_std = np.array(norm["x_std"], np.float32)
-    for k, src in (("phase_in", pairs.get("phase")), ("impulses", pairs.get("impulses"))):
-        if src == "zeros":
-            x_std[lay.x_slices[k]] = np.inf
-    norm["x_std"] = x_std
-    return norm
 
 
 def _simulate_stage(ds) -> dict:
@@ -131,7 +118,7 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
                              fps=float(ds.fps), use_dynamics=cfg.use_dynamics,
                              use_phase_module=cfg.use_phase_module and pae_path is not None, **kw)
         return Generator(kind, models, meta, n_params(kind, params))
-    models = make_models(params, kcfg, _masked_norm(meta), meta["layout"], fps=float(ds.fps), skeleton=sk,
+    models = make_models(params, kcfg, mask_untrained_inputs(meta), meta["layout"], fps=float(ds.fps), skeleton=sk,
                          terrain=terrain, use_dynamics=False, use_phase_module=False, root=root_joint(sk),
                          character=dataset_character(ds))
     feet = foot_joints(sk)

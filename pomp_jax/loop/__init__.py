@@ -41,7 +41,7 @@ frame, the scans). ``rollout`` is ``lax.scan`` of ``pomp_step``; ``batch_rollout
 
 
 from pomp_jax.loop.build import (default_pairs, load_models, make_models, mask_static_inputs, mask_static_window,
-                                 rest_pose)
+                                 mask_untrained_inputs, rest_pose)
 from pomp_jax.loop.geometry import (advance_root, facing_yaw, heading, ring_ordered, ring_write, rotate_xz, rotate_y,
                                     world_positions, wrap_angle)
 from pomp_jax.loop.phase import future_targets, phase_from_params, phase_from_prediction, smooth_phase
@@ -56,6 +56,6 @@ __all__ = ["LoopConfig", "LoopModels", "LoopState", "StepOutputs", "make_models"
            "kinematic_stage", "feedback_stage", "root_frame_motion", "next_state", "initial_pose", "rollout",
            "batch_rollout", "rollout_jit",
            "batch_rollout_jit", "assemble_x", "target_pose", "trajectory_window", "advance_root", "facing_yaw",
-           "default_pairs", "rest_pose", "world_positions", "rotate_xz", "rotate_y", "heading", "wrap_angle",
+           "default_pairs", "mask_untrained_inputs", "rest_pose", "world_positions", "rotate_xz", "rotate_y", "heading", "wrap_angle",
            "ring_write", "ring_ordered", "phase_from_prediction", "phase_from_params", "smooth_phase",
            "future_targets"]

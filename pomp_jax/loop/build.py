@@ -175,6 +175,19 @@ def make_models(kinematic_params: dict, kinematic_cfg: KinematicConfig, norm: di
                       f32(pae_stats), sim if use_dynamics else None, terrain)
 
 
+def mask_untrained_inputs(meta: dict) -> dict:
+    """A checkpoint's normalisation (``meta["normalisation"]``) with the inputs it was trained WITHOUT
+    (``meta["pairs"]``: phase "zeros", impulses "zeros") masked: x_std = +inf there, so they normalise to exactly
+    0, as in training, whatever a rollout computes for them."""
+    norm, layout, pairs = dict(meta["normalisation"]), meta["layout"], meta.get("pairs", {})
+    x_std = np.array(norm["x_std"], np.float32)
+    for k, src in (("phase_in", pairs.get("phase")), ("impulses", pairs.get("impulses"))):
+        if src == "zeros":
+            x_std[layout.x_slices[k]] = np.inf
+    norm["x_std"] = x_std
+    return norm
+
+
 def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrain: Terrain | None = None,
                 **kw) -> LoopModels:
     """``make_models`` from a ``pomp train`` checkpoint and (optionally) a ``pomp train-pae`` model file.
@@ -202,13 +215,6 @@ def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrai
         kw["fps"] = sim.meta.config.fps
     if sim is None and "root" not in kw and kw.get("skeleton") is not None:
         kw["root"] = root_joint(kw["skeleton"])
-    norm, layout = dict(meta["normalisation"]), meta["layout"]
-    pairs = meta.get("pairs", {})
-    masked = [k for k, v in (("phase_in", pairs.get("phase")), ("impulses", pairs.get("impulses"))) if v == "zeros"]
-    if masked:
-        x_std = np.array(norm["x_std"], np.float32)
-        for k in masked:
-            x_std[layout.x_slices[k]] = np.inf
-        norm["x_std"] = x_std
+    norm, layout = mask_untrained_inputs(meta), meta["layout"]
     kw.setdefault("input_std_floor", float(meta.get("pairs", {}).get("std_floor", 1e-2)))
     return make_models(params, kcfg, norm, layout, sim=sim, terrain=terrain, **pae, **kw)
