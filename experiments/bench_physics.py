@@ -99,7 +99,7 @@ def main(argv=None) -> int:
         results.append(r)
         print(json.dumps(r), flush=True)
 
-    c = CSim(sim)
+    c = CSim.of(sim)
     c.reset(pose)
     c.step(pose)
     t0 = time.perf_counter()

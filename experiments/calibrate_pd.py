@@ -68,7 +68,7 @@ def evaluate(ds: PreparedDataset, clips, ref_rot: np.ndarray, cfg: SimulateConfi
     rep = ClipReplayer(ds.skeleton(), ds.fps, ref_rot, cfg)
     errs, fails = [], 0
     for _, rot, tr, con in clips:
-        ch, model, pm, pd, geoms = rep.setup(tr[0])
+        ch, model, pm, runner, geoms = rep.setup(tr[0])
         world = fk_clip(Clip(rep.sk, rot, tr, rep.fps)).astype(np.float64)
         fixed = np.array([k == "fixed" for k in ch.kinds])
         tq = poses_to_qpos_np(pm, world[:, ch.root], np.where(fixed[None, :, None], ch.ref_rotations[None], rot))
@@ -86,7 +86,7 @@ def evaluate(ds: PreparedDataset, clips, ref_rot: np.ndarray, cfg: SimulateConfi
             return out
 
         ref = kin(tq)
-        q, _, failed = rep.track(model, pm, pd, geoms, bodies, tq, ref)
+        q, _, failed = rep.track(runner, bodies, tq, ref)
         errs.append(np.linalg.norm(kin(q) - ref, axis=-1).mean(-1))
         fails += int(failed.sum())
     e = 1000 * float(np.mean(np.concatenate(errs)))

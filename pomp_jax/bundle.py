@@ -107,7 +107,7 @@ class Bundle:
 
     def sim(self, fps: float, terrain=None):
         """The MJX simulator of this character at ``fps`` with ``substeps``, the residual root bound and the
-        floor ``ground_offset`` m below the dataset's ground (``replay.stage_ground_offset``; 0 when model.json
+        floor ``ground_offset`` m below the dataset's ground (``dataset_sim.stage_ground_offset``; 0 when model.json
         has none, as folders written before the field)."""
 
         ch = self.character()

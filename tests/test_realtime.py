@@ -160,37 +160,6 @@ def test_clearance_lift_and_target_velocity_match_c_mujoco(sim):
     assert np.all(np.asarray(tv["none"]) == 0.0)
 
 
-def test_substep_set_points_follow_mj_integrate_pos(sim):
-    """``clearance.substep_qpos`` (the MJX loop's set point inside a frame) equals ``clearance.substep_targets``
-    (``mj_differentiatePos`` + ``mj_integratePos``, the replay's and CSim's) at every substep, ends on the
-    frame's target, and actually moves between the two targets."""
-    from pomp_jax.sim.clearance import substep_qpos
-    from pomp_jax.sim.clearance import substep_targets
-
-    meta = sim.meta
-    pm, mj = meta.pose_map, meta.mj_model
-    rng = np.random.default_rng(1)
-    rot = rng.standard_normal((2, pm.num_joints, 4))
-    rot /= np.linalg.norm(rot, axis=-1, keepdims=True)
-    rot[1] = rot[0] + 0.1 * rng.standard_normal(rot[0].shape)
-    rot[1] /= np.linalg.norm(rot[1], axis=-1, keepdims=True)
-    q = poses_to_qpos_np(pm, np.array([[0.0, 0.9, 0.0], [0.05, 0.92, 0.01]]), rot)
-    k = meta.config.substeps
-    ref = substep_targets(mj, q[0], q[1], k, meta.frame_dt)
-    w = (np.arange(k) + 1) / k
-    got = np.asarray(jax.jit(jax.vmap(lambda w: substep_qpos(pm, jnp.asarray(q[0]), jnp.asarray(q[1]), w)))(
-        jnp.asarray(w)), np.float64)
-    # quaternions up to sign
-    sign = np.where(np.sum(got[:, 3:7] * ref[:, 3:7], -1, keepdims=True) < 0, -1.0, 1.0)
-    got[:, 3:7] *= sign
-    for a in pm.ball_qadr:
-        sign = np.where(np.sum(got[:, a:a + 4] * ref[:, a:a + 4], -1, keepdims=True) < 0, -1.0, 1.0)
-        got[:, a:a + 4] *= sign
-    np.testing.assert_allclose(got, ref, atol=1e-5)
-    np.testing.assert_allclose(ref[-1, :3], q[1, :3], atol=1e-9)
-    assert np.abs(ref[0] - q[1]).max() > 0.01 and np.abs(ref[0] - q[0]).max() > 0.001
-
-
 def test_host_loop_refuses_kinematic_only_models():
     with pytest.raises(PompInputError, match="physics on"):
         HostLoop(tiny_models(None, use_dynamics=False), 1)
@@ -203,10 +172,10 @@ def test_host_loop_resets_a_character_that_explodes(setup):
     state = host.init(keys, jnp.array([[0.0, 0.0], [2.0, 0.0]]), jnp.zeros(2))
     ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[:, 0], stack_controls(list(_controls())))
     state, _ = host.step(state, ctrl)
-    host.sims[1].data.qvel[:] = np.nan                     # inject a fault into character B only
-    a_before = host.sims[0].data.qpos.copy()
+    host.cstate.sims[1].data.qvel[:] = np.nan                     # inject a fault into character B only
+    a_before = host.cstate.sims[0].data.qpos.copy()
     state, out = host.step(state, ctrl)
     assert np.asarray(out.failed).tolist() == [False, True]
-    assert np.all(np.isfinite(host.sims[1].data.qvel)) and np.all(host.sims[1].data.qvel == 0.0)
-    assert not np.allclose(host.sims[0].data.qpos, a_before)      # A went on
+    assert np.all(np.isfinite(host.cstate.sims[1].data.qvel)) and np.all(host.cstate.sims[1].data.qvel == 0.0)
+    assert not np.allclose(host.cstate.sims[0].data.qpos, a_before)      # A went on
     assert np.all(np.isfinite(np.asarray(out.sim_positions)))

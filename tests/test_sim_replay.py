@@ -6,7 +6,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -17,12 +16,12 @@ from pomp_jax.motion.bvh import write_bvh  # noqa: E402
 from pomp_jax.motion.dataset import PreparedDataset, prepare  # noqa: E402
 from pomp_jax.motion.synthetic import synthetic_walk  # noqa: E402
 from pomp_jax.sim.character import build_character  # noqa: E402
-from pomp_jax.sim.pd import NumpyPD, PDConfig, model_gains, pd_torques  # noqa: E402
 from pomp_jax.sim.pose import make_pose_map  # noqa: E402
 from pomp_jax.sim.dataset_sim import SLOTS, simulate_dataset  # noqa: E402
 from pomp_jax.sim.replay import add_simulate_arguments, cmd_simulate  # noqa: E402
 from pomp_jax.sim.replayer import SimulateConfig  # noqa: E402
 from pomp_jax.sim.scene import build_model  # noqa: E402
+from pomp_jax.sim.step import SimConfig, sim_meta  # noqa: E402
 
 FAST = SimulateConfig(retarget_steps=0)   # the same skeleton: no LM fit (compiling it takes minutes here)
 
@@ -93,72 +92,11 @@ def test_cli_hooks(dataset, capsys):
     assert "simulated 0 clips" in out and "skipped 1" in out, out
 
 
-def test_numpy_pd_equals_the_jax_pd():
-    ch = build_character(tiny_skeleton())
-    m = build_model(ch)
-    pm = make_pose_map(ch, m)
-    rng = np.random.default_rng(0)
-
-    def rand_q():
-        q = rng.normal(size=m.nq)
-        q[:3] *= 0.3
-        for a in [3, *pm.ball_qadr]:
-            q[a:a + 4] /= np.linalg.norm(q[a:a + 4])
-        return q
-
-    for cfg in (PDConfig(root_force_limit=500.0, root_torque_limit=300.0),
-                PDConfig(damping_in_model=False, damping_ratio=1.0, root_force_limit=50.0, root_torque_limit=30.0)):
-        kp, kd = model_gains(m, pm, ch.spec.groups, ch.skeleton.names, cfg)
-        npd = NumpyPD(pm, kp, kd, cfg)
-        for tv in (None, rng.normal(size=m.nv)):
-            q, t, v = rand_q(), rand_q(), rng.normal(size=m.nv)
-            a = npd(q, v, t, tv)
-            b = pd_torques(pm, jnp.asarray(kp), jnp.asarray(kd), jnp.asarray(q), jnp.asarray(v), jnp.asarray(t), cfg,
-                           None if tv is None else jnp.asarray(tv))
-            assert np.abs(a).max() > 1.0
-            np.testing.assert_allclose(a, np.asarray(b), rtol=1e-4, atol=1e-3)
-
-
-def test_push_schedule_scales_the_residual_root_limits():
-    """``perturb.residual_scale`` (JAX) and ``residual_scale_np`` agree frame by frame: the scale holds from a
-    non-zero push's start until ``recover`` frames after its stop, a zero push changes nothing; the JAX and
-    numpy PD clip the residual root force / torque at the scaled limits."""
-    from pomp_jax.sim.perturb import Pushes, residual_scale, residual_scale_np
-
-    pushes = Pushes(jnp.array([1, 2], jnp.int32), jnp.array([10, 40], jnp.int32), jnp.array([13, 41], jnp.int32),
-                    jnp.array([[300.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), jnp.zeros((2, 3)))
-    got = np.array([float(residual_scale(pushes, jnp.int32(f), 5, 0.3)) for f in range(50)])
-    ref = np.array([residual_scale_np(pushes, f, 5, 0.3) for f in range(50)])
-    np.testing.assert_allclose(got, ref)
-    np.testing.assert_allclose(got[[9, 10, 17, 18, 40]], [1.0, 0.3, 0.3, 1.0, 1.0])   # the zero push (40) is ignored
-    assert residual_scale_np(None, 10, 5, 0.3) == 1.0
-
-    ch = build_character(tiny_skeleton())
-    m = build_model(ch)
-    pm = make_pose_map(ch, m)
-    cfg = PDConfig(root_force_limit=500.0, root_torque_limit=300.0)
-    kp, kd = model_gains(m, pm, ch.spec.groups, ch.skeleton.names, cfg)
-    q = np.zeros(m.nq)
-    q[3], q[2] = 1.0, 0.9
-    for a in pm.ball_qadr:
-        q[a] = 1.0
-    t = q.copy()
-    t[:3] += [0.5, -0.3, 0.2]                   # far off: both residual terms saturate
-    t[3:7] = [np.cos(0.4), np.sin(0.4), 0.0, 0.0]
-    v = np.zeros(m.nv)
-    for scale in (1.0, 0.3):
-        a = NumpyPD(pm, kp, kd, cfg)(q, v, t, None, scale)
-        b = np.asarray(pd_torques(pm, jnp.asarray(kp), jnp.asarray(kd), jnp.asarray(q), jnp.asarray(v),
-                                  jnp.asarray(t), cfg, root_scale=jnp.float32(scale)))
-        np.testing.assert_allclose(np.linalg.norm(a[0:3]), 500.0 * scale, rtol=1e-6)
-        np.testing.assert_allclose(np.linalg.norm(a[3:6]), 300.0 * scale, rtol=1e-6)
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3)
-
-
 def test_a_pull_relaxes_the_pd_of_its_limb_only():
     """``step.pull_dof_scales``: pulling an end effector scales the PD of the joints up its limb by
     ``pull_gain_scales`` in order and stops at the branching body (no torso or other-limb dof changes, the
-    free root never); the JAX and numpy PD apply the same per-dof scale."""
+    free root never); the controller applies it per dof to the kp and set-point velocity torques
+    (its JAX path: tests/test_twins.py)."""
     import mujoco
 
     from pomp_jax.sim.step import pull_dof_scales
@@ -183,8 +121,8 @@ def test_a_pull_relaxes_the_pd_of_its_limb_only():
         if m.body_dofnum[b] and b not in path:
             adr = m.body_dofadr[b]
             assert np.all(row[adr:adr + m.body_dofnum[b]] == 1.0), names[b]
-    cfg = PDConfig()
-    kp, kd = model_gains(m, pm, ch.spec.groups, ch.skeleton.names, cfg)
+    meta, kp, kd = sim_meta(ch, m, SimConfig())
+    ctrl = meta.controller(kp, kd)
     rng = np.random.default_rng(2)
     q, t = np.zeros(m.nq), np.zeros(m.nq)
     q[3] = t[3] = 1.0
@@ -193,12 +131,10 @@ def test_a_pull_relaxes_the_pd_of_its_limb_only():
         t[a:a + 4] = rng.normal(size=4)
         t[a:a + 4] /= np.linalg.norm(t[a:a + 4])
     v = rng.normal(size=m.nv)
-    full = NumpyPD(pm, kp, kd, cfg)(q, v, t, v)
-    a = NumpyPD(pm, kp, kd, cfg)(q, v, t, v, 1.0, row)
-    b = np.asarray(pd_torques(pm, jnp.asarray(kp), jnp.asarray(kd), jnp.asarray(q), jnp.asarray(v), jnp.asarray(t),
-                              cfg, jnp.asarray(v), dof_scale=jnp.asarray(row)))
+    full = ctrl.torques_np(q, v, t, v)
+    a = ctrl.torques_np(q, v, t, v, 1.0, row)
+    assert np.abs(full[6:]).max() > 1.0
     np.testing.assert_allclose(a, full * row, rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-3)
 
 
 def test_replay_runs_on_the_clips_fitted_terrain(tmp_path):

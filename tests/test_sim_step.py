@@ -102,7 +102,7 @@ def test_mjx_matches_c_mujoco_over_100_frames(setup):
     """MJX (float32, JAX PD) vs C MuJoCo (float64, numpy PD), same MJCF and PD law: root within 2.5 cm and
     joints within 0.05 rad over 100 frames (the character sags ~6 cm under the legacy gains; float32 vs
     float64 PD makes the two sags differ by ~1.8 cm at the end)."""
-    c = CSim(setup["sim"])
+    c = CSim.of(setup["sim"])
     c.reset(setup["pose"])
     root, rot = [], []
     for _ in range(FRAMES):

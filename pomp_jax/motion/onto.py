@@ -210,7 +210,7 @@ def reference_from_clip(clip: Clip, source: str | None = None) -> OntoReference:
 
 def reference_clip_name(ds) -> str:
     """The clip of a prepared dataset whose frame 0 serves as the reference pose: the first (sorted) plain
-    clip labelled like a walk (a standing frame; ``sim.replay`` picks its character reference the same way),
+    clip labelled like a walk (a standing frame; ``sim.dataset_sim`` picks its character reference the same way),
     else the first clip."""
     names = ds.clip_names()
     clips = ds.manifest["clips"]

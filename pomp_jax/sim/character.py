@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from pomp_jax.errors import PompInputError, check_shape
 from pomp_jax.motion.rotations import quat_mul
+from pomp_jax.motion.skeleton import forward_kinematics
 from pomp_jax.motion.types import Skeleton
 from pomp_jax.sim.colliders import CharacterSpec, ColliderSpec, character_spec
 
@@ -78,8 +79,6 @@ def character_mass(model) -> float:
 def fk(skeleton: Skeleton, rotations: np.ndarray, root_pos: np.ndarray | None = None):
     """FK of one pose (``motion.skeleton.forward_kinematics``): local rotations (J, 4), the skeleton's offsets
     as translations (root at ``root_pos`` if given) -> world positions (J, 3), world rotations (J, 4), numpy."""
-    from pomp_jax.motion.skeleton import forward_kinematics
-
     offs = np.array(skeleton.offsets, dtype=np.float64, copy=True)
     if root_pos is not None:
         roots = [j for j, p in enumerate(skeleton.parents) if p < 0]

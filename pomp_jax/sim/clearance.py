@@ -204,9 +204,11 @@ def substep_qpos(pm: PoseMap, prev_qpos: jax.Array, qpos: jax.Array, w: jax.Arra
     return out
 
 
-def blend_poses(a: Pose, b: Pose, w: jax.Array) -> Pose:
-    """(1 - w) a + w b: root positions linearly, rotations by slerp per joint (``realtime._blend`` in JAX)."""
-    w = jnp.asarray(w, jnp.result_type(a.root_pos))
+def blend_poses(a: Pose, b: Pose, w) -> Pose:
+    """(1 - w) a + w b: root positions linearly, rotations by slerp per joint; JAX or NumPy arrays (the
+    MJX loop's and the host loop's start ramp)."""
+    xp = R.array_namespace(a.root_pos, b.root_pos, a.rotations, b.rotations, w)
+    w = xp.asarray(w, xp.result_type(a.root_pos))
     return Pose((1 - w) * a.root_pos + w * b.root_pos, R.quat_slerp(a.rotations, b.rotations, w))
 
 

@@ -17,9 +17,9 @@ import numpy as np
 from tqdm import tqdm
 
 from pomp_jax.errors import DatasetError, PompInputError
-from pomp_jax.motion.dataset import PreparedDataset, PrepareConfig
+from pomp_jax.motion.dataset import PrepareConfig, PreparedDataset
 from pomp_jax.motion.features import FeatureConfig
-from pomp_jax.sim.replayer import ClipResult, ClipReplayer, SimulateConfig, config_hash
+from pomp_jax.sim.replayer import ClipReplayer, ClipResult, SimulateConfig, config_hash
 from pomp_jax.sim.terrain import Terrain
 from pomp_jax.sim.terrain_fit import TerrainFit, placed_terrain, terrain_library
 

@@ -45,8 +45,7 @@ import numpy as np
 from pomp_jax.errors import PompInputError
 from pomp_jax.motion.features import left_right_pairs
 from pomp_jax.sim.character import C2M
-from pomp_jax.sim.clearance import substep_targets
-from pomp_jax.sim.contacts import c_geom_contact_forces
+from pomp_jax.sim.perturb import Pushes
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig, Targets
 
 STATES = ("bumping", "lying", "getting-up")
@@ -321,35 +320,29 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
     F = t.target_qpos.shape[0]
     bump = draw_bump(rng, cfg.bump, model, F, fps, impulse_ns)
     pull = draw_pull(rng, cfg.pull, model, F, fps)
-    pd_track = t.pd
-    pd_free = rep.make_pd(ch, model, t.pm, cfg.free_root_bound)
-    pd_getup = rep.make_pd(ch, model, t.pm, cfg.getup_root_bound)
-    # make_pd writes the joint damping into the model; all three share the same joint gains
-    d = mujoco.MjData(model)
-    dt = model.opt.timestep
+    # one runner; the phases' residual root bounds are root_scale multiples of its bound
+    base = rep.cfg.root_bound if rep.cfg.root_bound > 0 else 1.0
+    runner = t.runner if base == rep.cfg.root_bound else rep.make_runner(ch, model, base)
+    scale_track, scale_free, scale_getup = (rep.cfg.root_bound / base, cfg.free_root_bound / base,
+                                            cfg.getup_root_bound / base)
     frame_dt = 1.0 / fps
     ref_vel = np.zeros((F, model.nv))
     for i in range(1, F):
         mujoco.mj_differentiatePos(model, ref_vel[i], frame_dt, t.target_qpos[i - 1], t.target_qpos[i])
     ref_vel[0] = ref_vel[1] if F > 1 else 0.0
-    d.qpos[:] = t.target_qpos[0]
-    d.qvel[:] = ref_vel[0]
-    mujoco.mj_forward(model, d)
+    st = runner.reset_qpos(t.target_qpos[:1], ref_vel[:1], prev_targets=t.target_qpos[:1])
+    d = st.sims[0].data
     stand_h = float(np.median(t.target_qpos[:, 2]))
     low_h = cfg.fall_height * stand_h
     head = _head_body(model)
     root_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, sk.names[ch.root])
     max_frames = int(cfg.max_seconds * fps)
-    force = bump.direction @ C2M.T * (bump.impulse_ns / (bump.frames * frame_dt))      # MuJoCo world, N
-    geom_body = model.geom_bodyid[np.asarray(t.geoms)]
-    bump_c = int(np.flatnonzero(geom_body == bump.body)[0])
-    pull_c = None if pull is None else int(np.flatnonzero(geom_body == pull.body)[0])
+    force = bump.direction * (bump.impulse_ns / (bump.frames * frame_dt))              # canonical, N
     qs, imps, states, fails = [d.qpos.copy()], [np.zeros((len(t.geoms), 3))], [-1], [False]
     phase, since, face, outcome = "track", 0, None, "recovered"
     frozen = None
     getup_q = None
     pull_target = None
-    prev_tq = t.target_qpos[0]
     i = 0
     while True:
         i += 1
@@ -381,13 +374,13 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
         # --- target and PD of this frame
         if phase in ("track", "bumped", "recovered"):
             k = min(i, F - 1)
-            tq, tv = t.target_qpos[k], (ref_vel[k] if i < F else None)
-            pd = pd_free if phase == "bumped" else pd_track
+            tq, tv = t.target_qpos[k], "all"          # toward the clip's velocity (zero once it has ended)
+            scale = scale_free if phase == "bumped" else scale_track
             label = 0 if phase == "bumped" else -1
         elif phase == "lying":
             if frozen is None:
                 frozen = d.qpos.copy()
-            tq, tv, pd, label = frozen, None, pd_free, 1
+            tq, tv, scale, label = frozen, "none", scale_free, 1
         else:
             nb = max(1, int(cfg.blend_s * fps))
             G = len(getup_q)
@@ -395,47 +388,40 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
                 tq = blend_qpos(model, blend_from, getup_q[0], (since + 1) / nb)
             else:
                 tq = getup_q[min(since - nb, G - 1)]
-            tv, pd, label = None, pd_getup, 2
+            tv, scale, label = "none", scale_getup, 2
             if since - nb >= G - 1 + int(cfg.tail_s * fps):
                 ok = float(d.xpos[root_body, 2]) > 0.8 * stand_h and d.xpos[head, 2] > d.xpos[root_body, 2]
                 outcome = "got-up" if ok else "stayed-down"
                 break
-        # --- external forces
-        # external forces; their impulse is recorded on the collider they act on, as a contact with the
-        # object that bumps / pulls the character would be
-        d.xfrc_applied[:] = 0.0
-        acc = np.zeros((len(t.geoms), 3))
-        ext = np.zeros((len(t.geoms), 3))
+        # --- external forces (pushes of this frame): their impulse is recorded on the collider they act on, as a
+        # contact with the object that bumps / pulls the character would be
+        bodies, forces = [], []
         if bump.start <= i < bump.start + bump.frames:
-            d.xfrc_applied[bump.body, :3] = force
-            ext[bump_c] += force
+            bodies.append(bump.body)
+            forces.append(force)
         if pull is not None and pull.start <= i < pull.start + pull.frames:
             if pull_target is None:
                 pull_target = d.xpos[pull.body] + pull.offset @ C2M.T
-            f = cfg.pull.stiffness * (pull_target - d.xpos[pull.body])
+            f = cfg.pull.stiffness * (pull_target - d.xpos[pull.body])                     # MuJoCo world, N
             f = f * min(1.0, cfg.pull.max_force / max(float(np.linalg.norm(f)), 1e-9))
-            d.xfrc_applied[pull.body, :3] += f
-            ext[pull_c] += f
-        good = d.qpos.copy(), d.qvel.copy()
-        K = rep.cfg.substeps
-        # the set point moves from the previous frame's target, as in ClipReplayer.track
-        tqs = substep_targets(model, prev_tq, tq, K, frame_dt) if rep.cfg.interpolate_targets else (tq,) * K
-        prev_tq = tq
-        for k in range(K):
-            d.qfrc_applied[:] = pd(d.qpos, d.qvel, tqs[k], tv)
-            mujoco.mj_step(model, d)
-            if d.ncon:
-                acc += c_geom_contact_forces(model, d)[t.geoms]
-        bad = not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel)))
-        if bad:                                          # reset to the last good state at rest
-            d.qpos[:], d.qvel[:] = good[0], 0.0
+            bodies.append(pull.body)
+            forces.append(f @ C2M)
+        pushes = None
+        if bodies:
+            n, fr = len(bodies), st.sims[0].frame
+            pushes = Pushes(np.array([bodies]), np.full((1, n), fr), np.full((1, n), fr + 1), np.array([forces]),
+                            np.zeros((1, n, 3)))
+        good = d.qpos.copy()
+        st, imp, bad = runner.step_qpos(st, tq[None], pushes, root_scale=[scale], track_velocity=tv)
+        if bad[0]:                                       # reset to the last good state at rest
+            d.qpos[:], d.qvel[:] = good, 0.0
             mujoco.mj_forward(model, d)
-            acc[:] = 0.0
+            imp[:] = 0.0
         since += 1
         qs.append(d.qpos.copy())
-        imps.append((acc * dt + ext * frame_dt) @ C2M)
+        imps.append(imp[0])
         states.append(label)
-        fails.append(bad)
+        fails.append(bool(bad[0]))
     rec = {"bump": {"collider": bump.collider, "frame": bump.start, "frames": bump.frames,
                     "impulse_ns": round(bump.impulse_ns, 3), "direction": [round(float(x), 4) for x in bump.direction]},
            "pull": None if pull is None else {"collider": pull.collider, "frame": pull.start, "frames": pull.frames,

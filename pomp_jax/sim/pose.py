@@ -17,8 +17,8 @@ import mujoco
 import numpy as np
 
 from pomp_jax.errors import PompInputError
-from pomp_jax.sim.character import C2M, Q_C2M, Character
 from pomp_jax.motion import rotations as R
+from pomp_jax.sim.character import C2M, Q_C2M, Character
 
 
 class Pose(NamedTuple):

@@ -1,6 +1,6 @@
 """Replay of one mocap clip through C MuJoCo: retargeting, placement on the terrain, PD tracking.
 
-Per clip (C MuJoCo on the same MJCF as MJX, float64, the controller of ``sim.controller``):
+Per clip (``runner.CRunner``: C MuJoCo on the same MJCF as MJX, float64, the controller's NumPy path):
 
 1. mocap world joint positions from the clip's canonical local rotations/translations
    (``motion.skeleton.fk_clip``);
@@ -33,18 +33,21 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from pomp_jax.errors import PompInputError
 from pomp_jax.motion.dataset import clip_features
 from pomp_jax.motion.rotations import quat_mul
 from pomp_jax.motion.skeleton import ancestors, fk_clip
 from pomp_jax.motion.types import Clip, Skeleton
-from pomp_jax.errors import PompInputError
 from pomp_jax.sim.character import C2M, Character, build_character, character_mass
-from pomp_jax.sim.clearance import clearance, substep_targets
-from pomp_jax.sim.contacts import c_geom_contact_forces, impulses_in_root_frame
-from pomp_jax.sim.pd import NumpyPD, PDConfig, model_gains, root_bounded_pd, with_root_damping
-from pomp_jax.sim.pose import PoseMap, make_pose_map, poses_to_qpos_np, qpos_to_poses_np
+from pomp_jax.sim.clearance import clearance
+from pomp_jax.sim.contacts import impulses_in_root_frame
+from pomp_jax.sim.controller import SetPoint
+from pomp_jax.sim.pd import PDConfig, root_bounded_pd
+from pomp_jax.sim.pose import PoseMap, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.retarget import retarget_frames
+from pomp_jax.sim.runner import CRunner
 from pomp_jax.sim.scene import SceneConfig, build_model
+from pomp_jax.sim.step import SimConfig, sim_meta
 from pomp_jax.sim.terrain import Terrain
 
 VERSION = 3          # bumped when the stored slots change for the same config
@@ -112,7 +115,7 @@ class ClipReplayer:
         self.ref_rotations = np.asarray(ref_rotations, np.float64)
 
     def setup(self, offsets: np.ndarray, terrain: Terrain | None = None):
-        """(character, model, pose map, numpy PD, collider geom ids) for bone lengths ``offsets`` (J, 3) on
+        """(character, model, pose map, C runner, collider geom ids) for bone lengths ``offsets`` (J, 3) on
         ``terrain`` (None: the replayer's own terrain; a flat one is a plane)."""
         cfg = self.cfg
         terrain = self.terrain if terrain is None else terrain
@@ -121,19 +124,22 @@ class ClipReplayer:
         scene = SceneConfig(timestep=1.0 / (self.fps * cfg.substeps), iterations=cfg.iterations,
                             ls_iterations=cfg.ls_iterations)
         model = build_model(ch, terrain, scene)
-        pm = make_pose_map(ch, model)
-        pd = self.make_pd(ch, model, pm, cfg.root_bound)
-        geoms = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in ch.colliders])
-        return ch, model, pm, pd, geoms
+        runner = self.make_runner(ch, model, cfg.root_bound)
+        return ch, model, runner.meta.pose_map, runner, np.asarray(runner.meta.collider_geoms)
 
-    def make_pd(self, ch: Character, model, pm: PoseMap, root_bound: float) -> NumpyPD:
-        """The numpy PD of this config with the residual root bound ``root_bound`` body weights (sets the
-        model's joint damping when the config integrates damping in the model)."""
-        pdc = with_root_damping(root_bounded_pd(self.cfg.pd, character_mass(model), ch.height, root_bound), model)
-        kp, kd = model_gains(model, pm, ch.spec.groups, ch.skeleton.names, pdc)
-        if pdc.damping_in_model:
-            model.dof_damping[:] = kd
-        return NumpyPD(pm, kp, kd, pdc)
+    def make_runner(self, ch: Character, model: mujoco.MjModel, root_bound: float) -> CRunner:
+        """The C runner (one character, no fault reset) of this config on ``model`` with the residual root
+        bound ``root_bound`` body weights (sets the model's joint damping when the config integrates damping
+        in the model). Its set point moves over the substeps (``interpolate_targets``) and tracks the
+        targets' velocity (``track_velocity``: every dof)."""
+        cfg = self.cfg
+        pd = root_bounded_pd(cfg.pd, character_mass(model), ch.height, root_bound)
+        sim_cfg = SimConfig(fps=self.fps, substeps=cfg.substeps, pd=pd, iterations=cfg.iterations,
+                            ls_iterations=cfg.ls_iterations, pull_gain_scales=())
+        meta, kp, kd = sim_meta(ch, model, sim_cfg)
+        setpoint = SetPoint(track_velocity="all" if cfg.track_velocity else "none",
+                            interpolate_targets=cfg.interpolate_targets)
+        return CRunner(meta, kp, kd, 1, setpoint=setpoint, faults=None)
 
     def retarget(self, ch: Character, rotations: np.ndarray, translations: np.ndarray, world: np.ndarray):
         """Retargeted (root_pos (F, 3), rotations (F, J, 4), rms (F,)) from mocap FK ``world`` (F, J, 3)."""
@@ -174,49 +180,37 @@ class ClipReplayer:
             return float(np.percentile(low[np.any(np.asarray(contacts) > 0.5, axis=-1)], contact_quantile))
         return float(np.percentile(low, quantile))
 
-    def track(self, model, pm: PoseMap, pd: NumpyPD, geoms, body_ids, target_qpos: np.ndarray,
-              ref_world: np.ndarray):
-        """PD tracking loop. target_qpos (F, nq); ref_world (F, K, 3) canonical world positions of the bodies
-        ``body_ids``. Returns (qpos (F, nq), world impulses (F, C, 3) canonical N s, failed (F,) bool)."""
+    def track(self, runner: CRunner, body_ids, target_qpos: np.ndarray, ref_world: np.ndarray):
+        """PD tracking loop (module doc, steps 4-5). target_qpos (F, nq); ref_world (F, K, 3) canonical world
+        positions of the bodies ``body_ids``. Returns (qpos (F, nq), world impulses (F, C, 3) canonical N s,
+        failed (F,) bool)."""
+        model = runner.meta.mj_model
         F = target_qpos.shape[0]
-        d = mujoco.MjData(model)
         frame_dt = 1.0 / self.fps
-        dt = model.opt.timestep
         ref_vel = np.zeros((F, model.nv))
         for i in range(1, F):
             mujoco.mj_differentiatePos(model, ref_vel[i], frame_dt, target_qpos[i - 1], target_qpos[i])
         if F > 1:
             ref_vel[0] = ref_vel[1]
 
-        def reset(i: int) -> None:
-            mujoco.mj_resetData(model, d)
-            d.qpos[:] = target_qpos[i]
-            d.qvel[:] = ref_vel[i]
-            mujoco.mj_forward(model, d)
+        def reset(i: int):
+            # the reference pose and velocity of frame i; the next frame's set points start from its target
+            return runner.reset_qpos(target_qpos[i:i + 1], ref_vel[i:i + 1], prev_targets=target_qpos[i:i + 1])
 
         qpos = np.zeros((F, model.nq))
-        imp = np.zeros((F, len(geoms), 3))
+        imp = np.zeros((F, len(runner.meta.collider_geoms), 3))
         failed = np.zeros(F, bool)
-        reset(0)
+        st = reset(0)
+        d = st.sims[0].data
         qpos[0] = d.qpos
-        K = self.cfg.substeps
         for i in range(1, F):
-            tq = target_qpos[i]
-            tqs = (substep_targets(model, target_qpos[i - 1], tq, K, frame_dt) if self.cfg.interpolate_targets
-                   else (tq,) * K)
-            tv = ref_vel[i] if self.cfg.track_velocity else None
-            acc = np.zeros((len(geoms), 3))
-            for k in range(K):
-                d.qfrc_applied[:] = pd(d.qpos, d.qvel, tqs[k], tv)
-                mujoco.mj_step(model, d)
-                if d.ncon:
-                    acc += c_geom_contact_forces(model, d)[geoms]
-            imp[i] = (acc * dt) @ C2M                       # MuJoCo world -> canonical world
+            st, imp_i, bad = runner.step_qpos(st, target_qpos[i:i + 1])
+            imp[i] = imp_i[0]
             sim_world = d.xpos[body_ids] @ C2M
             dist = np.linalg.norm(sim_world - ref_world[i], axis=-1)
-            if not np.all(np.isfinite(d.qpos)) or not np.all(dist <= self.cfg.fail_distance):
+            if bad[0] or not np.all(dist <= self.cfg.fail_distance):
                 failed[i] = True
-                reset(i)
+                st = reset(i)
                 imp[i] = 0.0
             qpos[i] = d.qpos
         if F > 1:
@@ -237,7 +231,7 @@ class ClipReplayer:
             raise PompInputError(f"clip {name!r} has {F} frame(s); simulate needs at least 2", field="frames")
         world = fk_clip(Clip(self.sk, rotations, translations, self.fps, name=name)).astype(np.float64)
         terrain = self.terrain if terrain is None else terrain
-        ch, model, pm, pd, geoms = self.setup(translations[0], terrain)
+        ch, model, pm, runner, geoms = self.setup(translations[0], terrain)
         key = (name, self.cfg.retarget_steps)
         if self.cache is not None and key in self.cache:
             root_pos, rot, rms = self.cache[key]
@@ -258,7 +252,7 @@ class ClipReplayer:
         sim_j = [j for j, k in enumerate(ch.kinds) if k != "above"]
         body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.sk.names[j]) for j in sim_j])
         ref = world[:, sim_j] - np.array([0.0, ground, 0.0])
-        return Targets(ch, model, pm, pd, geoms, body_ids, sim_j, tq, ref, world, ground, rms, translations)
+        return Targets(ch, model, pm, runner, geoms, body_ids, sim_j, tq, ref, world, ground, rms, translations)
 
     def simulated_clip(self, t: "Targets", qpos: np.ndarray, name: str) -> Clip:
         """The canonical clip (skeleton units = metres) of simulated qpos (F, nq) placed by ``t``."""
@@ -276,7 +270,7 @@ class ClipReplayer:
         """Replay one canonical clip (``targets`` for the arguments) and return its slots and errors."""
         t0 = time.perf_counter()
         t = self.targets(name, rotations, translations, contacts, terrain)
-        qpos, imp_world, failed = self.track(t.model, t.pm, t.pd, t.geoms, t.body_ids, t.target_qpos, t.ref)
+        qpos, imp_world, failed = self.track(t.runner, t.body_ids, t.target_qpos, t.ref)
         sim_clip = self.simulated_clip(t, qpos, name)
         feats = clip_features(sim_clip, prepare_cfg)
         sim_world = fk_clip(sim_clip).astype(np.float64)
@@ -298,7 +292,7 @@ class Targets(NamedTuple):
     ch: Character
     model: mujoco.MjModel
     pm: PoseMap
-    pd: NumpyPD
+    runner: CRunner              # one character on ``model``, the replay's root bound and set point
     geoms: np.ndarray            # (C,) collider geom ids
     body_ids: np.ndarray         # (K,) bodies of the simulated joints
     sim_j: list                  # (K,) skeleton indices of the simulated joints

@@ -5,41 +5,37 @@
 ``jax.lax.stop_gradient``: the simulator is a non-differentiable plug-in; gradients of surrounding code
 (e.g. the network producing the target) are unaffected. Impulses are per collider, (C, 3) N s per frame,
 in canonical WORLD axes (contacts with the terrain, plus pushes and pulls on the collider of the body they act
-on); ``impulses_in_root_frame(impulses, root_yaw)`` turns them into the character's root
+on); ``contacts.impulses_in_root_frame(impulses, root_yaw)`` turns them into the character's root
 frame (heading only, the ``features.motion_features`` definition). The conversion is left to the caller on
 purpose: the root frame's heading is defined by the facing of the whole pose (hips and shoulders), which the
 data pipeline (``clip_features``) and the closed loop (``loop.facing_yaw``) compute; one conversion function
 keeps the stored impulses and the loop's impulses in the same frame.
 
-Optional target conditioning (``lift_targets``, ``track_velocity``, ``interpolate_targets``, ``root_scale``;
-off by default) mirrors C MuJoCo's ``cmujoco.CSim``: the closed loop (``loop.LoopConfig``) turns it on, as
-``realtime.HostLoop`` does.
+The forces come from ``controller.Controller`` (its JAX path; ``cmujoco.CSim`` runs its NumPy path on the same
+model); ``runner.MJXRunner`` is the batched interface around ``sim_step`` and ``faults.guarded_step``.
 """
 
 from __future__ import annotations
 
 import functools
-import os
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from mujoco import mjx  # noqa: E402
-
-from pomp_jax.errors import PompInputError  # noqa: E402
-from pomp_jax.sim.character import C2M, Character  # noqa: E402
-from pomp_jax.sim.clearance import TRACK_VELOCITY, lift_qpos, substep_qpos, target_velocity  # noqa: E402
-from pomp_jax.sim.contacts import geom_contact_forces, impulses_in_root_frame  # noqa: E402,F401
-from pomp_jax.sim.pd import PDConfig, model_gains, pd_torques, with_root_damping  # noqa: E402
-from pomp_jax.sim.perturb import Pull, Pushes, xfrc  # noqa: E402
-from pomp_jax.sim.pose import Pose, PoseMap, make_pose_map, pose_to_qpos, qpos_to_pose  # noqa: E402
-from pomp_jax.sim.scene import SceneConfig, build_model  # noqa: E402
-from pomp_jax.sim.terrain import Terrain  # noqa: E402
+from pomp_jax.sim.character import C2M, Character
+from pomp_jax.sim.clearance import lift_qpos
+from pomp_jax.sim.contacts import geom_contact_forces
+from pomp_jax.sim.controller import Controller, SetPoint
+from pomp_jax.sim.pd import PDConfig, model_gains, with_root_damping
+from pomp_jax.sim.perturb import Pull, Pushes, xfrc
+from pomp_jax.sim.pose import Pose, PoseMap, make_pose_map, pose_to_qpos, qpos_to_pose
+from pomp_jax.sim.scene import SceneConfig, build_model
+from pomp_jax.sim.terrain import Terrain
 
 
 @dataclass(frozen=True)
@@ -50,7 +46,7 @@ class SimConfig:
     value, the next joint's by the second, ... (paper Sec. 4.2, target tracking: the pulled end effector's
     PD influence is removed and reduced proportionally on the related limbs; ``pull_dof_scales``).
     ``ground_offset`` (m): how far the simulator's floor lies below the dataset's ground, the shift ``pomp
-    simulate`` applied to the training data (``pose.PoseMap.height_offset``; ``replay.stage_ground_offset``
+    simulate`` applied to the training data (``pose.PoseMap.height_offset``; ``dataset_sim.stage_ground_offset``
     reads it from a dataset's simulate stage)."""
 
     fps: float = 30.0
@@ -84,6 +80,14 @@ class SimMeta:
     def frame_dt(self) -> float:
         return 1.0 / self.config.fps
 
+    def controller(self, kp, kd, setpoint: SetPoint = SetPoint()) -> Controller:
+        """The controller of this model with gains ``kp``, ``kd`` (nv,) (JAX arrays: its JAX path; NumPy:
+        its NumPy path) and set-point conditioning ``setpoint``."""
+        return Controller(self.pose_map, kp, kd, self.config.pd, substeps=self.config.substeps,
+                          frame_dt=self.frame_dt, setpoint=setpoint,
+                          pull_scales=self.pull_dof_scales if self.config.pull_gain_scales else None,
+                          mj_model=self.mj_model)
+
 
 @jax.tree_util.register_pytree_node_class
 class Sim:
@@ -113,19 +117,26 @@ class SimState(NamedTuple):
     prev_target: jax.Array | None = None
 
 
-def make_sim(character: Character, terrain: Terrain | None = None, config: SimConfig = SimConfig()) -> Sim:
-    """Compile the scene (C model + MJX model) for ``character`` on ``terrain`` (None: flat plane)."""
-    scene = SceneConfig(timestep=1.0 / (config.fps * config.substeps), iterations=config.iterations,
-                        ls_iterations=config.ls_iterations, max_contact_points=config.max_contact_points)
-    mj = build_model(character, terrain, scene)
+def sim_meta(character: Character, mj: mujoco.MjModel, config: SimConfig = SimConfig()
+             ) -> tuple[SimMeta, np.ndarray, np.ndarray]:
+    """(static metadata, kp (nv,), kd (nv,)) of the compiled C model ``mj`` of ``character``: the root residual's
+    damping from ``config.pd`` (``with_root_damping``), the joint gains (``model_gains``), written into the
+    model's joint damping when ``damping_in_model``."""
     config = replace(config, pd=with_root_damping(config.pd, mj))
     pm = replace(make_pose_map(character, mj), height_offset=float(config.ground_offset))
     kp, kd = model_gains(mj, pm, character.spec.groups, character.skeleton.names, config.pd)
     if config.pd.damping_in_model:
         mj.dof_damping[:] = kd
     geoms = tuple(int(mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n)) for n in character.colliders)
-    meta = SimMeta(pm, config, geoms, mj, character)
-    return Sim(mjx.put_model(mj), jnp.asarray(kp, jnp.float32), jnp.asarray(kd, jnp.float32), meta)
+    return SimMeta(pm, config, geoms, mj, character), kp, kd
+
+
+def make_sim(character: Character, terrain: Terrain | None = None, config: SimConfig = SimConfig()) -> Sim:
+    """Compile the scene (C model + MJX model) for ``character`` on ``terrain`` (None: flat plane)."""
+    scene = SceneConfig(timestep=1.0 / (config.fps * config.substeps), iterations=config.iterations,
+                        ls_iterations=config.ls_iterations, max_contact_points=config.max_contact_points)
+    meta, kp, kd = sim_meta(character, build_model(character, terrain, scene), config)
+    return Sim(mjx.put_model(meta.mj_model), jnp.asarray(kp, jnp.float32), jnp.asarray(kd, jnp.float32), meta)
 
 
 def sim_init(sim: Sim, pose: Pose, qvel: jax.Array | None = None) -> SimState:
@@ -164,22 +175,6 @@ def pull_dof_scales(model: mujoco.MjModel, scales: tuple[float, ...]) -> np.ndar
     return out
 
 
-def pull_dof_scale(meta: SimMeta, pull: Pull | None) -> jax.Array | None:
-    """(nv,) product of the active pulls' rows of ``meta.pull_dof_scales`` (None without a pull)."""
-    if pull is None or pull.body.shape[0] == 0 or not meta.config.pull_gain_scales:
-        return None
-    rows = jnp.asarray(meta.pull_dof_scales)[pull.body]                                   # (K, nv)
-    return jnp.prod(jnp.where(jnp.asarray(pull.active)[:, None], rows, 1.0), axis=0)
-
-
-def pull_dof_scale_np(meta: SimMeta, pull: Pull | None) -> np.ndarray | None:
-    """``pull_dof_scale`` in numpy for ONE character (C MuJoCo, ``cmujoco.CSim``)."""
-    if pull is None or np.shape(pull.body)[0] == 0 or not meta.config.pull_gain_scales:
-        return None
-    rows = meta.pull_dof_scales[np.asarray(pull.body)]
-    return np.prod(np.where(np.asarray(pull.active)[:, None], rows, 1.0), axis=0)
-
-
 def push_onto_colliders(meta: SimMeta) -> np.ndarray:
     """(C, nbody) 0/1 matrix: an external force on a body counts on the first collider of that body (the
     object that pushes or pulls touches it there); bodies without a collider are dropped."""
@@ -199,46 +194,26 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
     """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s in canonical
     world axes; see ``impulses_in_root_frame``).
 
-    Target conditioning (static switches, off by default; ``cmujoco.CSim``'s options of the same names):
-    ``lift_targets`` raises a target whose colliders would sink below ``terrain`` (None: flat y = 0) just
-    enough (``clearance.lift_qpos``); ``track_velocity`` "root" | "all" makes the PD damp toward the
-    target's velocity, the finite difference of this target and ``state.prev_target``
-    (``clearance.target_velocity``; zero on the first frame after ``sim_init``), "none" toward rest;
+    The controller (``meta.controller``, its JAX path) turns the target into forces each substep. Its
+    set-point conditioning (static switches, off by default; ``controller.SetPoint``): ``lift_targets``
+    raises a target whose colliders would sink below ``terrain`` (None: flat y = 0) just enough
+    (``clearance.lift_qpos``); ``track_velocity`` "root" | "all" damps toward the finite difference of this
+    target and ``state.prev_target`` (zero on the first frame after ``sim_init``), "none" toward rest;
     ``interpolate_targets`` moves the set point from ``state.prev_target`` to this target over the substeps
-    (``clearance.substep_qpos``, as ``pomp simulate`` and ``CSim``; the first frame holds the target).
-    ``root_scale`` (() traced, optional) multiplies the residual root limits for this frame (``pd_torques``)."""
-    if track_velocity not in TRACK_VELOCITY:
-        raise PompInputError(f"track_velocity={track_velocity!r}; expected one of {TRACK_VELOCITY}",
-                             field="track_velocity")
+    (the first frame holds the target). ``root_scale`` (() traced, optional) multiplies the residual root
+    limits for this frame."""
     meta, m = sim.meta, sim.model
     pm, cfg = meta.pose_map, meta.config
+    ctrl = meta.controller(sim.kp, sim.kd, SetPoint(lift_targets, track_velocity, interpolate_targets))
     target = jax.tree_util.tree_map(jax.lax.stop_gradient, target)
-    tq = pose_to_qpos(pm, target)
-    if lift_targets:
-        tq = lift_qpos(sim, tq, terrain, state.data)
-    tv = None
-    if track_velocity != "none":
-        if state.prev_target is None:
-            raise PompInputError("track_velocity needs state.prev_target (build the state with sim_init)",
-                                 field="state.prev_target")
-        tv = target_velocity(pm, state.prev_target, tq, meta.frame_dt, track_velocity)
-        tv = jnp.where(state.frame > 0, tv, 0.0)
+    tq, tqs, tv = ctrl.set_points(pose_to_qpos(pm, target), state.prev_target, state.frame,
+                                  lift=lambda q: lift_qpos(sim, q, terrain, state.data))
     dt = meta.frame_dt / cfg.substeps
     geoms = np.asarray(meta.collider_geoms)
-    if interpolate_targets:
-        if state.prev_target is None:
-            raise PompInputError("interpolate_targets needs state.prev_target (build the state with sim_init)",
-                                 field="state.prev_target")
-        w = (jnp.arange(cfg.substeps) + 1).astype(tq.dtype) / cfg.substeps
-        moving = jax.vmap(lambda wk: substep_qpos(pm, state.prev_target.astype(tq.dtype), tq, wk))(w)
-        tqs = jnp.where(state.frame > 0, moving, tq[None])                    # (substeps, nq) set points
-    else:
-        tqs = jnp.broadcast_to(tq, (cfg.substeps, tq.shape[0]))
-    dof_scale = pull_dof_scale(meta, pull)
+    dof_scale = ctrl.dof_scale(pull)
 
     def sub(d, tq_k):
-        qfrc = pd_torques(pm, sim.kp, sim.kd, d.qpos, d.qvel, tq_k, cfg.pd, target_qvel=tv, root_scale=root_scale,
-                          dof_scale=dof_scale)
+        qfrc = ctrl.torques(d.qpos, d.qvel, tq_k, tv, root_scale=root_scale, dof_scale=dof_scale)
         ext = xfrc(m.nbody, state.frame, d.xpos, pushes, pull)
         d = d.replace(qfrc_applied=qfrc, xfrc_applied=ext)
         d = mjx.step(m, d)

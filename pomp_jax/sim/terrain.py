@@ -14,9 +14,11 @@ height.
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
 from pomp_jax.errors import PompInputError
 
@@ -82,7 +84,6 @@ def make_terrain(seed: int, config: TerrainConfig = TerrainConfig()) -> Terrain:
     elif config.kind == "bumps":
         noise = rng.standard_normal((n, n))
         sigma = config.bump_scale / config.cell
-        from scipy.ndimage import gaussian_filter
         H = gaussian_filter(noise, sigma, mode="wrap")
         H = config.bump_height * (H - H.min()) / max(np.ptp(H), 1e-9)
     elif config.kind == "boxes":

@@ -24,8 +24,11 @@ from functools import lru_cache
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from pomp_jax.errors import check_shape
+from pomp_jax.motion.dataset import PreparedDataset
+from pomp_jax.motion.features import foot_joints, rotate_y
 from pomp_jax.sim.terrain import Terrain, TerrainConfig, height_at, make_terrain, terrain_features
 
 
@@ -230,9 +233,6 @@ def fit_dataset_terrain(path, library: list[Patch] | None = None, clips: list[st
                         limit: int | None = None, progress: bool = True) -> dict[str, dict]:
     """Fit every clip of a prepared dataset: write ``terrain_heights`` and record stage ``terrain``
     (per clip: patch id, kind, seed, yaw, offset, contact residual in mm). Returns the per-clip records."""
-    from pomp_jax.motion.dataset import PreparedDataset
-    from pomp_jax.motion.features import foot_joints, rotate_y
-
     ds = PreparedDataset(path)
     library = terrain_library() if library is None else library
     feet = foot_joints(ds.skeleton())
@@ -243,7 +243,6 @@ def fit_dataset_terrain(path, library: list[Patch] | None = None, clips: list[st
     done = dict(stage.get("clips", {}))
     it = names
     if progress:
-        from tqdm import tqdm
         it = tqdm(names, desc="terrain", unit="clip")
     keys = ["positions", "root_position", "root_yaw", "traj_positions", "traj_directions", "contacts"]
     for n in it:
