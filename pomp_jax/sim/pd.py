@@ -20,9 +20,8 @@ LEGACY_GAINS = (("default", 300.0, 30.0), ("torso", 600.0, 60.0), ("neck", 150.0
 class PDConfig:
     """Gains (kp N m/rad, kd N m s/rad) per group; root residual gains in N/m, N s/m, N m/rad, N m s/rad.
 
-    Defaults: calibrated by ``experiments/calibrate_pd.py`` on 6 Bandai-2 training clips (docs/physics.md):
-    kp per group below, kd = 2 sqrt(kp M_dd) (``damping_ratio`` = 1, critical), so the table's kd is unused.
-    "neck" had no measurable effect (set to 600) and "default" (no Bandai joint) takes the arm value."""
+    Defaults: kp per group from ``experiments/calibrate_pd.py`` (docs/physics.md); kd = 2 sqrt(kp M_dd)
+    (``damping_ratio`` = 1, critical), so the table's kd is unused; "default" takes the arm value."""
 
     gains: tuple[tuple[str, float, float], ...] = (
         ("default", 9600.0, 0.0), ("torso", 38400.0, 0.0), ("neck", 600.0, 0.0), ("arm", 9600.0, 0.0),
