@@ -21,9 +21,10 @@ import optax
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import time_calls, training_step  # noqa: E402
+from pomp_jax.kinematic.io import init_params, n_params
 from pomp_jax.kinematic.model import make_loss_fn
 from pomp_jax.kinematic.pfnn import pfnn_loss
-from pomp_jax.kinematic.train import init_params, model_config, n_params
+from pomp_jax.kinematic.train import model_config
 from pomp_jax.motion.layout import MotionLayout
 from pomp_jax.optim import OptimConfig, make_optimizer
 

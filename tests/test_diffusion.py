@@ -50,20 +50,6 @@ def test_point_mass_oracle_recovers_z0(steps):
     np.testing.assert_allclose(np.asarray(run(jax.random.PRNGKey(3))), np.asarray(z0), atol=1e-4)
 
 
-def test_ddim_forward_reverse_pair_reconstructs_with_enough_steps():
-    """Deterministic DDIM inversion z0 -> z_N then DDIM sampling z_N -> z0 with the exact Gaussian predictor."""
-    cfg = CFG.with_(lambda_kind="ddim", variance="fixed")
-    z0 = MU + S * jax.random.normal(jax.random.PRNGKey(4), (16,) + SHAPE)
-    errs = {}
-    for steps in (10, 1000):
-        round_trip = jax.jit(lambda z: D.sample(gaussian_oracle, cfg, D.ddim_encode(gaussian_oracle, cfg, z,
-                                                                                    steps=steps),
-                                                jax.random.PRNGKey(0), D.initial_gamma(cfg), steps=steps))
-        errs[steps] = float(jnp.sqrt(jnp.mean((round_trip(z0) - z0) ** 2)))
-    assert errs[1000] < 0.02 * S, errs
-    assert errs[1000] < errs[10], errs
-
-
 def test_sampler_jittable_deterministic_per_key():
     f = jax.jit(lambda zT, key, gamma: D.sample(gaussian_oracle, CFG, zT, key, gamma, steps=5))
     zT = jax.random.normal(jax.random.PRNGKey(5), (4,) + SHAPE)

@@ -22,7 +22,8 @@ from pomp_jax.eval.fmd_encoder import dataset_windows, init, save_encoder
 from pomp_jax.eval.fmd_train import dataset_encoder_config, train_encoder
 from pomp_jax.kinematic import data as kdata
 from pomp_jax.kinematic.diffusion import initial_gamma
-from pomp_jax.kinematic.train import TrainOptions, init_params, model_config, n_params, train_model
+from pomp_jax.kinematic.io import init_params, n_params
+from pomp_jax.kinematic.train import TrainOptions, model_config, train_model
 from pomp_jax.motion.bvh import write_bvh
 from pomp_jax.motion.canonical import body_joints
 from pomp_jax.motion.dataset import PrepareConfig, prepare

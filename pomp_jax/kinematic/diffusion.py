@@ -129,26 +129,6 @@ def sample(x0_fn: X0Fn, cfg: KinematicConfig, z_T: jax.Array, key: jax.Array, ga
     return z0
 
 
-def ddim_encode(x0_fn: X0Fn, cfg: KinematicConfig, z0: jax.Array, *, steps: int) -> jax.Array:
-    """Deterministic DDIM inversion z0 -> z_N on tau (explicit first order: eps taken at the next timestep)."""
-    ab = alpha_bars(cfg)
-    tau = timesteps(cfg.n_diffusion, steps)
-    s = np.concatenate([[0], tau[:-1]])
-    xs = (jnp.asarray(tau, jnp.int32), jnp.asarray(ab[tau], jnp.float32), jnp.asarray(ab[s], jnp.float32))
-    b = z0.shape[0]
-
-    def step(z, inp):
-        t, ab_t, ab_s = inp
-        x0 = x0_fn(z, jnp.full((b,), t, jnp.int32))
-        eps = (z - jnp.sqrt(ab_t) * x0) / jnp.sqrt(1.0 - ab_t)
-        # with the eps estimate fixed, x0 consistent with the current point z at level s
-        x0_s = (z - jnp.sqrt(1.0 - ab_s) * eps) / jnp.sqrt(ab_s)
-        return jnp.sqrt(ab_t) * x0_s + jnp.sqrt(1.0 - ab_t) * eps, None
-
-    zT, _ = jax.lax.scan(step, z0, xs)
-    return zT
-
-
 # --------------------------------------------------------------------------------- Analytic-DPM Gamma
 def gamma_points(cfg: KinematicConfig, step_counts: Sequence[int]) -> np.ndarray:
     """Sorted union of the timesteps used by the given step counts (where Gamma is estimated)."""

@@ -1,8 +1,9 @@
 """Phase encoding module (POMP section 3.4): periodic autoencoder, aligned-PAE training, windows.
 
 See docs/phase.md for the architecture, the paper mapping and the choices made where the paper is silent.
-The commands `pomp train-pae [--align]` and `pomp phase` are in ``pomp_jax.phase.cli`` (imported on use);
-training windows in ``phase.data``, model files in ``phase.io``, validation measures in ``phase.evaluate``.
+Training windows in ``phase.data``, model files in ``phase.io``, the two training stages in ``phase.train``,
+the phase slots of a dataset in ``phase.dataset_phase``, validation measures in ``phase.evaluate``; the
+commands `pomp train-pae [--align]` and `pomp phase` in ``pomp_jax.phase.cli``.
 """
 
 from pomp_jax.phase.fft import bin_frequencies, fft_parameters

@@ -17,7 +17,7 @@ from pomp_jax.phase.pae import PAEConfig, Params
 from pomp_jax.phase.window import STD_FLOOR
 from pomp_jax.training import BatchSource
 
-__all__ = ["WindowSource", "dataset_source", "model_stats", "amplitude_targets"]
+__all__ = ["WindowSource", "dataset_source", "model_stats", "amplitude_targets", "aligned_source"]
 
 
 class WindowSource(BatchSource):
@@ -148,3 +148,12 @@ def amplitude_targets(params: Params, cfg: PAEConfig, src: WindowSource, key: st
                       batch_size: int = 1024) -> np.ndarray:
     """a^k (N, C): the frozen stage-1 encoder's amplitudes on every ``key`` window of ``src``, in chunks."""
     return np.concatenate([mocap_amplitudes(params, cfg, b[key], batch_size) for _, b in src.batches(batch_size)])
+
+
+def aligned_source(ds, stage1: Params, cfg: PAEConfig, stats: dict, split: str, stride: int = 1) -> WindowSource:
+    """The aligned-PAE's (eq. 7) pairs of ``split``: {"sim": (B, T, D) simulated velocity windows,
+    "amp_target": (B, C) the frozen stage-1 encoder's amplitudes a^k on the matching mocap windows}; frames
+    flagged in ``sim_failed`` are dropped."""
+    src = dataset_source(ds, cfg, stats, split, stride, {"sim": "sim_velocities", "mocap": "velocities"},
+                         drop_failed=True)
+    return src.select(["sim"], {"amp_target": amplitude_targets(stage1, cfg, src)})

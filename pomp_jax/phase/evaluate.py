@@ -34,7 +34,7 @@ _recon_full = jax.jit(lambda p, cfg, x: pae_apply(p, cfg, x)["reconstruction"], 
 
 
 def reconstruction_error(params: Params, cfg: PAEConfig, src, stats: dict, batch_size: int = 512) -> dict:
-    """Over every window of ``src`` (a ``phase.cli.WindowSource`` with key "x", normalised):
+    """Over every window of ``src`` (a ``phase.data.WindowSource`` with key "x", normalised):
     mse (normalised units, eq. 6), zero_mse (mean square of the windows: the error of predicting zeros),
     rms_mps (root mean square velocity error after undoing the normalisation), windows."""
     tot, zero, phys, n = 0.0, 0.0, 0.0, 0
