@@ -145,7 +145,9 @@ def test_replay_runs_on_the_clips_fitted_terrain(tmp_path):
 
     src = tmp_path / "src"
     src.mkdir()
-    walk = synthetic_walk(seconds=2.0, fps=30.0, speed_mps=1.0, name="walk_normal_000")
+    # 3 s: on a 2 s walk the slope patch and a boxes patch fit within 0.3 % of each other's score, so float
+    # rounding of the foot positions could pick either
+    walk = synthetic_walk(seconds=3.0, fps=30.0, speed_mps=1.0, name="walk_normal_000")
     t = np.array(walk.translations, copy=True)
     t[:, 0, 1] += 0.1 * t[:, 0, 2]                 # cm: the root climbs 10 % along +z, the feet with it
     write_bvh(src / "walk_normal_000.bvh", Clip(walk.skeleton, walk.rotations, t, walk.fps, name=walk.name))
