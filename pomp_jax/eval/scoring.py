@@ -11,7 +11,6 @@ split's mocap are the ``mocap`` reference row (and on ``pomp simulate``'s replay
 
 from __future__ import annotations
 
-import re
 import time
 from dataclasses import asdict, dataclass, replace
 
@@ -32,12 +31,12 @@ from pomp_jax.motion.canonical import root_joint
 from pomp_jax.motion.prepared import PreparedDataset
 from pomp_jax.motion.features import (FeatureConfig, across_pairs, facing_directions, foot_joints,
                                       left_right_pairs)
+from pomp_jax.sim.character import foot_colliders
 from pomp_jax.sim.clearance import collider_geom_ids, geom_clearance
 from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
 from pomp_jax.sim.scene import build_model
 from pomp_jax.sim.terrain import height_at
 
-FOOT_COLLIDER = re.compile(r"foot|toe|ankle|heel", re.IGNORECASE)
 
 
 # ------------------------------------------------------------------------------------------ foot joints
@@ -86,7 +85,7 @@ def foot_collider_clearance(character, ground_offset: float, root: np.ndarray, r
     character's colliders."""
     model = build_model(character)
     pm = replace(make_pose_map(character, model), height_offset=float(ground_offset))
-    feet = [n for n in character.colliders if FOOT_COLLIDER.search(n)]
+    feet = foot_colliders(character)
     if not feet:
         raise PompInputError(f"no foot collider among {list(character.colliders)}", field="colliders")
     geoms = collider_geom_ids(model, feet)
@@ -118,7 +117,7 @@ def collider_penetration(models, ds, root: np.ndarray, rotations: np.ndarray, ma
     else:
         character, offset = dataset_character(ds), dataset_ground_offset(ds)
     out = {"collider_ground_offset_m": float(offset)}
-    if not any(FOOT_COLLIDER.search(n) for n in character.colliders):
+    if not foot_colliders(character):
         log(f"no foot collider among {list(character.colliders)}: collider penetration not measured")
         return {**out, "collider_penetration": None, "collider_penetration_mean_depth_m": None}
     clear = foot_collider_clearance(character, offset, root, rotations, terrain)
@@ -284,5 +283,5 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
     return res
 
 
-__all__ = ["FOOT_COLLIDER", "foot_metrics", "foot_collider_clearance", "collider_metrics", "collider_penetration",
+__all__ = ["foot_metrics", "foot_collider_clearance", "collider_metrics", "collider_penetration",
            "motion_windows", "FMDScorer", "load_fmd_scorer", "evaluate"]

@@ -75,6 +75,12 @@ def character_mass(model) -> float:
     return float(np.sum(model.body_mass))
 
 
+def foot_colliders(character: Character) -> list[str]:
+    """Names of the character's foot colliders (spec shape "foot": the foot boxes and, split at the toe joint,
+    the toe boxes), in collider order."""
+    return [n for n, c in zip(character.colliders, character.spec.colliders) if c.shape == "foot"]
+
+
 
 def fk(skeleton: Skeleton, rotations: np.ndarray, root_pos: np.ndarray | None = None):
     """FK of one pose (``motion.skeleton.forward_kinematics``): local rotations (J, 4), the skeleton's offsets

@@ -38,7 +38,7 @@ from pomp_jax.motion.dataset import clip_features
 from pomp_jax.motion.rotations import quat_mul
 from pomp_jax.motion.skeleton import ancestors, fk_clip
 from pomp_jax.motion.types import Clip, Skeleton
-from pomp_jax.sim.character import C2M, Character, build_character, character_mass
+from pomp_jax.sim.character import C2M, Character, build_character, character_mass, foot_colliders
 from pomp_jax.sim.clearance import clearance
 from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.controller import SetPoint
@@ -171,8 +171,7 @@ class ClipReplayer:
         percentile, over frames with a foot contact (``contacts`` (F, K), prepare's), of the foot colliders'
         lowest point at the target poses above the terrain (``terrain``; None or flat: above y = 0); without
         contacts the ``quantile`` percentile over all frames."""
-        feet = [i for i, c in zip(range(len(ch.colliders)), ch.spec.colliders) if c.shape == "foot"]
-        gids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + ch.colliders[i]) for i in feet]
+        gids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n) for n in foot_colliders(ch)]
         if not gids:
             gids = [g for g in range(model.ngeom) if model.geom_bodyid[g] > 0]
         low = clearance(model, target_qpos, gids, terrain)
