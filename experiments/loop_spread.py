@@ -96,13 +96,18 @@ def main(argv: list[str] | None = None) -> dict:
         runs = [run_eval(args, s, folder / f"seed{s}.json") for s in args.seeds]
         sources = [str(folder / f"seed{s}.json") for s in args.seeds]
     res = {"experiment": "loop_spread", **run_record(args, argv, "loop_spread.py"), "sources": sources,
+           "split": runs[0].get("config", {}).get("split"),
            "seeds": [r.get("config", {}).get("seed") for r in runs],
-           "evaluated": {k: runs[0].get(k) for k in ("checkpoint", "dataset", "clips", "frames", "model")},
+           "evaluated": {k: runs[0].get(k) for k in ("checkpoint", "dataset", "clips", "frames", "model",
+                                                      "fmd_encoder")},
            "evaluated_commit": args.evaluated_commit if args.from_json else None,
            "metrics": summarise(runs)}
     if args.reference:
         ref = json.loads(Path(args.reference).read_text())
         res["reference"] = args.reference
+        res["reference_commit"] = ref.get("evaluated_commit") or (ref.get("code") or {}).get("commit")
+        res["reference_metrics"] = ref["metrics"]
+        res["margin"] = args.margin
         res["comparison"] = compare(res["metrics"], ref["metrics"], args.margin)
         res["all_within"] = all(c["within"] for c in res["comparison"].values())
     for k, m in res["metrics"].items():

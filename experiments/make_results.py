@@ -237,6 +237,37 @@ SEEDS_NOTE = (
     "instead of 70.6, POMP-MoE's 0.425 / 87.2, PFNN's 0.903 / 140.9: differences of that size are noise.")
 
 
+WRENCH_NOTE = ("External wrench on the root (`sim/wrench.py`): every force on the free joint that is neither a "
+               "contact nor gravity (today the residual root force / torque), per physics step; |F| / (m g) and "
+               "|tau| / (m g x 1 m), mean and share of steps above 5 %, outside the user's pushes (the push windows "
+               "apart). \"none\": a row without a simulator.")
+
+
+def wrench_cells(ew) -> dict:
+    """Table cells of an ``external_wrench`` summary (``sim.wrench.external_wrench_summary``); None: a row
+    without a simulator."""
+    keys = ("ext. |F|/mg", "ext. |tau|/mg·m", "ext. > 5 % (steps)", "ext. > 5 % in push")
+    if ew is None:
+        return dict.fromkeys(keys, "none")
+    o, p = ew["outside_push"], ew["push"]
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    num = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+    return dict(zip(keys, (num(o["force_mean"]), num(o["torque_mean"]), pct(o["share_above"]),
+                           pct(p["share_above"]) if p["steps"] else "-")))
+
+
+def wrench_table(details: dict, title: str = "External wrench on the root") -> list[str]:
+    """A table of the rows of ``details`` (row name -> result dict) that carry ``external_wrench`` (the key may
+    hold None); [] when none does."""
+    from pomp_jax.eval.report import markdown_table
+
+    rows = {k: wrench_cells(d["external_wrench"]) for k, d in (details or {}).items()
+            if isinstance(d, dict) and "external_wrench" in d}
+    if not rows:
+        return []
+    return [f"{title}:", "", markdown_table(rows, row_header="row").rstrip(), "", WRENCH_NOTE, ""]
+
+
 def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
     """Table 1's learned rows over training seeds: seed 0 from ``table1``, the others from
     ``experiments/results/seeds/table1_seed<k>.json`` (same script, other checkpoints)."""
@@ -255,7 +286,8 @@ def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
                 "FMD": round(d["fmd"], 1), "foot skating (m/s)": round(d["foot_skating"], 3),
                 "success": f"{100 * d['success_rate']:.1f} %" if d.get("success_rate") is not None else "-",
                 "MPJPE (mm)": round(d["mpjpe_mm"], 1) if d.get("mpjpe_mm") is not None else "-",
-                "root path error (m)": round(d["root_path_error_m"], 2)}
+                "root path error (m)": round(d["root_path_error_m"], 2),
+                **(wrench_cells(d["external_wrench"]) if "external_wrench" in d else {})}
     for model in sorted({k.split(",")[0] for k in rows}):
         mine = [v for k, v in rows.items() if k.split(",")[0] == model]
         if len(mine) > 1:
@@ -289,8 +321,11 @@ def table3_section(runs: list[dict]) -> list[str]:
                 continue
             rows[f"{label}, {g['content']}, bound {g['bound']:g}"] = {
                 "clips": g["clips"], "frames": g["frames"], "success": f"{100 * g['clip_success']:.1f} %",
-                "MPJPE (mm)": round(g["mpjpe_mm"], 1), "frame success": f"{100 * g['frame_success']:.2f} %"}
+                "MPJPE (mm)": round(g["mpjpe_mm"], 1), "frame success": f"{100 * g['frame_success']:.2f} %",
+                **(wrench_cells(g["external_wrench"]) if "external_wrench" in g else {})}
     out += ["Ours:", "", markdown_table(rows, row_header="split, content, root bound").rstrip(), ""]
+    if any("external_wrench" in g for r in runs for g in r["summary"]):
+        out += [WRENCH_NOTE, ""]
     paper = {k: {"success": f"{100 * v['success_rate']:.0f} %", "MPJPE (mm)": v["mpjpe_mm"]}
              for k, v in PAPER["table3"].items()}
     out += ["Paper (AMASS):", "", markdown_table(paper, row_header="Paper").rstrip(), "", NOTES["table3"], ""]
@@ -298,6 +333,39 @@ def table3_section(runs: list[dict]) -> list[str]:
         out += [f"- {r['split']}: `{r['command']}`" + (f" ({r['date']})" if r.get("date") else "")]
     out += [""]
     return out
+
+
+SPREAD_LABELS = {"fmd": "FMD", "foot_skating": "foot skating (m/s)", "collider_penetration": "collider penetration",
+                 "floating": "floating", "root_path_error_m": "root path error (m)",
+                 "success_rate": "tracking success", "mpjpe_mm": "tracking MPJPE (mm)"}
+
+
+def spread_section(after: dict) -> list[str]:
+    """The closed loop's spread over sampler seeds before and after a refactor (experiments/loop_spread.py with
+    ``--reference``): per metric the reference seeds' mean and range, the new run's, and whether the new mean lies
+    in the reference range widened by the script's margin."""
+    comp = after.get("comparison") or {}
+    ref = after.get("reference_metrics") or {}
+    ev = after.get("evaluated") or {}
+    lines = ["## The loop's spread over sampler seeds, before and after the issue-18 move", "",
+             f"The same checkpoints ({ev.get('checkpoint')}) on {ev.get('clips')} clips of the {after.get('split', 'val')} "
+             f"split of {ev.get('dataset')} x {ev.get('frames')} frames, closed loop with C MuJoCo, FMD encoder "
+             f"{ev.get('fmd_encoder')}, sampler seeds {', '.join(str(s) for s in after.get('seeds', []))}: "
+             f"the reference (before) ran on commit {after.get('reference_commit')}, the new run on "
+             f"{after.get('evaluated_commit') or (after.get('code') or {}).get('commit', '?')[:7]}. \"within\": the new mean lies in the reference's "
+             f"range widened by {after.get('margin')} x its width.", "",
+             "| metric | before: mean [range] | after: mean [range] | within |", "|---|---:|---:|---|"]
+    for k, c in comp.items():
+        r = ref.get(k, {})
+        lines.append(f"| {SPREAD_LABELS.get(k, k)} | {r.get('mean', float('nan')):.4g} [{c['reference_range'][0]:.4g}, "
+                     f"{c['reference_range'][1]:.4g}] | {c['new_mean']:.4g} [{c['new_range'][0]:.4g}, "
+                     f"{c['new_range'][1]:.4g}] | {'yes' if c['within'] else 'no'} |")
+    lines += ["", f"- command: `{after.get('command')}` ({after.get('date')}); each seed is a `pomp eval ... --split "
+              "val --characters 8 --frames 300 --dynamics --seed S` (the `command` of its JSON, listed under "
+              "`sources`); the dataset is `pomp prepare` of the default model's 289 source clips (docs/usage.md, "
+              "\"The default model\"), then `pomp simulate DATASET --split val` and `pomp fmd-encoder DATASET "
+              "DATASET/models/fmd_encoder.npz --epochs 10`", ""]
+    return lines
 
 
 def section(r: dict) -> list[str]:
@@ -310,7 +378,7 @@ def section(r: dict) -> list[str]:
         return table3_section(r["runs"])
     out = [f"## {TITLES.get(name, name)}", ""] + _banner(r)
     if name in ("table1", "table2"):
-        out += ["Ours:", "", r["table"].rstrip(), ""]
+        out += ["Ours:", "", r["table"].rstrip(), ""] + wrench_table(r.get("details"))
         paper = r.get("paper") or PAPER.get(name, {})
         cols = ["fmd", "foot_skating", "runtime_ms", "n_params", "styles"] if name == "table1" else ["penetration"]
         heads = {"fmd": "FMD", "foot_skating": "foot skating", "runtime_ms": "runtime (ms)", "n_params": "#params",
@@ -327,6 +395,8 @@ def section(r: dict) -> list[str]:
                      "foot_skating_after_40") if name == "fig3"
                     else ("gap_40_110", "gap_all", "resets"))
             rows[run["variant"]] = {k: run.get(k) for k in keys}
+            if "external_wrench" in run:
+                rows[run["variant"]].update(wrench_cells(run["external_wrench"]))
         out += [markdown_table(rows, row_header="Variant").rstrip(), ""]
         if name == "fig4" and len(r.get("seeds", [])) > 1:
             per = {f"seed {sd}": {f"{v}, gap 40-110": g["gap_40_110"] for v, g in gaps.items()}
@@ -445,6 +515,9 @@ def main(argv: list[str] | None = None) -> str:
             lines += section(runs[name])
             if name == "table1":
                 lines += seeds_section(runs[name], seed_runs)
+    spread = RESULTS / "spread" / "after.json"
+    if not args.results and spread.exists():
+        lines += spread_section(json.loads(spread.read_text()))
     missing = [TITLES[n] for n in REQUIRED if n not in runs]
     if missing:
         lines += ["## Not run yet", ""] + [f"- {m}" for m in missing] + [""]
