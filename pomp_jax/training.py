@@ -1,9 +1,12 @@
 """A generic training loop: shuffled mini-batches, AdamWR, validation, atomic checkpoints, exact resume,
-and data parallelism over all local devices with ``jax.sharding``.
+and data parallelism with ``jax.sharding`` over every device of every process of a run (``distributed``).
 
 Every random choice (the epoch's permutation, the per-step key given to the loss) is derived from
 ``(seed, global_step)`` alone, so a run that is interrupted and resumed from its checkpoint produces the same
-parameters as one that was never interrupted.
+parameters as one that was never interrupted, and the global batch of a step is the same whatever the number of
+processes and devices: with P processes, process k reads rows [k B/P, (k+1) B/P) of each global batch of B
+samples, the gradient is the mean over all B, process 0 alone writes the checkpoint and every process reads it
+on resume.
 
 Loss functions have the signature ``loss_fn(params, batch, key) -> (loss, aux)`` where ``batch`` is a dict of
 arrays with a leading batch axis and ``aux`` a dict of scalars (logged). ``eval_fn(params, batch) -> scalar``.
@@ -23,8 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm.auto import tqdm
 
-from pomp_jax import checkpoint
+from pomp_jax import checkpoint, distributed
 from pomp_jax.errors import PompInputError
 from pomp_jax.optim import OptimConfig, make_optimizer
 
@@ -33,7 +37,7 @@ LossFn = Callable[[Any, dict, jax.Array], tuple[jax.Array, dict]]
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """epochs: passes over the training set; batch_size: global batch (split across devices)."""
+    """epochs: passes over the training set; batch_size: global batch (split across processes and devices)."""
 
     epochs: int = 10
     batch_size: int = 1024
@@ -57,13 +61,14 @@ def _batch_count(n: int, batch_size: int) -> tuple[int, int]:
 
 
 def data_mesh(batch_size: int) -> Mesh | None:
-    """A 1-D mesh over all devices (every host's) when there are several and they divide the batch; else None."""
-    devices = jax.devices()
+    """A 1-D mesh over all devices (every process's, in process order, so each process holds one contiguous
+    block of a batch) when there are several and they divide the batch; else None."""
+    devices = sorted(jax.devices(), key=lambda d: (d.process_index, d.id))
     if len(devices) <= 1:
         return None
     if batch_size % len(devices):
-        raise PompInputError(f"batch size {batch_size} is not divisible by the {len(devices)} local devices",
-                             field="batch_size")
+        raise PompInputError(f"batch size {batch_size} is not divisible by the {len(devices)} devices "
+                             f"({jax.process_count()} processes)", field="batch_size")
     return Mesh(np.array(devices), ("data",))
 
 
@@ -137,6 +142,7 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
     opt_state = tx.init(params)
     global_step = 0
     history: list[dict] = []
+    epoch_losses: list[float] = []          # this epoch's step losses so far (checkpointed: a resumed epoch's mean)
     meta = dict(meta or {})
     meta["train_config"] = json.loads(json.dumps(asdict(cfg), default=str))
 
@@ -145,6 +151,7 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
         (params, opt_state), saved = checkpoint.load(ckpt, (params, opt_state))
         global_step = int(saved.get("global_step", 0))
         history = list(saved.get("history", []))
+        epoch_losses = [float(v) for v in saved.get("epoch_losses", [])]
         if saved.get("steps_per_epoch") not in (None, steps_per_epoch):
             raise PompInputError(f"checkpoint was made with {saved['steps_per_epoch']} steps per epoch, this "
                                  f"run has {steps_per_epoch} (different data or batch size)", path=ckpt)
@@ -157,16 +164,21 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
         opt_state = jax.device_put(opt_state, replicated)
 
     n_proc, proc = jax.process_count(), jax.process_index()
+    writer = distributed.is_writer()
 
-    def put_batch(batch: dict[str, np.ndarray]) -> dict[str, jax.Array]:
-        """Global batch -> device arrays; with several hosts each contributes its own contiguous share."""
+    def put_batch(src: BatchSource, idx: np.ndarray) -> dict[str, jax.Array]:
+        """The samples ``idx`` of a global batch as device arrays; with several processes each reads its own
+        contiguous share only. A batch the devices do not divide (a short validation set) is replicated."""
         if mesh is None:
-            return {k: jnp.asarray(v) for k, v in batch.items()}
+            return {k: jnp.asarray(v) for k, v in src.take(idx).items()}
+        if len(idx) % mesh.size:
+            return {k: jax.make_array_from_process_local_data(replicated, v) for k, v in src.take(idx).items()}
         if n_proc == 1:
-            return {k: jax.device_put(v, sharded) for k, v in batch.items()}
-        share = len(next(iter(batch.values()))) // n_proc
-        return {k: jax.make_array_from_process_local_data(sharded, v[proc * share:(proc + 1) * share])
-                for k, v in batch.items()}
+            return {k: jax.device_put(v, sharded) for k, v in src.take(idx).items()}
+        share = len(idx) // n_proc
+        local = src.take(idx[proc * share:(proc + 1) * share])
+        return {k: jax.make_array_from_process_local_data(sharded, v, (len(idx),) + np.shape(v)[1:])
+                for k, v in local.items()}
 
     @jax.jit
     def train_step(params, opt_state, batch, key):
@@ -179,9 +191,10 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
     root_key = jax.random.PRNGKey(cfg.seed)
 
     def save(step: int) -> None:
-        if ckpt is None:
+        if ckpt is None or not writer:
             return
-        m = dict(meta, global_step=step, history=history, steps_per_epoch=steps_per_epoch)
+        m = dict(meta, global_step=step, history=history, steps_per_epoch=steps_per_epoch,
+                 epoch_losses=epoch_losses)
         checkpoint.save(ckpt, (jax.device_get(params), jax.device_get(opt_state)), m)
 
     def validate() -> float | None:
@@ -191,23 +204,21 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
         vbs = min(batch_size, nv)
         tot, cnt = 0.0, 0
         for s in range(0, nv - vbs + 1, vbs):
-            b = put_batch(val_src.take(np.arange(s, s + vbs)))
+            b = put_batch(val_src, np.arange(s, s + vbs))
             tot += float(eval_jit(params, b)) * vbs
             cnt += vbs
         return tot / max(cnt, 1)
 
     bar = None
-    if cfg.progress:
-        from tqdm.auto import tqdm
+    if cfg.progress and writer:
         bar = tqdm(total=total_steps, initial=global_step, unit="step", dynamic_ncols=True)
     try:
-        epoch_losses: list[float] = []
         t0 = time.perf_counter()
         while global_step < total_steps:
             epoch, in_epoch = divmod(global_step, steps_per_epoch)
             perm = np.asarray(jax.random.permutation(jax.random.fold_in(root_key, 2 * epoch), n))
             idx = perm[in_epoch * batch_size:(in_epoch + 1) * batch_size]
-            batch = put_batch(train_src.take(idx))
+            batch = put_batch(train_src, idx)
             key = jax.random.fold_in(jax.random.fold_in(root_key, 2 * epoch + 1), in_epoch)
             params, opt_state, loss, aux = train_step(params, opt_state, batch, key)
             global_step += 1
@@ -223,7 +234,7 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
                        "val_loss": validate(), "seconds": time.perf_counter() - t0,
                        **{k: float(v) for k, v in aux.items()}}
                 history.append(rec)
-                epoch_losses = []
+                epoch_losses.clear()
                 save(global_step)
             elif cfg.checkpoint_every_steps and global_step % cfg.checkpoint_every_steps == 0:
                 save(global_step)
@@ -233,16 +244,6 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
     finally:
         if bar is not None:
             bar.close()
+    distributed.barrier("fit: checkpoint written")         # every process may read it from here on
     return TrainResult(jax.device_get(params), history, global_step)
 
-
-def initialize_distributed(coordinator: str | None = None, num_processes: int | None = None,
-                           process_id: int | None = None) -> None:
-    """Join a multi-host run through ``jax.distributed`` (call before any other JAX work).
-
-    With no arguments JAX detects the cluster (SLURM, Open MPI, Kubernetes, TPU pods) or reads
-    ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES`` and ``JAX_PROCESS_ID``. Each host then feeds its own
-    share of the global batch; ``fit`` shards it over ``jax.local_devices()``.
-    """
-    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
-                               process_id=process_id)

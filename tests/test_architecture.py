@@ -22,13 +22,14 @@ OPTIONAL_EXTRAS = ("jax2onnx", "onnx", "onnxruntime", "imageio", "imageio_ffmpeg
 # module's dotted name (prefix, most specific first) gives its floor.
 FLOORS: tuple[tuple[str, int], ...] = (
     ("pomp_jax.errors", 1), ("pomp_jax.checkpoint", 1), ("pomp_jax.nn", 1), ("pomp_jax.optim", 1),
-    ("pomp_jax.training", 1), ("pomp_jax.motion", 1),
+    ("pomp_jax.training", 1), ("pomp_jax.distributed", 1), ("pomp_jax.motion", 1),
     ("pomp_jax.kinematic", 2), ("pomp_jax.phase", 2), ("pomp_jax.sim", 2), ("pomp_jax.controls", 2),
     ("pomp_jax.eval.metrics", 2), ("pomp_jax.eval.fmd_encoder", 2), ("pomp_jax.eval.fmd_train", 2),
     ("pomp_jax.eval.report", 2), ("pomp_jax.eval.config", 2),
     ("pomp_jax.loop", 3), ("pomp_jax.realtime", 3),
     ("pomp_jax.eval", 4), ("pomp_jax.bundle", 4), ("pomp_jax.outputs", 4), ("pomp_jax.render", 4),
-    ("pomp_jax.export", 4), ("pomp_jax.demo", 4), ("pomp_jax.pipeline", 4), ("pomp_jax.cli", 4),
+    ("pomp_jax.export", 4), ("pomp_jax.demo", 4), ("pomp_jax.demo_cli", 4), ("pomp_jax.pipeline", 4),
+    ("pomp_jax.cli", 4),
     ("pomp_jax", 4),
 )
 

@@ -1,9 +1,13 @@
-"""``pomp train DATASET --config small|paper --model pomp|pomp-moe|pfnn`` (wired lazily by pomp_jax.cli)."""
+"""``pomp train DATASET --config small|paper --model pomp|pomp-moe|pfnn`` (wired lazily by pomp_jax.cli);
+``--coordinator/--num-processes/--process-id`` (or JAX's or SLURM's variables, ``pomp_jax.distributed``) join a
+run of several processes."""
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
+from pomp_jax import distributed
 from pomp_jax.kinematic.data import PairsConfig
 from pomp_jax.kinematic.train import TrainOptions, train_model
 
@@ -46,6 +50,13 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma-frames", type=_positive, default=4096,
                    help="training frames for the Analytic-DPM Gamma re-estimate after training")
     p.add_argument("--no-progress", action="store_true")
+    g = p.add_argument_group("several processes (docs/usage.md); each unset one falls back to JAX_COORDINATOR_"
+                             "ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID, then to SLURM's variables")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of process 0's coordinator service, the same for every process")
+    g.add_argument("--num-processes", type=_positive, default=None,
+                   help="processes in the run (1: alone, whatever the environment says)")
+    g.add_argument("--process-id", type=int, default=None, help="this process, 0..N-1 (0 writes the checkpoint)")
 
 
 def options_from_args(args: argparse.Namespace) -> TrainOptions:
@@ -60,5 +71,11 @@ def options_from_args(args: argparse.Namespace) -> TrainOptions:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    train_model(args.dataset, args.out, options_from_args(args))
+    cluster = distributed.resolve(args.coordinator, args.num_processes, args.process_id)
+    distributed.initialize(cluster)
+    opts = options_from_args(args)
+    if cluster is not None and cluster.process_id != 0:          # process 0 alone reports
+        train_model(args.dataset, args.out, replace(opts, progress=False), log=lambda line: None)
+    else:
+        train_model(args.dataset, args.out, opts)
     return 0

@@ -11,6 +11,10 @@ Resume: rerunning with the same arguments (or more --epochs) continues from ``ou
 ``training.fit``): the Gamma re-estimated after training is stored beside the training state, under the key
 ``inference/gamma``, so the training chain of a resumed run still sees the Gamma it was trained with, and a
 1 + 1 epoch run equals a 2-epoch run.
+
+Several processes (``pomp_jax.distributed``, initialised before this is called) train one model: every process
+builds the pairs, each feeds its share of every global batch, process 0 alone writes ``out`` (training state,
+then the Gamma), and every process returns once it is written.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pomp_jax import checkpoint
+from pomp_jax import checkpoint, distributed
 from pomp_jax.errors import PompInputError
 from pomp_jax.kinematic import data as kdata
 from pomp_jax.kinematic.config import KinematicConfig, PFNNConfig
@@ -162,7 +166,9 @@ def train_model(dataset: str | Path, out: str | Path | None = None, opts: TrainO
                                     with_estimates=True)
         saved["gamma"] = {"estimated_on_train_frames": int(len(idx)), "points": np.asarray(points).tolist(),
                           "raw": [float(v) for v in np.asarray(raw)]}
-        store_inference_gamma(out, params["state"]["gamma"], saved)
+        if distributed.is_writer():
+            store_inference_gamma(out, params["state"]["gamma"], saved)
+        distributed.barrier("train_model: Gamma stored")
         log(f"Analytic-DPM Gamma re-estimated on {len(idx)} training frames: "
             + ", ".join(f"n={int(p)}: {float(v):.3f}" for p, v in zip(np.asarray(points), np.asarray(raw))))
     log(f"saved {out} (step {res.global_step})")
