@@ -40,7 +40,7 @@ COMMANDS = {
               "train the kinematic module (POMP, POMP-MoE) or the PFNN baseline on a prepared dataset"),
     "pipeline": (*_lazy("pomp_jax.pipeline", "add_pipeline_arguments", "cmd_pipeline"),
                  "run every stage from raw BVH files to a trained model (prepare ... train), skipping done ones"),
-    "demo": (*_lazy("pomp_jax.demo", "add_demo_arguments", "cmd_demo"),
+    "demo": (*_lazy("pomp_jax.demo_cli", "add_demo_arguments", "cmd_demo"),
              "a character walks and runs along a path over generated terrain, is bumped; writes BVH, video, metrics"),
     "fmd-encoder": (*_lazy("pomp_jax.eval.fmd_cli", "add_fmd_encoder_arguments", "cmd_fmd_encoder"),
                     "train the motion encoder whose features FMD compares"),

@@ -1,4 +1,5 @@
-"""``pomp demo``: characters walk, then run, along a path over generated terrain and are bumped part way.
+"""The demo (``run_demo``; the ``pomp demo`` command is ``demo_cli.py``): characters walk, then run, along a path
+over generated terrain and are bumped part way.
 
 One run: read a model folder (``pomp_jax.bundle``: kinematic checkpoint, aligned-PAE, skeleton with its
 reference pose; default ``pomp_jax/assets/default_model/``), generate the terrain (``sim.terrain``), build
@@ -12,12 +13,12 @@ compile is timed apart) and run it chunk after chunk, continuing from the return
 - ``demo.bvh`` (one character) or ``demo_<k>.bvh``: the simulated motion on the dataset's skeleton
   (``outputs.write_motion_bvh``);
 - ``demo.mp4`` or ``demo.gif``: the video (``render``; MuJoCo's offscreen renderer, else matplotlib);
-- ``metrics.json``: foot skating, penetration, falls, frames per second, timings (``outputs.rollout_metrics``).
+- ``metrics.json``: foot skating, penetration, falls, the external wrench on the root (``external_wrench``; the
+  push's frames apart), frames per second, timings (``outputs.rollout_metrics``).
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -33,11 +34,12 @@ from pomp_jax.controls import Controls, stack_controls
 from pomp_jax.errors import PompInputError
 from pomp_jax.outputs import path_following, rollout_metrics, world_positions, write_metrics_json, write_motion_bvh
 from pomp_jax.realtime import HostLoop
-from pomp_jax.render import BACKENDS, RenderScene, VideoConfig, mp4_available, render_frames, write_png, write_video
+from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_png, write_video
 from pomp_jax.sim.perturb import impulse
 from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
 from pomp_jax.sim.scene import build_model
-from pomp_jax.sim.terrain import KINDS, TerrainConfig, make_terrain
+from pomp_jax.sim.terrain import TerrainConfig, make_terrain
+from pomp_jax.sim.wrench import Wrench
 
 DEFAULT_MODEL = Path(__file__).resolve().parent / "assets" / "default_model"
 DEFAULT_PATH = ((0.0, 0.0), (0.0, 5.0), (3.0, 8.0), (6.0, 5.0), (6.0, -1.0))
@@ -209,6 +211,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         f"frames, terrain {opts.terrain}, {mode}; compiling")
     keep = ("root_pos", "rotations", "sim_positions", "target_positions", "failed", "impulses")
     parts = {k: [] for k in keep}
+    wrench_parts = []
 
     def collect(out) -> None:
         got = {"root_pos": out.sim_pose.root_pos, "rotations": out.sim_pose.rotations,
@@ -216,6 +219,8 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
                "failed": out.failed, "impulses": out.impulses}
         for k in keep:
             parts[k].append(np.asarray(got[k]))
+        if out.wrench is not None:
+            wrench_parts.append(out.wrench)
 
     frame_ms = None
     if host_physics:     # C MuJoCo between the loop's two jitted stages (pomp_jax.realtime)
@@ -264,6 +269,8 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
             collect(add(out))
         t_run = time.perf_counter() - t0
     arrays = {k: np.concatenate(v, 1)[:, :opts.frames] for k, v in parts.items()}
+    wrench = (Wrench(*(np.concatenate([np.asarray(w[f]) for w in wrench_parts], 1)[:, :opts.frames]
+                       for f in range(3))) if wrench_parts else None)
     log(f"[demo] simulated {b} x {opts.frames} frames in {t_run:.1f} s "
         f"({b * opts.frames / max(t_run, 1e-9):.0f} character frames/s)")
 
@@ -279,7 +286,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     rest = models.rest_pose
     standing = world_positions(sk, cfg.root, np.asarray(rest.root_pos)[None], np.asarray(rest.rotations)[None])[0]
     metrics = rollout_metrics(arrays["sim_positions"], arrays["failed"], sk, cfg.root, fps, standing=standing,
-                              terrain=terrain, seconds=t_run, compile_seconds=t_compile)
+                              terrain=terrain, seconds=t_run, compile_seconds=t_compile, wrench=wrench)
     follow = []
     for i in range(b):       # desired position: the start plus the integrated control velocity
         vel = np.asarray(controls.velocity[i], np.float64)
@@ -288,6 +295,12 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
                                      np.asarray(opts.path, np.float64) + offsets[i], desired))
     metrics["path_following"] = {"mean": {k: float(np.mean([f[k] for f in follow])) for k in follow[0]},
                                  "per_character": follow}
+    ew = metrics["external_wrench"]
+    if ew is not None and ew["outside_push"]["steps"]:
+        o = ew["outside_push"]
+        log(f"[demo] external wrench on the root outside the push: |F|/(m g) mean {o['force_mean']:.3f}, "
+            f"|tau|/(m g 1 m) mean {o['torque_mean']:.3f}, above 5 % in {100 * o['share_above']:.1f} % of "
+            f"{o['steps']} physics steps")
     log(f"[demo] path: progress {metrics['path_following']['mean']['progress_m']:.1f} m of "
         f"{follow[0]['path_length_m']:.1f} m, cross-track error {metrics['path_following']['mean']['cross_track_mean_m']:.2f} m "
         f"(mean), {metrics['mean']['distance_travelled_m']:.1f} m from the start")
@@ -345,14 +358,6 @@ def _write_demo_video(opts: DemoOptions, bundle, models, terrain, arrays: dict, 
 
 
 # ------------------------------------------------------------------------------------------------- CLI
-def _waypoints(text: str) -> tuple[tuple[float, float], ...]:
-    try:
-        pts = tuple(tuple(float(v) for v in p.split(",")) for p in text.replace(" ", "").split(";") if p)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--path: expected 'x,z;x,z;...' in metres, got {text!r}") from None
-    if len(pts) < 2 or any(len(p) != 2 for p in pts):
-        raise argparse.ArgumentTypeError(f"--path: expected at least two 'x,z' waypoints, got {text!r}")
-    return pts
 
 
 def default_compile_cache() -> Path:
@@ -361,68 +366,5 @@ def default_compile_cache() -> Path:
         return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pomp-jax" / "jax"
 
-
-def add_demo_arguments(p: argparse.ArgumentParser) -> None:
-
-    d = DemoOptions()
-    p.add_argument("--model", type=Path, default=DEFAULT_MODEL,
-                   help="model folder (pomp_jax.bundle: kinematic.npz, pae_aligned.npz, skeleton.bvh, model.json); "
-                        "default: the one shipped in pomp_jax/assets/default_model/")
-    p.add_argument("--out", type=Path, default=d.out, help=f"output folder (default {d.out})")
-    p.add_argument("--frames", type=int, default=d.frames, help=f"frames at the model's fps (default {d.frames})")
-    p.add_argument("--seed", type=int, default=d.seed, help="seed of the terrain and the sampler")
-    p.add_argument("--path", type=_waypoints, default=d.path,
-                   help="waypoints 'x,z;x,z;...' in metres (canonical ground plane; default a 19.5 m loop)")
-    p.add_argument("--terrain", choices=KINDS, default=d.terrain, help=f"generated terrain (default {d.terrain})")
-    p.add_argument("--characters", type=int, default=d.characters, help="characters side by side (default 1)")
-    p.add_argument("--walk-speed", type=float, default=d.walk_speed)
-    p.add_argument("--run-speed", type=float, default=d.run_speed)
-    p.add_argument("--run-from", type=float, default=d.run_from, help="fraction of the frames after which to run")
-    p.add_argument("--style", default=d.style,
-                   help=f"style label (a word of the model's style vocabulary; default {d.style!r}, ignored by a "
-                        "model without styles)")
-    p.add_argument("--bump-frame", type=int, default=None, help="frame of the push (default 35%% of the frames)")
-    p.add_argument("--bump-impulse", type=float, default=d.bump_impulse,
-                   help=f"lateral push on the root body, N s over 0.1 s (default {d.bump_impulse:g})")
-    p.add_argument("--kinematic-only", action="store_true", help="ablation: no simulator (no push, no MJX compile)")
-    p.add_argument("--phase-smoothing", type=float, default=None,
-                   help="the loop's phase filter beta in [0, 1) (default: the loop's, 0.75; 0: the paper's "
-                        "unfiltered phase encoding module)")
-    p.add_argument("--physics", choices=PHYSICS, default=d.physics,
-                   help="mujoco: C MuJoCo between the loop's jitted network stages (real time, compiles in "
-                        "seconds; default); mjx: the whole loop as one jitted lax.scan with MJX (minutes to compile "
-                        "on a CPU)")
-    p.add_argument("--chunk", type=int, default=d.chunk, help="frames per compiled rollout call (--physics mjx)")
-    p.add_argument("--video", choices=VIDEO_KINDS, default=d.video,
-                   help="video file: mp4 (needs the video extra), gif, auto (mp4 if possible) or none")
-    p.add_argument("--renderer", choices=BACKENDS, default=d.renderer,
-                   help="mujoco (offscreen GL), matplotlib (skeleton view) or auto (mujoco if GL works)")
-    p.add_argument("--width", type=int, default=d.width)
-    p.add_argument("--height", type=int, default=d.height)
-    p.add_argument("--video-fps", type=float, default=d.video_fps)
-    p.add_argument("--compile-cache", type=Path, default=None,
-                   help="folder of JAX's persistent compilation cache (default $JAX_COMPILATION_CACHE_DIR or "
-                        "~/.cache/pomp-jax/jax): a rerun with the same model and sizes skips the compile")
-    p.add_argument("--no-compile-cache", action="store_true", help="do not use a persistent compilation cache")
-    p.add_argument("--stills", type=int, default=0, help="also write N evenly spaced video frames as still_<k>.png")
-
-
-def options_from_args(args: argparse.Namespace) -> DemoOptions:
-    return DemoOptions(model=args.model, out=args.out, frames=args.frames, seed=args.seed, path=tuple(args.path),
-                       terrain=args.terrain, characters=args.characters, walk_speed=args.walk_speed,
-                       run_speed=args.run_speed, run_from=args.run_from, style=args.style, bump_frame=args.bump_frame,
-                       bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
-                       physics=args.physics,
-                       video=args.video, renderer=args.renderer, width=args.width, height=args.height,
-                       video_fps=args.video_fps, stills=args.stills,
-                       compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()),
-                       loop_fields={} if args.phase_smoothing is None else {"phase_smoothing": args.phase_smoothing})
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    run_demo(options_from_args(args))
-    return 0
-
-
 __all__ = ["DemoOptions", "DemoResult", "run_demo", "path_controls", "demo_controls", "make_demo_terrain",
-           "add_demo_arguments", "cmd_demo", "DEFAULT_MODEL"]
+           "DEFAULT_MODEL"]

@@ -90,6 +90,8 @@ def test_shipped_default_model_runs_the_demo(tmp_path):
     assert m["physics_backend"] == "mujoco" and m["frames"] == 90
     assert m["per_character"][0]["failed_frames"] == 0
     assert m["mean"]["distance_travelled_m"] > 0.5            # 1.5 s of walking at 1.3 m/s asked for
+    ew = m["external_wrench"]                                # 90 frames x 8 substeps, the push at frame 32 for 3
+    assert ew["steps"] == 90 * 8 and ew["push"]["steps"] == 3 * 8 and ew["outside_push"]["steps"] == 87 * 8
 
 
 def test_path_controls_walk_then_run(tiny):
@@ -134,7 +136,7 @@ def test_demo_controls_carry_a_style_label():
 def test_demo_cli_passes_the_phase_filter_and_style():
     import argparse
 
-    from pomp_jax.demo import add_demo_arguments, options_from_args
+    from pomp_jax.demo_cli import add_demo_arguments, options_from_args
 
     p = argparse.ArgumentParser()
     add_demo_arguments(p)
@@ -160,6 +162,7 @@ def test_demo_end_to_end_kinematic_only(tiny, tmp_path, capsys):
     assert m["characters"] == 2 and m["frames"] == 10 and m["physics"] is False and m["terrain"] == "stairs"
     assert m["video"]["backend"] == "matplotlib" and m["bump"]["applied"] is False
     assert m["frames_per_second"] > 0 and m["timing_s"]["compile"] > 0
+    assert m["external_wrench"] is None and m["per_character"][0]["external_wrench"] is None   # no simulator
     for k in ("foot_skating_mps", "penetration_ratio", "fallen_frames"):
         assert np.isfinite(m["mean"][k])
     follow = m["path_following"]
@@ -212,3 +215,9 @@ def test_demo_with_c_mujoco_physics(tiny, tmp_path):
     # simulated, not the kinematic target: the two differ
     assert np.abs(res.arrays["sim_positions"] - res.arrays["target_positions"]).max() > 1e-3
     assert read_bvh(res.bvh[0]).num_frames == 8
+    # the external wrench on the root of every physics step, the push's (frames 2-4) apart; the tiny model's
+    # root residual is on, so outside the push it is not zero
+    ew = m["external_wrench"]
+    k = ew["steps"] // 8
+    assert ew["steps"] == 8 * k and ew["push"]["steps"] == 3 * k and ew["outside_push"]["force_mean"] > 0
+    assert m["per_character"][0]["external_wrench"] == ew
