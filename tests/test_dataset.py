@@ -188,3 +188,66 @@ def test_real_clip_velocities_and_trajectory_edges(data_root, tmp_path):
         # the window's centre sample is the frame itself, facing forward
         np.testing.assert_allclose(feats["traj_directions"][:, 6], [[0.0, 1.0]] * f, atol=1e-5)
 
+
+
+def test_two_shards_then_the_merge_equal_one_unsharded_run(tmp_path):
+    """`pomp prepare --shard 0/2` and `--shard 1/2` at once into one folder (two threads), then the plain
+    command merges: the manifest, every clip's arrays and the statistics equal a one-machine run's exactly."""
+    import threading
+
+    from pomp_jax.motion.shards import Shard, read_records
+
+    names = _write_clips(tmp_path / "src", 5)
+    (tmp_path / "src" / "broken_bad_001.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    cfg = PrepareConfig(mirror=True)
+    one = prepare(tmp_path / "src", tmp_path / "one", cfg, progress=False)
+    out = tmp_path / "sharded"
+    errors = []
+
+    def run(k):
+        try:
+            prepare(tmp_path / "src", out, cfg, progress=False, shard=Shard(k, 2))
+        except BaseException as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert not errors and not (out / "manifest.json").exists()
+    records = [r for _, r in read_records(out, "prepare")]
+    assert [r["shard"] for r in records] == [[0, 2], [1, 2]] and all(r["complete"] for r in records)
+    shares = [set(r["clips"]) for r in records]
+    one_names = set(PreparedDataset(tmp_path / "one").clip_names())
+    assert len(one_names) == 2 * len(names)                                   # the clips and their mirrors
+    assert all(shares) and not shares[0] & shares[1] and shares[0] | shares[1] == one_names
+    merged = prepare(tmp_path / "src", out, cfg, progress=False)
+    assert merged.written == 0 and merged.skipped == len(names) and len(merged.failed) == len(one.failed) == 1
+    assert len(merged.merged_shards) == 2 and not merged.incomplete_shards and not read_records(out, "prepare")
+    a, b = PreparedDataset(tmp_path / "one"), PreparedDataset(out)
+    assert json.dumps(a.manifest) == json.dumps(b.manifest)                   # same records, same order
+    for n in a.clip_names():
+        ca, cb = a.clip(n), b.clip(n)
+        assert sorted(ca) == sorted(cb)
+        for k in ca:
+            np.testing.assert_array_equal(ca[k], cb[k], err_msg=f"{n}/{k}")
+    sa, sb = a.stats(), b.stats()
+    assert sorted(sa) == sorted(sb)
+    for k in sa:
+        np.testing.assert_array_equal(sa[k][0], sb[k][0])
+        np.testing.assert_array_equal(sa[k][1], sb[k][1])
+    files = [sorted(p.name for p in (d / "clips").iterdir()) for d in (tmp_path / "one", out)]
+    assert files[0] == files[1]
+
+
+def test_the_merge_prepares_what_a_shard_left_undone(tmp_path):
+    from pomp_jax.motion.shards import Shard
+
+    _write_clips(tmp_path / "src", 4)
+    one = prepare(tmp_path / "src", tmp_path / "one", progress=False)
+    half = prepare(tmp_path / "src", tmp_path / "out", progress=False, shard=Shard(0, 2))   # shard 1 never ran
+    merged = prepare(tmp_path / "src", tmp_path / "out", progress=False)
+    assert half.written + merged.written == one.written == 4 and merged.skipped == half.written
+    a, b = PreparedDataset(tmp_path / "one"), PreparedDataset(tmp_path / "out")
+    assert json.dumps(a.manifest) == json.dumps(b.manifest)

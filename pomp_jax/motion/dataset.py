@@ -14,6 +14,12 @@ Sources are BVH files (folders, single files, tar archives) and DeepMimic motion
 files, recognised by content: a JSON object with ``"Frames"``); ``prepare`` takes one source or several.
 With ``onto`` (``pomp prepare --onto REFERENCE``) a clip whose skeleton differs from the reference's is
 retargeted onto it (``motion/onto.py``) and its IK residual is recorded in its manifest record.
+
+With ``shard`` (``--shard K/N``, ``motion/shards.py``) the run prepares only the clips shard K owns and records
+them in ``shards/prepare.K-of-N.json`` (same layout as the manifest, plus ``skeleton_index``: the enumeration
+index of the clip that gave the shard its skeleton, and ``complete``); a later run without ``shard`` folds every
+shard record into the manifest (the skeleton of the lowest ``skeleton_index``; a record of another skeleton is
+left for that run to redo), prepares what is missing, finalises and deletes the records.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from pomp_jax.motion.deepmimic import (find_deepmimic_character, is_deepmimic_mo
 from pomp_jax.motion.features import FeatureConfig, foot_joints, left_right_pairs, motion_features
 from pomp_jax.motion.limits import DEFAULT_LIMITS, InputLimits
 from pomp_jax.motion.prepared import FORMAT_VERSION, PreparedDataset, describe, split_of
+from pomp_jax.motion.shards import Shard, read_records, record_path, remove_records, write_record
 from pomp_jax.motion.skeleton import fk_clip_full
 
 __all__ = ["PrepareConfig", "PrepareSummary", "SourceItem", "PreparedDataset", "describe", "split_of", "prepare",
@@ -280,13 +287,16 @@ class PrepareSummary:
     failed: list[dict] = field(default_factory=list)
     frames: int = 0
     seconds: float = 0.0
+    merged_shards: list[str] = field(default_factory=list)       # shard records folded in (file names)
+    incomplete_shards: list[str] = field(default_factory=list)   # ... of shards that had not finished
 
 
 def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: str | Path,
             cfg: PrepareConfig = PrepareConfig(), *, progress: bool = True, limit: int | None = None,
             flush_every: int = 25, label_map: dict[str, dict[str, str]] | None = None,
             deepmimic_character: str | Path | None = None, onto=None, onto_map=None,
-            onto_scale: float | str = "auto", limits: InputLimits = DEFAULT_LIMITS) -> PrepareSummary:
+            onto_scale: float | str = "auto", limits: InputLimits = DEFAULT_LIMITS,
+            shard: Shard | None = None) -> PrepareSummary:
     """Turn the clips of ``src`` (one source or several, in order) into a prepared dataset in ``out``
     (resumable; see module doc).
 
@@ -298,6 +308,8 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
     onto_map: a skeleton map (``onto.SkeletonMap`` or JSON path) instead of the shipped ones.
     onto_scale: "auto" (stature ratio) or a number multiplying the source's positions.
     limits: largest input accepted; a clip beyond them is recorded as failed within seconds.
+    shard: prepare only this shard's clips into its shard record (module doc); without it, shard records
+        found in ``out`` are merged first.
     """
     sources = [src] if isinstance(src, (str, Path)) else list(src)
     if not sources:
@@ -313,24 +325,28 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
                              field="--onto-map")
     (out / "clips").mkdir(parents=True, exist_ok=True)
     mpath = out / "manifest.json"
-    if mpath.exists():
-        manifest = json.loads(mpath.read_text())
-        if not _same_config(manifest.get("prepare_config") or {}, _config_record(cfg)):
-            raise DatasetError("this folder was prepared with another configuration "
-                               f"({manifest.get('prepare_config')}); use a new output folder", path=mpath)
+    main = _read_manifest(mpath, cfg)
+    summary = PrepareSummary()
+    earlier: dict = {}                                  # clips of manifest.json a shard need not redo
+    if shard is None:
+        manifest = main or _new_manifest(cfg)
+        shard_paths, orphans = _fold_shards(out, manifest, cfg, summary)
     else:
-        manifest = {"format_version": FORMAT_VERSION, "prepare_config": _config_record(cfg), "skeleton": None,
-                    "clips": {}, "failures": {}, "stages": {}}
+        manifest = _read_manifest(record_path(out, "prepare", shard), cfg) or _new_shard_record(cfg, main)
+        manifest["complete"] = False
+        earlier = (main or {}).get("clips", {})
     clips: dict = manifest["clips"]
     failures: dict = manifest["failures"]
-    summary = PrepareSummary()
     t0 = time.perf_counter()
     bar = tqdm(desc="prepare", unit="clip", disable=not progress, dynamic_ncols=True)
     onto_opts = None if ref is None else (ref, smap, onto_scale)
 
     def flush() -> None:
         manifest["sources"] = sorted(set(manifest.get("sources", [])) | {str(s) for s in sources})
-        atomic_write_text(mpath, json.dumps(manifest, indent=1))
+        if shard is None:
+            atomic_write_text(mpath, json.dumps(manifest, indent=1))
+        else:
+            write_record(out, "prepare", shard, manifest)
 
     def items():
         for s in sources:
@@ -340,6 +356,8 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
         for n_seen, item in enumerate(items()):
             if limit is not None and n_seen >= limit:
                 break
+            if shard is not None and not shard.owns(item.name):
+                continue
             try:
                 digest = source_digest(item)
             except OSError as e:
@@ -348,7 +366,7 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
                                        "error": f"{item.character}: cannot read the character file ({e})"}
                 summary.failed.append(failures[item.name])
                 continue
-            rec = clips.get(item.name)
+            rec = clips.get(item.name) or earlier.get(item.name)
             if rec and rec["sha256"] == digest and (out / rec["file"]).exists():
                 summary.skipped += 1
                 bar.update(1)
@@ -360,6 +378,8 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
                 summary.failed.append(failures[item.name])
                 bar.update(1)
                 continue
+            if manifest.get("skeleton_index", 0) is None:      # a shard's first prepared clip
+                manifest["skeleton_index"] = n_seen
             for name, feats, clip, extra in results:
                 file = f"clips/{name}.npz"
                 atomic_write_npz(out / file, feats)
@@ -376,12 +396,79 @@ def prepare(src: str | Path | list[str | Path] | tuple[str | Path, ...], out: st
     finally:
         bar.close()
         flush()
+    if shard is not None:
+        manifest["complete"] = True
+        flush()
+        summary.seconds = time.perf_counter() - t0
+        return summary
     if not clips:
         raise DatasetError("no clip could be prepared; see failures in the manifest", path=mpath)
     _finalise(out, manifest)
     flush()
+    remove_records(out, "prepare", shard_paths)
+    for file in set(orphans) - {c["file"] for c in manifest["clips"].values()}:
+        (out / file).unlink(missing_ok=True)
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+def _new_manifest(cfg: PrepareConfig) -> dict:
+    return {"format_version": FORMAT_VERSION, "prepare_config": _config_record(cfg), "skeleton": None,
+            "clips": {}, "failures": {}, "stages": {}}
+
+
+def _new_shard_record(cfg: PrepareConfig, main: dict | None) -> dict:
+    """An empty shard record: the dataset's skeleton when ``main`` (its manifest) has one (``skeleton_index``
+    -1), else none until the shard's first clip prepares (``skeleton_index`` None until then)."""
+    rec = _new_manifest(cfg)
+    if main is not None and main.get("skeleton") is not None:
+        rec["skeleton"], rec["skeleton_index"] = main["skeleton"], -1
+    else:
+        rec["skeleton_index"] = None
+    return rec
+
+
+def _read_manifest(path: Path, cfg: PrepareConfig) -> dict | None:
+    """The manifest (or shard record) at ``path``, None if absent; refused when made with another config."""
+    if not path.exists():
+        return None
+    manifest = json.loads(path.read_text())
+    if not _same_config(manifest.get("prepare_config") or {}, _config_record(cfg)):
+        raise DatasetError("this folder was prepared with another configuration "
+                           f"({manifest.get('prepare_config')}); use a new output folder", path=path)
+    return manifest
+
+
+def _topology(sk: dict) -> tuple:
+    return tuple(sk["names"]), tuple(sk["parents"])
+
+
+def _fold_shards(out: Path, manifest: dict, cfg: PrepareConfig, summary: PrepareSummary
+                 ) -> tuple[list[Path], list[str]]:
+    """Fold the shard records of ``out`` into ``manifest`` (module doc); (their paths, clip files of records
+    not folded)."""
+    records = read_records(out, "prepare")
+    for path, rec in records:
+        if not _same_config(rec.get("prepare_config") or {}, _config_record(cfg)):
+            raise DatasetError(f"shard record made with another configuration ({rec.get('prepare_config')})",
+                               path=path)
+    with_skeleton = [r for _, r in records if r.get("skeleton") is not None]
+    if manifest["skeleton"] is None and with_skeleton:
+        manifest["skeleton"] = min(with_skeleton, key=lambda r: r.get("skeleton_index") or 0)["skeleton"]
+    orphans = []
+    for path, rec in records:
+        summary.merged_shards.append(path.name)
+        if not rec.get("complete"):
+            summary.incomplete_shards.append(path.name)
+        if rec.get("skeleton") is not None and _topology(rec["skeleton"]) != _topology(manifest["skeleton"]):
+            orphans += [c["file"] for c in rec.get("clips", {}).values()]
+            continue
+        manifest["clips"].update(rec.get("clips", {}))
+        manifest["failures"].update(rec.get("failures", {}))      # retried by the run, as without shards
+        manifest["sources"] = sorted(set(manifest.get("sources", [])) | set(rec.get("sources", [])))
+    for name in manifest["clips"]:
+        manifest["failures"].pop(name, None)
+    return [p for p, _ in records], orphans
 
 
 def _same_topology(a, b) -> bool:
@@ -414,7 +501,8 @@ def _prepare_one(item: SourceItem, cfg: PrepareConfig, manifest: dict, label_map
 
 def _finalise(out: Path, manifest: dict) -> None:
     """Label vocabularies (sorted) and feature statistics over the training split."""
-    clips = manifest["clips"]
+    clips = manifest["clips"] = dict(sorted(manifest["clips"].items()))     # the same order however made
+    manifest["failures"] = dict(sorted(manifest["failures"].items()))
     manifest["vocab"] = {k: sorted({c["labels"][k] for c in clips.values() if k in c["labels"]})
                          for k in ("content", "style")}
     sums: dict[str, list] = {}

@@ -8,6 +8,7 @@ import re
 from pomp_jax.errors import PompInputError
 from pomp_jax.motion.dataset import PrepareConfig, PreparedDataset, describe, prepare, read_label_map
 from pomp_jax.motion.limits import DEFAULT_LIMITS, InputLimits
+from pomp_jax.motion.shards import record_path, shard_argument
 
 
 def _scale(text: str) -> float | None:
@@ -69,6 +70,9 @@ def add_prepare_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"fail a BVH file with a longer line (default {d.max_line_chars})")
     p.add_argument("--max-frames", type=int, default=d.max_frames,
                    help=f"fail a clip with more frames, as stored or after resampling (default {d.max_frames})")
+    p.add_argument("--shard", type=shard_argument, default=None, metavar="K/N",
+                   help="prepare only shard K's share (K = 0..N-1) of the clips, recorded in OUT/shards/; run once "
+                        "more without --shard when every shard is done, to merge (docs/usage.md)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -90,10 +94,18 @@ def cmd_prepare(args: argparse.Namespace) -> int:
     label_map = read_label_map(args.labels) if args.labels else None
     summary = prepare(args.src, args.out, cfg, progress=not args.no_progress, limit=args.limit,
                       label_map=label_map, deepmimic_character=args.deepmimic_character, onto=args.onto,
-                      onto_map=args.onto_map, onto_scale=args.onto_scale, limits=limits)
+                      onto_map=args.onto_map, onto_scale=args.onto_scale, limits=limits, shard=args.shard)
     print(f"prepared {summary.written} clips ({summary.frames} frames), skipped {summary.skipped} already done, "
           f"{len(summary.failed)} failed, in {summary.seconds:.1f} s")
     for f in summary.failed:
         print(f"  FAILED {f['source']}: {f['error']}")
+    if args.shard is not None:
+        print(f"shard {args.shard}: recorded in {record_path(args.out, 'prepare', args.shard)}; when every shard "
+              "is done, run this command once without --shard to merge")
+        return 0
+    if summary.merged_shards:
+        print(f"merged {len(summary.merged_shards)} shard records" + (
+            f" ({len(summary.incomplete_shards)} unfinished: their remaining clips prepared here)"
+            if summary.incomplete_shards else ""))
     print(describe(PreparedDataset(args.out)))
     return 0
