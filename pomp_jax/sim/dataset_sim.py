@@ -19,6 +19,7 @@ from tqdm import tqdm
 from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.motion.dataset import PrepareConfig, PreparedDataset
 from pomp_jax.motion.features import FeatureConfig
+from pomp_jax.motion.shards import Shard, fold_clips, remove_records, write_record
 from pomp_jax.sim.replayer import ClipReplayer, ClipResult, SimulateConfig, config_hash
 from pomp_jax.sim.terrain import Terrain
 from pomp_jax.sim.terrain_fit import TerrainFit, placed_terrain, terrain_library
@@ -120,23 +121,31 @@ class SimulateSummary:
     skipped: int = 0
     failed_clips: list = field(default_factory=list)     # (name, error) of clips that raised
     results: list = field(default_factory=list)          # ClipResult of the clips written this run
+    merged_shards: list = field(default_factory=list)    # shard records folded into the manifest
 
 
 def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *, clips: list[str] | None = None,
                      split: str | None = None, limit: int | None = None, workers: int = 1,
-                     progress: bool = True, flush_every: int = 10) -> SimulateSummary:
-    """Replay the clips of a prepared dataset (all, a split, or ``clips``) and write their sim slots."""
+                     progress: bool = True, flush_every: int = 10, shard: Shard | None = None) -> SimulateSummary:
+    """Replay the clips of a prepared dataset (all, a split, or ``clips``) and write their sim slots.
+
+    ``shard``: replay only its share of those clips and record them in ``shards/simulate.K-of-N.json``, not the
+    manifest (``motion/shards.py``); without it, the records of shards with this config hash are merged into the
+    manifest's stage (the clips they left undone replayed here) and deleted."""
     ds = PreparedDataset(path)
     names = clips if clips is not None else ds.clip_names(split)
     # perturbed episodes (``perturb_replay``) are simulated motion already and carry their own slots
     names = [n for n in names if ds.manifest["clips"][n].get("origin") != "perturb"]
     if limit is not None:
         names = names[: int(limit)]
+    if shard is not None:
+        names = [n for n in names if shard.owns(n)]
     ref_clip = choose_reference_clip(ds, cfg.reference_clip)
     h = config_hash(replace(cfg, reference_clip=ref_clip), ds.fps)
     stage = dict(ds.manifest.get("stages", {}).get("simulate", {}))
     done = dict(stage.get("clips", {})) if stage.get("hash") in (None, h) else {}
     summary = SimulateSummary()
+    summary.merged_shards = fold_clips(ds.path, "simulate", done, keep=lambda rec: rec.get("hash") == h)
     terrains, _ = clip_terrains(ds)
 
     def terrain_of(n: str) -> str:
@@ -152,6 +161,10 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
             todo.append(n)
 
     def record() -> None:
+        if shard is not None:
+            write_record(ds.path, "simulate", shard, {"hash": h, "errors": dict(summary.failed_clips),
+                                                      "clips": {n: r for n, r in done.items() if shard.owns(n)}})
+            return
         ok = [r for r in done.values() if "mpjpe_mm" in r]
         frames = sum(r["frames"] for r in ok)
         info = {"hash": h, "config": json.loads(json.dumps(asdict(replace(cfg, reference_clip=ref_clip)),
@@ -204,8 +217,10 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
     finally:
         if bar:
             bar.close()
-        if todo:
+        if todo or (summary.merged_shards and shard is None):
             record()
+    if shard is None:
+        remove_records(ds.path, "simulate", summary.merged_shards)
     return summary
 
 

@@ -1,6 +1,10 @@
 """The perturbation dataset stage (``pomp simulate DATASET --perturb CONFIG``): every episode of
 ``perturb_replay.run_episode`` stored as an extra clip of the dataset (naming, arrays and resume rules in
 ``perturb_replay``'s module doc).
+
+``--shard K/N`` (``motion/shards.py``): shard K runs the episodes whose clip name it owns and records their
+clip and episode records in ``shards/perturb.K-of-N.json``; the command without ``--shard`` merges them (runs
+what is missing) into the manifest.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from tqdm import tqdm
 from pomp_jax.checkpoint import atomic_write_npz
 from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.motion.dataset import PreparedDataset, clip_features
+from pomp_jax.motion.shards import Shard, fold_clips, remove_records, write_record
 from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.dataset_sim import choose_reference_clip, clip_terrain, clip_terrains, prepare_config
 from pomp_jax.sim.perturb_replay import STATES, PerturbConfig, perturb_hash, run_episode
@@ -29,6 +34,7 @@ class PerturbSummary:
     outcomes: dict = field(default_factory=dict)
     frames: dict = field(default_factory=dict)       # label -> frames
     errors: list = field(default_factory=list)
+    merged_shards: list = field(default_factory=list)    # shard records folded into the manifest
 
 
 def base_clips(ds, cfg: PerturbConfig) -> list[str]:
@@ -69,8 +75,9 @@ def getup_targets(ds, name: str, ref: np.ndarray, sim_cfg: SimulateConfig, terra
 
 
 def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfig = SimulateConfig(), *,
-                    progress: bool = True) -> PerturbSummary:
-    """Run ``cfg.episodes`` perturbed episodes and store each as an extra clip (module doc)."""
+                    progress: bool = True, shard: Shard | None = None) -> PerturbSummary:
+    """Run ``cfg.episodes`` perturbed episodes (``shard``: its share of them) and store each as an extra clip
+    (module doc)."""
     ds = PreparedDataset(path)
     bases = base_clips(ds, cfg)
     if not bases:
@@ -90,6 +97,12 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
     summary = PerturbSummary()
     stage = dict(ds.manifest.get("stages", {}).get("perturb", {}))
     done = dict(stage.get("episodes", {})) if stage.get("hash") == h else {}
+
+    def same(rec: dict) -> bool:
+        return rec.get("hash") == h
+
+    summary.merged_shards = fold_clips(ds.path, "perturb", done, same, key="episodes")
+    fold_clips(ds.path, "perturb", clips, same)
     bar = None
     if progress:
         bar = tqdm(total=cfg.episodes, desc="perturb", unit="episode")
@@ -102,6 +115,11 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
             for k, v in e["frames_by_state"].items():
                 frames[k] = frames.get(k, 0) + v
         summary.outcomes, summary.frames = outcomes, frames
+        if shard is not None:
+            own = {n: e for n, e in done.items() if shard.owns(n)}
+            write_record(ds.path, "perturb", shard, {"hash": h, "episodes": own, "clips": {n: clips[n] for n in own if n in clips},
+                                                     "errors": dict(summary.errors)})
+            return
         ds.record_stage("perturb", {"hash": h, "config": json.loads(json.dumps(asdict(cfg), default=str)),
                                     "getup_clips": getup_names, "episodes_done": len(done), "outcomes": outcomes,
                                     "frames_by_state": frames, "errors": dict(summary.errors), "episodes": done})
@@ -116,6 +134,8 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
             rng = np.random.default_rng([cfg.seed, k])
             rng.integers(len(bases))                      # the base-clip draw, as above
             name = f"perturb_{cfg.seed}_{k:04d}_{base}"
+            if shard is not None and not shard.owns(name):
+                continue
             if name in done and name in clips and (ds.path / clips[name]["file"]).exists():
                 summary.skipped += 1
                 if bar:
@@ -164,6 +184,8 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
         if bar:
             bar.close()
         record()
+    if shard is None:
+        remove_records(ds.path, "perturb", summary.merged_shards)
     return summary
 
 

@@ -10,6 +10,7 @@ import argparse
 import math
 
 from pomp_jax.errors import PompInputError
+from pomp_jax.motion.shards import record_path, shard_argument
 from pomp_jax.sim.dataset_sim import simulate_dataset
 from pomp_jax.sim.perturb_dataset import perturb_dataset
 from pomp_jax.sim.perturb_replay import load_perturb_config
@@ -31,6 +32,9 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--perturb", metavar="CONFIG", default=None,
                         help="instead of the plain replay, run the perturbed episodes (bumps, pulls, falls, get-ups) "
                              "of this JSON config and add them as extra clips (see docs/physics.md)")
+    parser.add_argument("--shard", type=shard_argument, default=None, metavar="K/N",
+                        help="replay only shard K's share (K = 0..N-1) of the clips, recorded in DATASET/shards/; "
+                             "run once more without --shard when every shard is done, to merge (docs/usage.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -44,7 +48,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if getattr(args, "perturb", None):
         return _simulate_perturbed(args, cfg)
     s = simulate_dataset(args.dataset, cfg, split=args.split, limit=args.limit, workers=max(1, args.workers),
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, shard=args.shard)
     frames = sum(r.frames for r in s.results)
     fails = sum(r.failures for r in s.results)
     mp = sum(r.mpjpe_mm * r.frames for r in s.results) / max(frames, 1)
@@ -52,15 +56,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
           f"skipped {s.skipped}, errors {len(s.failed_clips)}")
     for n, e in s.failed_clips[:10]:
         print(f"  {n}: {e}")
+    _report_shards(args, "simulate", s.merged_shards)
     return 0 if not s.failed_clips else 1
 
 
 def _simulate_perturbed(args: argparse.Namespace, sim_cfg: SimulateConfig) -> int:
     """``--perturb CONFIG``: the perturbed episodes of that JSON config as extra clips."""
     cfg = load_perturb_config(args.perturb)
-    s = perturb_dataset(args.dataset, cfg, sim_cfg, progress=not args.no_progress)
+    s = perturb_dataset(args.dataset, cfg, sim_cfg, progress=not args.no_progress, shard=args.shard)
     print(f"perturbed episodes: {s.written} written, {s.skipped} skipped, errors {len(s.errors)}; "
           f"outcomes {s.outcomes}; frames by state {s.frames}")
     for n, e in s.errors[:10]:
         print(f"  {n}: {e}")
+    _report_shards(args, "perturb", s.merged_shards)
     return 0 if not s.errors else 1
+
+
+def _report_shards(args: argparse.Namespace, stage: str, merged: list) -> None:
+    if args.shard is not None:
+        print(f"shard {args.shard}: recorded in {record_path(args.dataset, stage, args.shard)}; when every "
+              "shard is done, run this command once without --shard to merge")
+    elif merged:
+        print(f"merged {len(merged)} shard records into the manifest")
