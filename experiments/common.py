@@ -9,7 +9,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -22,6 +21,8 @@ if str(REPO) not in sys.path:
 RESULTS = REPO / "experiments" / "results"
 # batched MJX froze on a CPU without this flag (docs/usage.md); set before any script imports JAX
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+
+from pomp_jax.provenance import code_state  # noqa: E402
 
 # POMP paper (Tables 1-2), as printed. Runtime in ms (RTX 3090, PyTorch/ONNX), parameter counts as strings.
 PAPER = {
@@ -95,26 +96,11 @@ def hardware() -> dict[str, Any]:
             "device": str(jax.devices()[0].device_kind), "python": platform.python_version()}
 
 
-def code_commit() -> dict[str, Any]:
-    """The code state a result came from: ``git rev-parse HEAD`` of this checkout and whether tracked files
-    differ from it (None where git or the repository is missing)."""
-    def git(*a: str) -> str | None:
-        try:
-            return subprocess.run(["git", "-C", str(REPO), *a], capture_output=True, text=True, timeout=10,
-                                  check=True).stdout.strip()
-        except (OSError, subprocess.SubprocessError):
-            return None
-
-    head = git("rev-parse", "HEAD")
-    status = git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": head, "dirty": None if status is None else bool(status)}
-
-
 def run_record(args: argparse.Namespace, argv: list[str] | None, script: str) -> dict[str, Any]:
     """Provenance of a run: command line, smoke flag, hardware, date, code commit."""
     cmd = " ".join([".venv/bin/python", f"experiments/{script}"] + list(sys.argv[1:] if argv is None else argv))
     return {"command": cmd, "smoke": bool(getattr(args, "smoke", False)), "hardware": hardware(),
-            "date": time.strftime("%Y-%m-%d %H:%M:%S"), "code": code_commit()}
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"), "code": code_state()}
 
 
 def write_json(res: Any, path: str | Path | None, echo: bool = True) -> str:

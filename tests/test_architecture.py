@@ -21,7 +21,8 @@ OPTIONAL_EXTRAS = ("jax2onnx", "onnx", "onnxruntime", "imageio", "imageio_ffmpeg
 # docs/architecture.md, "Floors": a module imports only modules on its own floor or below. The first match of a
 # module's dotted name (prefix, most specific first) gives its floor.
 FLOORS: tuple[tuple[str, int], ...] = (
-    ("pomp_jax.errors", 1), ("pomp_jax.checkpoint", 1), ("pomp_jax.nn", 1), ("pomp_jax.optim", 1),
+    ("pomp_jax.errors", 1), ("pomp_jax.checkpoint", 1), ("pomp_jax.provenance", 1), ("pomp_jax.nn", 1),
+    ("pomp_jax.optim", 1),
     ("pomp_jax.training", 1), ("pomp_jax.distributed", 1), ("pomp_jax.motion", 1),
     ("pomp_jax.kinematic", 2), ("pomp_jax.phase", 2), ("pomp_jax.sim", 2), ("pomp_jax.controls", 2),
     ("pomp_jax.eval.metrics", 2), ("pomp_jax.eval.fmd_encoder", 2), ("pomp_jax.eval.fmd_train", 2),
