@@ -4,9 +4,8 @@ hashes, recorded by code in every result JSON."""
 from __future__ import annotations
 
 import subprocess
+from importlib import metadata
 from pathlib import Path
-
-from pomp_jax import __version__
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -24,4 +23,8 @@ def code_state() -> dict:
     tracked files differ from it (None when unknown), "version": the package version}."""
     head = _git("rev-parse", "HEAD")
     status = _git("status", "--porcelain", "--untracked-files=no") if head else None
-    return {"commit": head, "dirty": None if status is None else bool(status), "version": __version__}
+    try:
+        version = metadata.version("pomp-jax")
+    except metadata.PackageNotFoundError:          # run from a source tree that is not installed
+        version = None
+    return {"commit": head, "dirty": None if status is None else bool(status), "version": version}
