@@ -104,3 +104,6 @@ def remove_records(root: str | Path, stage: str, paths: list[Path] | None = None
     """Delete the shard records of ``stage`` (all, or ``paths``) once they are merged."""
     for path in ([p for p, _ in read_records(root, stage)] if paths is None else paths):
         Path(path).unlink(missing_ok=True)
+    folder = Path(root) / SHARD_DIR
+    if folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
