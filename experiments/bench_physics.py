@@ -73,7 +73,7 @@ def main(argv=None) -> int:
 
     def run(states, targets):
         def body(st, _):
-            st, p, imp = jax.vmap(sim_step, in_axes=(None, 0, 0))(sim, st, targets)
+            st, p, imp, _ = jax.vmap(sim_step, in_axes=(None, 0, 0))(sim, st, targets)
             return st, imp.sum()
         return jax.lax.scan(body, states, None, length=args.frames)
 

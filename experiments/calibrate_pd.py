@@ -86,7 +86,7 @@ def evaluate(ds: PreparedDataset, clips, ref_rot: np.ndarray, cfg: SimulateConfi
             return out
 
         ref = kin(tq)
-        q, _, failed = rep.track(runner, bodies, tq, ref)
+        q, _, failed, _ = rep.track(runner, bodies, tq, ref)
         errs.append(np.linalg.norm(kin(q) - ref, axis=-1).mean(-1))
         fails += int(failed.sum())
     e = 1000 * float(np.mean(np.concatenate(errs)))

@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.dataset_sim import choose_reference_clip, prepare_config  # noqa: E402
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
+from pomp_jax.sim.wrench import pooled_summary  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -73,7 +74,7 @@ def main(argv=None) -> dict:
     reps = {b: ClipReplayer(ds.skeleton(), ds.fps, ref, replace(sim_cfg, root_bound=b), cache=cache)
             for b in args.bounds}
     pc = prepare_config(ds)
-    rows = []
+    rows, wrenches = [], {}
     t0 = time.perf_counter()
     for i, n in enumerate(names):
         a = ds.clip(n, ["local_rotations", "local_translations", "contacts"])
@@ -81,11 +82,12 @@ def main(argv=None) -> dict:
             r = rep.replay(n, a["local_rotations"], a["local_translations"], pc, a["contacts"])
             rows.append({"clip": n, "content": clips[n]["labels"].get("content"), "bound": b, "frames": r.frames,
                          "mpjpe_mm": r.mpjpe_mm, "failures": r.failures, "retarget_mm": r.retarget_rms_mm,
-                         "seconds": r.seconds})
+                         "seconds": r.seconds, "external_wrench": r.external_wrench})
+            wrenches[(n, b)] = r.wrench
         print(f"[{i + 1}/{len(names)}] {n}: " + ", ".join(
             f"b={x['bound']:g} {x['mpjpe_mm']:.1f} mm {x['failures']} resets" for x in rows[-len(reps):]) +
             f" ({time.perf_counter() - t0:.0f} s)", flush=True)
-    summary = summarise(rows, args.bounds)
+    summary = summarise(rows, args.bounds, wrenches)
     table = ["| content | bound | clips | frames | MPJPE (mm) | frame success | clip success | retarget (mm) |",
              "|---|---|---|---|---|---|---|---|"]
     table += [f"| {g['content']} | {g['bound']:g} | {g['clips']} | {g['frames']} | {g['mpjpe_mm']:.1f} | "
@@ -102,9 +104,11 @@ def main(argv=None) -> dict:
     return res
 
 
-def summarise(rows: list[dict], bounds: list[float]) -> list[dict]:
+def summarise(rows: list[dict], bounds: list[float], wrenches: dict | None = None) -> list[dict]:
     """Per content group (each content, "ALL", "walk+run") and bound: clips, frames, frame-weighted MPJPE (mm)
-    and retargeting residual (mm), frame success (frames not reset) and clip success (clips without a reset)."""
+    and retargeting residual (mm), frame success (frames not reset) and clip success (clips without a reset);
+    with ``wrenches`` ((clip, bound) -> ``sim.wrench.Wrench`` of the replay) the external wrench on the root over
+    the group's physics steps (``external_wrench``)."""
     out = []
     groups = sorted({r["content"] for r in rows}) + ["ALL", "walk+run"]
     for g in groups:
@@ -119,6 +123,8 @@ def summarise(rows: list[dict], bounds: list[float]) -> list[dict]:
                         "frame_success": 1 - sum(r["failures"] for r in sel) / fr,
                         "clip_success": float(np.mean([r["failures"] == 0 for r in sel])),
                         "retarget_mm": sum(r["retarget_mm"] * r["frames"] for r in sel) / fr})
+            if wrenches:
+                out[-1]["external_wrench"] = pooled_summary(wrenches[(r["clip"], b)] for r in sel)
     return out
 
 

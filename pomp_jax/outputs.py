@@ -19,6 +19,9 @@ Metrics (per character and averaged over characters), on the simulated world joi
 - falls: ``failed_frames`` (frames the simulator was reset by ``sim.faults``) and ``fallen_frames`` /
   ``fell``: frames where the root joint is lower than ``FALL_FRACTION`` (0.5) of its standing height
   above the terrain under it; ``first_fall_frame`` (or null).
+- ``external_wrench``: the external wrench on the root in every physics step (``sim.wrench``: mean, 95th
+  percentile and share above 5 % of |F| / (m g) and |tau| / (m g x 1 m), the steps of a user's push apart),
+  over all characters and per character; null without dynamics (no simulator, so no wrench to report).
 - timing: ``frames_per_second`` (simulated character frames per wall second, compile excluded),
   ``realtime_factor`` (that over the animation fps), the compile seconds when given.
 """
@@ -38,6 +41,7 @@ from pomp_jax.motion.bvh import write_bvh
 from pomp_jax.motion.skeleton import fk_clip
 from pomp_jax.motion.types import Clip, Skeleton
 from pomp_jax.sim.colliders import character_spec
+from pomp_jax.sim.wrench import Wrench, wrench_summary
 from pomp_jax.sim.terrain import height_at
 
 FALL_FRACTION = 0.5
@@ -153,12 +157,14 @@ def path_following(root_xz: np.ndarray, path: np.ndarray, desired_xz: np.ndarray
 
 def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleton, root: int, fps: float, *,
                     standing: np.ndarray, terrain=None, seconds: float | None = None,
-                    compile_seconds: float | None = None) -> dict:
+                    compile_seconds: float | None = None, wrench: Wrench | None = None) -> dict:
     """Metrics of B simulated characters (module doc).
 
     positions (B, F, J, 3) world joint positions (metres); failed (B, F) bool; standing (J, 3) the standing
     (rest) pose's world joint positions on flat ground y = 0 (gives each joint's standing height); terrain:
-    ``sim.terrain.Terrain`` or None (flat y = 0); seconds: wall time of the rollout (compile excluded).
+    ``sim.terrain.Terrain`` or None (flat y = 0); seconds: wall time of the rollout (compile excluded);
+    wrench: the external wrench on the root per physics step (``sim.wrench.Wrench``, (B, F, K) fields; None:
+    no simulator, reported as null).
     """
 
 
@@ -200,12 +206,13 @@ def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleto
             "fell": bool(fallen[i].any()), "first_fall_frame": int(first[0]) if first.size else None,
             "min_root_height_m": float(root_h[i].min()),
             "distance_travelled_m": float(np.linalg.norm(pos[i, -1, root, [0, 2]] - pos[i, 0, root, [0, 2]])),
+            "external_wrench": None if wrench is None else wrench_summary(Wrench(*(np.asarray(a)[i] for a in wrench))),
         })
     mean = {k: float(np.mean([c[k] for c in chars])) for k in
             ("foot_skating_mps", "penetration_ratio", "penetration_mean_depth_m", "penetration_max_depth_m",
              "failed_frames", "fallen_frames", "min_root_height_m", "distance_travelled_m")}
     out = {"characters": b, "frames": f, "fps": float(fps), "mean": mean, "falls": int(sum(c["fell"] for c in chars)),
-           "per_character": chars,
+           "per_character": chars, "external_wrench": None if wrench is None else wrench_summary(wrench),
            "definitions": {"feet": [skeleton.names[j] for j in feet], "root": skeleton.names[root],
                            "standing_root_height_m": stand_h, "fall_fraction": FALL_FRACTION,
                            "skating_thresholds_m": thresh.tolist(), "penetration_tolerance_m": 0.01}}

@@ -127,8 +127,9 @@ class HostLoop:
         self.cstate, o = self.runner.step(self.cstate, Pose(np.stack(roots), np.stack(rots)), state.pushes,
                                           state.pull, root_scale=np.array(scales))
         fed = Pose(jnp.asarray(o.pose.root_pos, jnp.float32), jnp.asarray(o.pose.rotations, jnp.float32))
-        return _feedback_batch(self.models, state, ks, fed, jnp.asarray(o.impulses, jnp.float32),
-                               jnp.asarray(o.failed), None)
+        state, out = _feedback_batch(self.models, state, ks, fed, jnp.asarray(o.impulses, jnp.float32),
+                                     jnp.asarray(o.failed), None)
+        return state, out._replace(wrench=o.wrench)
 
     def rollout(self, state: L.LoopState, controls: Controls) -> tuple[L.LoopState, L.StepOutputs]:
         """``step`` over the frames of ``controls`` (leading (B, F)); outputs stacked to (B, F, ...)."""

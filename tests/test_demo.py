@@ -90,8 +90,10 @@ def test_shipped_default_model_runs_the_demo(tmp_path):
     assert m["physics_backend"] == "mujoco" and m["frames"] == 90
     assert m["per_character"][0]["failed_frames"] == 0
     assert m["mean"]["distance_travelled_m"] > 0.5            # 1.5 s of walking at 1.3 m/s asked for
-    ew = m["external_wrench"]                                # 90 frames x 8 substeps, the push at frame 32 for 3
-    assert ew["steps"] == 90 * 8 and ew["push"]["steps"] == 3 * 8 and ew["outside_push"]["steps"] == 87 * 8
+    ew = m["external_wrench"]               # every physics step of the 90 frames; the push's 0.1 s of frames apart
+    k, n = ew["steps"] // 90, round(0.1 * m["fps"])
+    assert ew["steps"] == 90 * k and k >= 1 and ew["push"]["steps"] == n * k
+    assert ew["outside_push"]["steps"] == (90 - n) * k and ew["outside_push"]["force_mean"] > 0.0  # residual on
 
 
 def test_path_controls_walk_then_run(tiny):

@@ -58,6 +58,7 @@ def test_cli_pfnn_prints_table_and_writes_json(smoke, tmp_path, capsys):
     # the mocap of the clips stands on the ground: no penetration, and it matches its own distribution best
     assert res["mocap"]["penetration"] == 0.0 and res["fmd_mocap"] < res["fmd"]
     assert not any(k.startswith("_") for k in res)
+    assert res["external_wrench"] is None                                # PFNN has no simulator
 
 
 def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(smoke):
@@ -156,6 +157,9 @@ def test_cli_pomp_with_dynamics_on_the_host_loop(smoke, tmp_path, capsys):
     assert res["use_dynamics"] is True and res["clips"] == 2
     assert np.isfinite(res["foot_skating"]) and np.isfinite(res["runtime_ms"])
     assert any("mpjpe" in k or "tracking" in k for k in res), sorted(res)
+    ew = res["external_wrench"]           # every physics step of the 2 clips' frames (no push in eval)
+    assert ew["push"]["steps"] == 0 and ew["outside_push"]["steps"] == ew["steps"] > 0
+    assert ew["outside_push"]["force_mean"] >= 0.0 and 0.0 <= ew["outside_push"]["share_above"] <= 1.0
 
 
 def test_eval_config_sets_the_loops_phase_filter(smoke):

@@ -54,7 +54,7 @@ def test_a_zero_bump_changes_nothing(dataset):
     rep, t = _targets(dataset, "walk_normal_000")
     cfg = PerturbConfig(bump=BumpDistribution(bodies=BODIES), pull=PullDistribution(probability=0.0))
     ep = run_episode(rep, t, cfg, np.random.default_rng(0), {}, impulse_ns=0.0)
-    qpos, imp, failed = rep.track(t.runner, t.body_ids, t.target_qpos, t.ref)
+    qpos, imp, failed, _ = rep.track(t.runner, t.body_ids, t.target_qpos, t.ref)
     assert not failed.any() and ep.outcome == "unperturbed"
     np.testing.assert_array_equal(ep.qpos, qpos)
     np.testing.assert_allclose(ep.impulses[1:], imp[1:], atol=1e-9)

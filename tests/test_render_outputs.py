@@ -19,6 +19,7 @@ from pomp_jax.motion.synthetic import synthetic_skeleton
 from pomp_jax.outputs import foot_joints, rollout_metrics, write_metrics_json, write_motion_bvh
 from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_video
 from pomp_jax.sim.terrain import TerrainConfig, make_terrain
+from pomp_jax.sim.wrench import Wrench
 
 FPS = 30.0
 
@@ -132,6 +133,20 @@ def test_metrics_on_constructed_motions(tmp_path):
                          FPS, standing=stand, terrain=ter)
     assert m2["per_character"][0]["penetration_ratio"] == 0.0 and m2["per_character"][1]["penetration_ratio"] == 1.0
     assert "frames_per_second" not in m2
+    assert m["external_wrench"] is None                   # no wrench given: no simulator
+    # the external wrench: pooled over characters and per character; character 1 pushed on frames 2-3
+    k = 4
+    force = np.zeros((4, f, k))
+    force[0] = 0.1
+    pushed = np.zeros((4, f, k), bool)
+    pushed[1, 2:4] = True
+    force[1, 2:4] = 0.5
+    m3 = rollout_metrics(pos, failed, sk, 0, FPS, standing=stand, wrench=Wrench(force, np.zeros_like(force), pushed))
+    ew = m3["external_wrench"]
+    assert ew["steps"] == 4 * f * k and ew["push"]["steps"] == 2 * k and ew["push"]["force_mean"] == 0.5
+    assert ew["outside_push"]["share_above"] == f * k / (4 * f * k - 2 * k)       # character 0's steps
+    assert m3["per_character"][0]["external_wrench"]["outside_push"]["share_above"] == 1.0
+    assert m3["per_character"][1]["external_wrench"]["outside_push"]["force_mean"] == 0.0
 
 
 def test_matplotlib_video_gif_and_mp4(tmp_path):

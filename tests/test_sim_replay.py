@@ -17,7 +17,8 @@ from pomp_jax.motion.dataset import PreparedDataset, prepare  # noqa: E402
 from pomp_jax.motion.synthetic import synthetic_walk  # noqa: E402
 from pomp_jax.sim.character import build_character  # noqa: E402
 from pomp_jax.sim.pose import make_pose_map  # noqa: E402
-from pomp_jax.sim.dataset_sim import SLOTS, simulate_dataset  # noqa: E402
+from pomp_jax.sim.dataset_sim import SLOTS, simulate_dataset, stored_wrench  # noqa: E402
+from pomp_jax.sim.wrench import pooled_summary  # noqa: E402
 from pomp_jax.sim.replay import add_simulate_arguments, cmd_simulate  # noqa: E402
 from pomp_jax.sim.replayer import SimulateConfig  # noqa: E402
 from pomp_jax.sim.scene import build_model  # noqa: E402
@@ -65,6 +66,23 @@ def test_slots_have_the_right_shapes(dataset, simulated):
     rec = ds.manifest["stages"]["simulate"]
     assert rec["clips_done"] == 2 and set(rec["clips"]) == set(ds.clip_names()) and rec["hash"]
     assert 20 < rec["character_mass_kg"] < 150 and rec["gains"]
+    # the external wrench on the root: every physics step of frames 1..F-1 (slot, clip record, stage record)
+    K = FAST.substeps
+    steps = 0
+    for name in ds.clip_names():
+        a = ds.clip(name, ["external_wrench"])["external_wrench"]
+        F = a.shape[0]
+        assert a.shape == (F, K, 3) and np.all(a[0] == 0.0)
+        ew = rec["clips"][name]["external_wrench"]
+        assert ew["steps"] == (F - 1) * K and ew["push"]["steps"] == 0
+        assert ew["outside_push"]["force_mean"] > 0.0                 # the residual (bound 1) carries the walk
+        np.testing.assert_allclose(ew["outside_push"]["force_mean"], a[1:, :, 0].mean(), rtol=1e-6)
+        steps += ew["steps"]
+    st = rec["external_wrench"]
+    assert st["steps"] == steps and st["clips"] == 2 and st["clips_without_values"] == 0
+    again = pooled_summary(stored_wrench(ds, n) for n in ds.clip_names())        # from the float32 slots
+    assert st["push"] == again["push"]                                           # empty: None statistics
+    assert st["outside_push"] == pytest.approx(again["outside_push"], rel=1e-6)
 
 
 def test_resume_skips_done_clips_and_a_new_config_redoes_them(dataset, simulated):
@@ -189,6 +207,8 @@ def test_table3_tracking_smoke_writes_the_summary_and_applies_overrides(tmp_path
     walk = [g for g in saved["summary"] if g["content"] == "walk"]
     assert len(walk) == 1 and walk[0]["frames"] > 0 and walk[0]["mpjpe_mm"] > 0
     assert 0.0 <= walk[0]["frame_success"] <= 1.0 and "| walk | 1 |" in saved["table"]
+    ew = walk[0]["external_wrench"]                       # over every physics step of the group's replays
+    assert ew["steps"] == sum(r["external_wrench"]["steps"] for r in saved["rows"] if r["content"] == "walk") > 0
     b = t3.main(["--smoke", "--work", str(tmp_path / "w"), "--split", "test", "--all-of", "walk",
                  "--per-content", "0", "--bounds", "1", "--set", "interpolate_targets=false"])
     assert b["set"] == ["retarget_steps=0", "interpolate_targets=false"]

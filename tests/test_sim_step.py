@@ -59,7 +59,7 @@ def setup():
     step = jax.jit(jax.vmap(guarded_step, in_axes=(None, 0, 0, 0, 0)))
     st, traj, imps, flags, states = state0, [], [], [], []
     for _ in range(FRAMES):
-        st, p, imp, flag = step(sim, st, targets, pushes, pull)
+        st, p, imp, flag, _ = step(sim, st, targets, pushes, pull)
         traj.append(p)
         imps.append(imp)
         flags.append(flag)
@@ -140,18 +140,20 @@ def test_faults_reset_only_the_bad_character(setup):
     step, sim = setup["step"], setup["sim"]
     st = setup["states"][50]
     args = (setup["targets"], setup["pushes"], setup["pull"])
-    clean, cpose, _, cflag = step(sim, st, *args)
+    clean, cpose, _, cflag, cw = step(sim, st, *args)
     bad_qvel = st.data.qvel.at[1, 3].set(jnp.nan)
     broken = st._replace(data=st.data.replace(qvel=bad_qvel))
-    out, pose, imp, flag = step(sim, broken, *args)
+    out, pose, imp, flag, w = step(sim, broken, *args)
     assert flag.tolist() == [False, True, False] and not cflag.any()
     for b in (0, 2):
         np.testing.assert_array_equal(np.asarray(out.data.qpos[b]), np.asarray(clean.data.qpos[b]))
     assert np.isfinite(np.asarray(out.data.qpos[1])).all()
     np.testing.assert_array_equal(np.asarray(out.data.qpos[1]), np.asarray(st.data.qpos[1]))
     assert float(jnp.abs(imp[1]).max()) == 0.0
+    for b in (0, 2):                                     # the others' external wrench is untouched too
+        np.testing.assert_array_equal(np.asarray(w.torque[b]), np.asarray(cw.torque[b]))
     # and the character keeps simulating afterwards
-    out2, _, _, flag2 = step(sim, out, *args)
+    out2, _, _, flag2, _ = step(sim, out, *args)
     assert not bool(flag2[1]) and np.isfinite(np.asarray(out2.data.qvel[1])).all()
 
 
@@ -169,7 +171,7 @@ def test_gradient_is_zero_through_the_simulator(setup):
     def loss(p):
         l_net, out = net_loss(p)
         rot = pose.rotations + 0.05 * jnp.concatenate([jnp.zeros((J, 1)), out.reshape(J, 3)], -1)
-        _, sp, imp = sim_step(sim, st, Pose(pose.root_pos, rot / jnp.linalg.norm(rot, axis=-1, keepdims=True)))
+        _, sp, imp, _ = sim_step(sim, st, Pose(pose.root_pos, rot / jnp.linalg.norm(rot, axis=-1, keepdims=True)))
         return l_net + jnp.sum(sp.rotations) + jnp.sum(sp.root_pos) + jnp.sum(imp)
 
     g = jax.jit(jax.grad(loss))(params)

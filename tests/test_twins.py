@@ -2,8 +2,9 @@
 
 Twins: the controller's two paths (``Controller.torques`` / ``torques_np`` with ``set_points`` /
 ``set_points_np``), ``perturb.xfrc`` / ``xfrc_np``, ``perturb.residual_scale`` / ``residual_scale_np``,
-``Controller.dof_scale`` / ``dof_scale_np``, ``clearance.substep_qpos`` / ``substep_targets`` and the two
-runners (``runner.MJXRunner`` (``step.sim_step``) / ``runner.CRunner`` (``cmujoco.CSim.step``)).
+``Controller.dof_scale`` / ``dof_scale_np``, ``clearance.substep_qpos`` / ``substep_targets``, the external
+wrench on the root (``wrench.RootWrench.ratios`` / ``ratios_np``, ``wrench.user_force_active`` / ``_np``) and
+the two runners (``runner.MJXRunner`` (``step.sim_step``) / ``runner.CRunner`` (``cmujoco.CSim.step``)).
 ``clearance.blend_poses`` is one implementation for JAX and NumPy arrays (checked here on both).
 Tolerances: JAX runs float32, NumPy / C MuJoCo float64.
 """
@@ -19,6 +20,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from mujoco import mjx
 
 sys.path.insert(0, str(Path(__file__).parent))
 from sim_helpers import tiny_skeleton  # noqa: E402
@@ -31,8 +33,9 @@ from pomp_jax.sim.pd import LEGACY_PD, PDConfig  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes, residual_scale, residual_scale_np, xfrc, xfrc_np  # noqa: E402
 from pomp_jax.sim.pose import Pose  # noqa: E402
 from pomp_jax.sim.runner import CRunner, MJXRunner  # noqa: E402
-from pomp_jax.sim.scene import build_model  # noqa: E402
+from pomp_jax.sim.scene import build_model, scene_xml  # noqa: E402
 from pomp_jax.sim.step import SimConfig, make_sim, sim_meta  # noqa: E402
+from pomp_jax.sim.wrench import RootWrench, user_force_active, user_force_active_np  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -194,9 +197,55 @@ def _blend(tiny, rng):
     return out, dict(rtol=0.0, atol=1e-5)
 
 
+def _root_wrench(tiny, rng):
+    """The measure on the same state in C MuJoCo (float64) and MJX (float32): random applied forces on a
+    character in the air, without and with a weld of its root to the world (a non-contact constraint: the weld's
+    force is solved by each engine: measured within 2e-5 relative)."""
+    ch, m0 = tiny
+    welded = mujoco.MjModel.from_xml_string(
+        scene_xml(ch).replace("</worldbody>", '</worldbody>\n  <equality><weld body1="Hips"/></equality>'))
+    out = []
+    for m in (m0, welded):
+        rw = RootWrench.of(m)
+        assert rw.constraints == (m is welded)
+        d = mujoco.MjData(m)
+        d.qpos[2] += 1.0
+        d.qpos[0] += 0.05                                    # off the weld's anchor: the weld pulls
+        d.qvel[:] = 0.1 * rng.normal(size=m.nv)
+        d.qfrc_applied[:] = 100.0 * rng.normal(size=m.nv)
+        mujoco.mj_forward(m, d)
+        assert d.ncon == 0
+        mx = jax.jit(mjx.forward)(mjx.put_model(m), mjx.put_data(m, d))
+        a = np.array(rw.ratios_np(m, d))
+        b = np.array([float(x) for x in jax.jit(rw.ratios)(mx)])
+        assert a.min() > 0.05
+        out.append((a, b))
+    return out, dict(rtol=1e-4, atol=1e-6)
+
+
+def _user_force_active(tiny, rng):
+    pushes = Pushes(np.array([1, 2]), np.array([10, 40]), np.array([13, 41]),
+                    np.array([[300.0, 0.0, 0.0], [0.0, 0.0, 0.0]]), np.zeros((2, 3)))
+    jp = jax.tree_util.tree_map(jnp.asarray, pushes)
+    pull = Pull(np.array([3]), np.zeros((1, 3)), np.ones(1), np.ones(1), np.array([False]))
+    out = []
+    for pl in (None, pull, pull._replace(active=np.array([True]))):
+        jl = None if pl is None else jax.tree_util.tree_map(jnp.asarray, pl)
+        a = np.array([user_force_active_np(f, pushes, pl) for f in range(50)])
+        b = np.array([bool(user_force_active(jnp.int32(f), jp, jl)) for f in range(50)])
+        if pl is None or not pl.active[0]:
+            np.testing.assert_array_equal(np.flatnonzero(a), [10, 11, 12])    # the zero push (40) is none
+        else:
+            assert a.all()
+        out.append((a, b))
+    assert not user_force_active_np(10, None, None) and not bool(user_force_active(jnp.int32(10), None, None))
+    return out, dict(rtol=0.0, atol=0.0)
+
+
 @pytest.mark.parametrize("make", [pytest.param(_xfrc, id="xfrc"), pytest.param(_residual_scale, id="residual_scale"),
                                   pytest.param(_dof_scale, id="dof_scale"), pytest.param(_substep, id="substep"),
-                                  pytest.param(_blend, id="blend_poses")])
+                                  pytest.param(_blend, id="blend_poses"), pytest.param(_root_wrench, id="root_wrench"),
+                                  pytest.param(_user_force_active, id="user_force_active")])
 def test_numpy_twin_equals_the_jax_one(tiny, make):
     pairs, tol = make(tiny, np.random.default_rng(3))
     for a, b in pairs:
@@ -213,7 +262,10 @@ def test_mjx_runner_matches_the_c_runner():
     """``MJXRunner.step`` (float32 MJX) vs ``CRunner.step`` (float64 C MuJoCo), same model, controller and set
     point conditioning, 3 characters (one pushed 40 N s, one pulled by the head) over 30 frames: root within
     1 cm (the pulled one: over 10 frames; 10 cm over 30), the push counted as a 40 N s impulse in both to 2 %,
-    vertical impulse totals within 2 %."""
+    vertical impulse totals within 2 %; the external wrench on the root: the push / pull flags equal, no
+    residual force (the limit is 0) in either, the residual torque the same over the first 3 frames and, once
+    it saturates (the standing body tips; float32 vs float64 sets the onset a few frames apart), over the last
+    10 within 2 %."""
     ch = build_character(tiny_skeleton())
     sim = make_sim(ch, config=SimConfig(fps=30.0, substeps=8, pd=replace(LEGACY_PD, root_torque_limit=1000.0)))
     B, J = 3, ch.num_joints
@@ -228,7 +280,7 @@ def test_mjx_runner_matches_the_c_runner():
     mjx_runner, c_runner = MJXRunner(sim, setpoint=sp), CRunner.from_sim(sim, B, setpoint=sp)
     step = jax.jit(MJXRunner.step)
     ms, cs = mjx_runner.reset(targets), c_runner.reset(targets)
-    m_root, c_root, m_imp, c_imp = [], [], [], []
+    m_root, c_root, m_imp, c_imp, m_w, c_w = [], [], [], [], [], []
     for _ in range(RUN_FRAMES):
         ms, mo = step(mjx_runner, ms, targets, pushes, pull)
         cs, co = c_runner.step(cs, targets, pushes, pull)
@@ -237,6 +289,8 @@ def test_mjx_runner_matches_the_c_runner():
         c_root.append(co.pose.root_pos)
         m_imp.append(np.asarray(mo.impulses))
         c_imp.append(co.impulses)
+        m_w.append([np.asarray(a) for a in mo.wrench])
+        c_w.append(list(co.wrench))
     m_root, c_root, m_imp, c_imp = map(np.stack, (m_root, c_root, m_imp, c_imp))
     err = np.abs(m_root - c_root).max(-1)                            # (frames, B)
     assert err[:, :2].max() < 0.01, err
@@ -248,3 +302,12 @@ def test_mjx_runner_matches_the_c_runner():
     for imp in (m_imp, c_imp):
         np.testing.assert_allclose(imp[5, 1, root_c, 0] - imp[5, 0, root_c, 0], 40.0, rtol=0.02)
     np.testing.assert_allclose(m_imp[..., 1].sum((0, 2)), c_imp[..., 1].sum((0, 2)), rtol=0.02)
+    (m_f, m_t, m_p), (c_f, c_t, c_p) = ([np.stack([w[i] for w in ws]) for i in range(3)] for ws in (m_w, c_w))
+    assert m_f.shape == c_f.shape == (RUN_FRAMES, B, 8)                          # every substep of every frame
+    np.testing.assert_array_equal(m_p, c_p)
+    np.testing.assert_array_equal(np.flatnonzero(c_p[:, 1, 0]), [5])             # the push's one frame
+    assert not c_p[:, 0].any() and c_p[:, 2].all()                              # a zero push is none; the pull
+    assert np.all(m_f == 0.0) and np.all(c_f == 0.0)
+    np.testing.assert_allclose(m_t[:3], c_t[:3], atol=1e-3)
+    assert c_t[-10:, :2].mean() > 1.0
+    np.testing.assert_allclose(m_t[-10:, :2].mean(), c_t[-10:, :2].mean(), rtol=0.02)

@@ -21,6 +21,8 @@ DEFAULT_FORMATS: dict[str, str] = {
     "mpjpe_mm": "{:.1f}",
     "mpjpe_success_mm": "{:.1f}",
     "runtime_ms": "{:.2f}",
+    "ext_force_mean": "{:.3f}",
+    "ext_share_above": "{:.1%}",
 }
 
 
@@ -75,17 +77,21 @@ def markdown_table(results: Mapping[str, Mapping[str, Any]], *, columns: Sequenc
 
 
 ROW_KEYS = ("fmd", "foot_skating", "penetration", "collider_penetration", "floating", "root_path_error_m",
-            "success_rate", "mpjpe_mm", "runtime_ms", "n_params")
+            "success_rate", "mpjpe_mm", "ext_force_mean", "ext_share_above", "runtime_ms", "n_params")
 HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "penetration": "penetration",
            "collider_penetration": "collider pen.", "floating": "floating",
            "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
+           "ext_force_mean": "ext. |F|/mg", "ext_share_above": "ext. > 5 %",
            "runtime_ms": "ms/frame", "n_params": "params"}
 
 
 def result_table(res: dict) -> str:
     """Markdown table of an ``evaluate`` result: the model row, the mocap reference row and (datasets with
-    ``pomp simulate``'s slots) the replayed mocap's row."""
+    ``pomp simulate``'s slots) the replayed mocap's row. The external wrench on the root (outside pushes: mean
+    |F| / (m g) and the share of physics steps above 5 %) is the model row's, empty without a simulator."""
     row = {k: res.get(k) for k in ROW_KEYS}
+    ew = (res.get("external_wrench") or {}).get("outside_push") or {}
+    row["ext_force_mean"], row["ext_share_above"] = ew.get("force_mean"), ew.get("share_above")
     row["n_params"] = format_param_count(res["n_params"])
     rows = {res["model"]: row, "mocap (same clips)": dict(res["mocap"], fmd=res.get("fmd_mocap"))}
     if res.get("replay") is not None:

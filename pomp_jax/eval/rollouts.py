@@ -28,6 +28,7 @@ from pomp_jax.motion.features import FeatureConfig
 from pomp_jax.motion.layout import split
 from pomp_jax.motion.rotations import TWO_PI
 from pomp_jax.realtime import HostLoop
+from pomp_jax.sim.wrench import Wrench
 
 Array = jax.Array
 
@@ -49,7 +50,8 @@ class Rollout(NamedTuple):
     """Per frame (leading B, F): positions (J, 3) the fed-back (simulated, or kinematic) world joint
     positions (m); target (J, 3) the kinematic target's; root_pos (2,), root_yaw () the root frame;
     failed () bool simulator reset; pose_root (3,) / pose_rotations (J, 4) the fed-back Pose (canonical
-    world root position, local rotations) the positions come from."""
+    world root position, local rotations) the positions come from; wrench: the external wrench on the root per
+    physics step (``sim.wrench.Wrench``, (K,) fields per frame; None without a simulator)."""
 
     positions: Array
     target: Array
@@ -58,6 +60,7 @@ class Rollout(NamedTuple):
     failed: Array
     pose_root: Array
     pose_rotations: Array
+    wrench: Wrench | None = None
 
 
 def _centre_amplitudes(layout, phase: Array) -> tuple[Array, Array]:
@@ -133,7 +136,7 @@ def _loop_rollout(models, keys, start, yaw, controls) -> Rollout:
     init = L.batch_init(models, keys, start, yaw)
     _, out = L.batch_rollout(models, init, controls)
     return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed,
-                   out.sim_pose.root_pos, out.sim_pose.rotations)
+                   out.sim_pose.root_pos, out.sim_pose.rotations, out.wrench)
 
 
 def _pfnn_rollout(spec: PFNNSpec, models, keys, start, yaw, controls) -> Rollout:
@@ -155,7 +158,7 @@ def _host_rollout(models, keys, start, yaw, controls) -> Rollout:
     host = HostLoop(models, int(keys.shape[0]))
     _, out = host.rollout(host.init(keys, start, yaw), controls)
     return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed,
-                   out.sim_pose.root_pos, out.sim_pose.rotations)
+                   out.sim_pose.root_pos, out.sim_pose.rotations, out.wrench)
 
 
 def make_rollout_fn(gen: Generator, physics: str = "mujoco"):

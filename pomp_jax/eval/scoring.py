@@ -5,7 +5,9 @@ MANN foot skating (m/s), penetration and floating of the foot joints against the
 penetration of the simulated character's foot colliders dressed on the poses, FMD of 1 s windows embedded by
 the ``pomp fmd-encoder`` network against the split's real windows, the root path error against the clip
 (m), with dynamics the tracking of the kinematic target by the simulated body (MPJPE mm, PHC success) and
-the number of simulator resets, the runtime per frame and the parameter count. The same foot metrics on the
+the number of simulator resets and the external wrench on the root (``external_wrench``, over every physics
+step of the clips' frames, the start included; null for a model without a simulator), the runtime per frame
+and the parameter count. The same foot metrics on the
 split's mocap are the ``mocap`` reference row (and on ``pomp simulate``'s replay the ``replay`` row).
 """
 
@@ -36,6 +38,7 @@ from pomp_jax.sim.clearance import collider_geom_ids, geom_clearance
 from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
 from pomp_jax.sim.scene import build_model
 from pomp_jax.sim.terrain import height_at
+from pomp_jax.sim.wrench import wrench_summary
 
 
 
@@ -262,6 +265,7 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
                                 joint_mask=jnp.asarray(sim_j))
         res.update({"success_rate": ts["success_rate"], "mpjpe_mm": ts["mpjpe_mm"],
                     "mpjpe_success_mm": ts["mpjpe_success_mm"], "resets": int(np.sum(out.failed & mask))})
+    res["external_wrench"] = None if out.wrench is None else wrench_summary(out.wrench, batch.mask)
     ref = foot_metrics(batch.world, mask, **fm)
     # foot colliders of the simulated character, dressed on every model's poses (and on the mocap's)
     col = dict(mask=mask, terrain=terrain, tolerance=cfg.penetration_tolerance)

@@ -291,9 +291,10 @@ def pomp_step(models: LoopModels, state: LoopState, controls_t: Controls) -> tup
                                       cfg.push_residual_scale))
         fed, impulses, failed = o.pose, o.impulses, o.failed
     else:
-        sim_state, fed = None, ks.target
+        sim_state, fed, o = None, ks.target, None
         impulses, failed = jnp.zeros((cfg.layout.num_colliders, 3)), jnp.zeros((), bool)
-    return feedback_stage(models, state, ks, fed, impulses, failed, sim_state, simulated=cfg.use_dynamics)
+    new, out = feedback_stage(models, state, ks, fed, impulses, failed, sim_state, simulated=cfg.use_dynamics)
+    return new, out._replace(wrench=None if o is None else o.wrench)
 
 
 def rollout(models: LoopModels, init: LoopState, controls: Controls) -> tuple[LoopState, StepOutputs]:

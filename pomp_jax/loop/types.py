@@ -21,6 +21,7 @@ from pomp_jax.sim.perturb import Pull, Pushes
 from pomp_jax.sim.pose import Pose
 from pomp_jax.sim.step import Sim, SimState
 from pomp_jax.sim.terrain import Terrain
+from pomp_jax.sim.wrench import Wrench
 
 _ANCHORS = ("tracked", "simulated", "kinematic")
 _FUTURE = ("decode", "hold")
@@ -193,7 +194,8 @@ class StepOutputs(NamedTuple):
     """Per frame: x (d_x,) unnormalised input, y (d_y,) denormalised output; target / sim Pose (canonical
     world); target_positions / sim_positions (J, 3) world joint positions; root_pos (2,), root_yaw () the
     root frame of the fed-back pose; root_vel (3,) predicted d_i; phase (2 C S) p_i; impulses (N_b, 3);
-    failed () bool (simulation reset this frame)."""
+    failed () bool (simulation reset this frame); wrench: the external wrench on the root in each of the frame's
+    physics steps (``sim.wrench.Wrench``, (K,) fields; None without dynamics)."""
 
     x: jax.Array
     y: jax.Array
@@ -207,3 +209,4 @@ class StepOutputs(NamedTuple):
     phase: jax.Array
     impulses: jax.Array
     failed: jax.Array
+    wrench: Wrench | None = None

@@ -2,8 +2,9 @@
 
 ``CSim`` steps the same MJCF as MJX with the controller's NumPy path (``controller.Controller.torques_np``
 via ``qfrc_applied``; kd as joint damping), the same substeps, set-point conditioning, pushes / pulls and
-contact-impulse definition as ``step.sim_step`` (``tests/test_twins.py`` pins the two). ``rollout_passive``
-runs many uncontrolled characters with ``mujoco.rollout`` (throughput reference).
+contact-impulse definition and external-wrench measure (``wrench.RootWrench``) as ``step.sim_step``
+(``tests/test_twins.py`` pins the two). ``rollout_passive`` runs many uncontrolled characters with
+``mujoco.rollout`` (throughput reference).
 """
 
 from __future__ import annotations
@@ -20,12 +21,14 @@ from pomp_jax.sim.faults import FaultConfig
 from pomp_jax.sim.perturb import xfrc_np
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.step import Sim, SimMeta, push_onto_colliders
+from pomp_jax.sim.wrench import Wrench, user_force_active_np
 
 
 class CSim:
     """One character of a ``SimMeta`` model with gains ``kp``, ``kd`` (nv,) in C MuJoCo; ``terrain`` (None:
     flat y = 0) is what ``setpoint.lift_targets`` lifts the targets out of. Holds its ``MjData``, the frame
-    count since the last reset and the last target stepped toward (``prev_target``, the set points' origin)."""
+    count since the last reset, the last target stepped toward (``prev_target``, the set points' origin) and
+    the external wrench on the root in each physics step of the last frame (``wrench``, (K,) fields)."""
 
     def __init__(self, meta: SimMeta, kp, kd, *, terrain=None, setpoint: SetPoint = SetPoint()):
         self.meta, self.model, self.pm, self.cfg = meta, meta.mj_model, meta.pose_map, meta.config
@@ -37,6 +40,9 @@ class CSim:
         self._geoms = np.asarray(meta.collider_geoms)
         self._onto = push_onto_colliders(meta).astype(np.float64)          # (C, nbody)
         self._scratch = mujoco.MjData(self.model)      # kinematics of lifted targets, off the simulated data
+        self._measure = meta.root_wrench
+        k = self.controller.substeps
+        self.wrench = Wrench(np.zeros(k), np.zeros(k), np.zeros(k, bool))
 
     @classmethod
     def of(cls, sim: Sim, *, terrain=None, lift_targets: bool = False, track_velocity: str = "none",
@@ -77,9 +83,10 @@ class CSim:
                   track_velocity: str | None = None) -> np.ndarray:
         """One animation frame toward target qpos (nq,); returns impulses (C, 3) N s in canonical world axes
         (contacts summed over the substeps, plus pushes / pulls on the collider of the body they act on, as
-        ``sim_step``). ``pushes`` / ``pull`` (``sim.perturb``, this character's, unbatched) act through
-        ``xfrc_applied`` on the frames they name; ``root_scale`` multiplies the residual root limits;
-        ``track_velocity`` overrides the set point's velocity mode for this frame."""
+        ``sim_step``; the frame's external wrench on the root is left in ``self.wrench``). ``pushes`` /
+        ``pull`` (``sim.perturb``, this character's, unbatched) act through ``xfrc_applied`` on the frames they
+        name; ``root_scale`` multiplies the residual root limits; ``track_velocity`` overrides the set point's
+        velocity mode for this frame."""
         ctrl = self.controller
         tq, tqs, tv = ctrl.set_points_np(target_qpos, self.prev_target, self._lift, track_velocity)
         self.prev_target = tq.copy()
@@ -88,6 +95,7 @@ class CSim:
         acc = np.zeros((len(self._geoms), 3))
         ext_sum = np.zeros((self.model.nbody, 3))
         perturbed = pushes is not None or pull is not None
+        w_force, w_torque = np.zeros(ctrl.substeps), np.zeros(ctrl.substeps)
         for k in range(ctrl.substeps):
             self.data.qfrc_applied[:] = ctrl.torques_np(self.data.qpos, self.data.qvel, tqs[k], tv, root_scale,
                                                         dof_scale)
@@ -96,11 +104,14 @@ class CSim:
                 self.data.xfrc_applied[:] = ext
                 ext_sum += ext[:, :3]
             mujoco.mj_step(self.model, self.data)
+            w_force[k], w_torque[k] = self._measure.ratios_np(self.model, self.data)
             if self.data.ncon:
                 acc += c_geom_contact_forces(self.model, self.data)[self._geoms]
         if perturbed:
             self.data.xfrc_applied[:] = 0.0
             acc += self._onto @ ext_sum
+        pushed = perturbed and user_force_active_np(self.frame, pushes, pull)
+        self.wrench = Wrench(w_force, w_torque, np.full(ctrl.substeps, pushed))
         self.frame += 1
         return (acc * dt) @ C2M
 

@@ -2,7 +2,9 @@
 
 Resumable: a clip is skipped when the manifest's ``stages.simulate.clips[name].hash`` equals this run's
 config hash and its file holds every slot of ``SLOTS``. ``workers`` > 1 replays clips in that many spawned
-processes (the parent alone writes files and the manifest).
+processes (the parent alone writes files and the manifest). Each clip's record and the stage's carry the external
+wrench on the root (``external_wrench``: ``wrench.external_wrench_summary``; the stage's over every physics
+step of its clips, pooled from this run's values and the ``external_wrench`` slot of clips replayed before).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from pomp_jax.motion.shards import Shard, fold_clips, remove_records, write_reco
 from pomp_jax.sim.replayer import ClipReplayer, ClipResult, SimulateConfig, config_hash
 from pomp_jax.sim.terrain import Terrain
 from pomp_jax.sim.terrain_fit import TerrainFit, placed_terrain, terrain_library
+from pomp_jax.sim.wrench import Wrench, pooled_summary, wrench_from_array
 
 SLOTS = ("sim_positions", "sim_velocities", "impulses", "sim_failed")
 
@@ -115,6 +118,29 @@ def _has_slots(ds, name: str) -> bool:
         return False
 
 
+def stored_wrench(ds, name: str) -> Wrench | None:
+    """A clip's per-step external wrench from its ``external_wrench`` slot (frame 0, not stepped, dropped), or
+    None when the clip was replayed by a version that did not store it."""
+    try:
+        with np.load(ds.path / ds.manifest["clips"][name]["file"], allow_pickle=False) as z:
+            return wrench_from_array(z["external_wrench"][1:]) if "external_wrench" in z.files else None
+    except (OSError, ValueError):
+        return None
+
+
+def stage_wrench(ds, names, values: dict) -> dict:
+    """``external_wrench_summary`` over every physics step of the clips ``names``: their ``Wrench`` from
+    ``values`` (name -> Wrench; filled here from the clip files for clips not in it, so each file is read once),
+    plus ``clips`` (counted) and ``clips_without_values`` (replayed before the slot existed)."""
+    got = []
+    for n in names:
+        if n not in values:
+            values[n] = stored_wrench(ds, n)
+        if values[n] is not None:
+            got.append(values[n])
+    return {**pooled_summary(got), "clips": len(got), "clips_without_values": len(names) - len(got)}
+
+
 @dataclass
 class SimulateSummary:
     written: int = 0
@@ -147,6 +173,7 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
     summary = SimulateSummary()
     summary.merged_shards = fold_clips(ds.path, "simulate", done, keep=lambda rec: rec.get("hash") == h)
     terrains, _ = clip_terrains(ds)
+    wrenches: dict = {}                       # clip name -> per-step external wrench (stage_wrench)
 
     def terrain_of(n: str) -> str:
         t = terrains.get(n)
@@ -175,6 +202,7 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
                 "failed_frames": int(sum(r["failures"] for r in ok)),
                 "clip_success_rate": float(np.mean([r["failures"] == 0 for r in ok])) if ok else None,
                 "mpjpe_mm": float(sum(r["mpjpe_mm"] * r["frames"] for r in ok) / max(frames, 1)),
+                "external_wrench": stage_wrench(ds, [n for n, r in done.items() if "mpjpe_mm" in r], wrenches),
                 "errors": {n: e for n, e in summary.failed_clips}, "clips": done}
         ds.record_stage("simulate", info)
 
@@ -183,7 +211,8 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
         done[res.name] = {"hash": h, "frames": res.frames, "mpjpe_mm": round(res.mpjpe_mm, 3),
                           "failures": res.failures, "retarget_rms_mm": round(res.retarget_rms_mm, 3),
                           "mass": round(res.mass, 3), "ground_m": round(res.ground, 4), "terrain": terrain_of(res.name),
-                          "seconds": round(res.seconds, 2)}
+                          "seconds": round(res.seconds, 2), "external_wrench": res.external_wrench}
+        wrenches[res.name] = res.wrench
         res.slots = {}
         summary.results.append(res)
         summary.written += 1
@@ -226,4 +255,4 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
 
 
 __all__ = ["SLOTS", "SimulateSummary", "simulate_dataset", "choose_reference_clip", "clip_terrains", "clip_terrain",
-           "stage_ground_offset", "prepare_config"]
+           "stage_ground_offset", "prepare_config", "stored_wrench", "stage_wrench"]

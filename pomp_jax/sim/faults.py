@@ -2,7 +2,8 @@
 
 ``guarded_step`` wraps ``sim_step`` for ONE character (vmap it for a batch): when the new state is bad it
 returns the previous state (the last good one, since every returned state is good) with zero velocity,
-the previous pose, zero impulses and ``flag = True``. Other characters of a vmapped batch are untouched
+the previous pose, zero impulses and ``flag = True`` (the external wrench is the attempted step's: it was
+applied). Other characters of a vmapped batch are untouched
 because the choice is a per-character ``jnp.where``. The pre-step state is the last good one as long as
 every state fed in came out of ``guarded_step`` (a state that was already bad on the way in is reset to
 itself with zero velocity, which repairs a NaN/exploded velocity but not a NaN position).
@@ -42,11 +43,11 @@ def reset_state(good: SimState) -> SimState:
 
 def guarded_step(sim: Sim, state: SimState, target: Pose, pushes=None, pull=None,
                  config: FaultConfig = FaultConfig(), **conditioning):
-    """``sim_step`` that never returns a bad state. Returns (state, pose, impulses, flag). ``conditioning``:
+    """``sim_step`` that never returns a bad state. Returns (state, pose, impulses, flag, wrench). ``conditioning``:
     ``sim_step``'s keyword options (terrain, lift_targets, track_velocity, interpolate_targets,
     root_scale). A reset state keeps the new
     frame count and the new ``prev_target`` (as ``CSim.guarded_step``: the target was stepped toward)."""
-    new, pose, imp = sim_step(sim, state, target, pushes, pull, **conditioning)
+    new, pose, imp, wrench = sim_step(sim, state, target, pushes, pull, **conditioning)
     bad = is_bad(new, config) | is_bad(state, config)
     fallback = reset_state(state)
     fallback = fallback._replace(frame=new.frame, prev_target=new.prev_target)
@@ -54,4 +55,4 @@ def guarded_step(sim: Sim, state: SimState, target: Pose, pushes=None, pull=None
     out_state = jax.tree_util.tree_map(keep, fallback, new)
     old_pose = qpos_to_pose(sim.meta.pose_map, state.data.qpos)
     out_pose = jax.tree_util.tree_map(keep, old_pose, pose)
-    return out_state, out_pose, jnp.where(bad, 0.0, imp), bad
+    return out_state, out_pose, jnp.where(bad, 0.0, imp), bad, wrench

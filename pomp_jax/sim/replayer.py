@@ -10,7 +10,9 @@ Per clip (``runner.CRunner``: C MuJoCo on the same MJCF as MJX, float64, the con
    with welded joints at their reference);
 4. PD tracking of the retargeted poses (``substeps`` physics steps per animation frame) on the clip's
    terrain (a plane for flat ground), with a residual root force/torque bounded by ``root_bound`` body
-   weights (0: fully physical). Frame 0 starts at the reference pose and velocity;
+   weights (0: fully physical). Frame 0 starts at the reference pose and velocity. With ``fit_feet`` the
+   clip model's foot boxes are first refitted to the placed (and lifted) targets' stance frames
+   (``foot_fit``);
 5. a frame whose simulated joints are more than ``fail_distance`` (0.5 m, as PHC) from the reference (any
    joint) is a tracking failure: the character is reset to the reference pose and velocity of that frame
    and the frame is flagged in ``sim_failed``, so one failure does not poison the rest of the clip.
@@ -19,7 +21,11 @@ Slots (``ClipResult.slots``, ``features.LATER_SLOTS``): ``sim_positions`` / ``si
 simulated character's joints through the same skeleton FK and root frame definition as ``prepare``'s
 ``positions`` / ``velocities``; ``impulses`` (F, C, 3): contact impulse per collider summed over the frame's
 substeps (N s), rotated into that root frame (heading only); ``sim_failed`` (F,) bool. Frame 0's impulses
-repeat frame 1's.
+repeat frame 1's. ``external_wrench`` (F, K, 3) float32: the external wrench on the root in every physics step
+(``wrench.wrench_array``: |F| / (m g), |tau| / (m g x 1 m), push flag; a frame that failed and was reset
+included; frame 0 is not stepped: zeros, not counted). ``ClipResult.wrench`` holds the same values of frames
+1..F-1 (``wrench.Wrench``, (F - 1, K) fields), ``ClipResult.external_wrench`` their summary
+(``wrench.external_wrench_summary``).
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ import numpy as np
 
 from pomp_jax.errors import PompInputError
 from pomp_jax.motion.dataset import clip_features
+from pomp_jax.motion.features import foot_joints
 from pomp_jax.motion.rotations import quat_mul
 from pomp_jax.motion.skeleton import ancestors, fk_clip
 from pomp_jax.motion.types import Clip, Skeleton
@@ -42,6 +49,7 @@ from pomp_jax.sim.character import C2M, Character, build_character, character_ma
 from pomp_jax.sim.clearance import clearance
 from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.controller import SetPoint
+from pomp_jax.sim.foot_fit import fit_foot_colliders
 from pomp_jax.sim.pd import PDConfig, root_bounded_pd
 from pomp_jax.sim.pose import PoseMap, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.retarget import retarget_frames
@@ -49,6 +57,7 @@ from pomp_jax.sim.runner import CRunner
 from pomp_jax.sim.scene import SceneConfig, build_model
 from pomp_jax.sim.step import SimConfig, sim_meta
 from pomp_jax.sim.terrain import Terrain
+from pomp_jax.sim.wrench import Wrench, wrench_array, wrench_summary
 
 VERSION = 3          # bumped when the stored slots change for the same config
 
@@ -56,7 +65,10 @@ VERSION = 3          # bumped when the stored slots change for the same config
 @dataclass(frozen=True)
 class SimulateConfig:
     """Replay options. ``root_bound``: residual root force limit in body weights (N = b m g) and torque
-    limit b m g h (N m, h = stature); 0 = fully physical. ``fail_distance`` metres (any joint)."""
+    limit b m g h (N m, h = stature); 0 = fully physical. ``fail_distance`` metres (any joint). ``fit_feet``:
+    refit each clip model's foot boxes to the clip's stance frames (``ClipReplayer.fit_feet``); off by default
+    because the shipped dataset and model were replayed without it (the closed loop's character keeps the
+    built feet either way)."""
 
     substeps: int = 4
     root_bound: float = 1.0
@@ -71,11 +83,14 @@ class SimulateConfig:
     lift_penetration: bool = True         # raise a target frame whose colliders would sink below the ground
     interpolate_targets: bool = True      # PD set point moves from the previous frame's target to this one's
                                           # over the substeps (else: this frame's target for every substep)
+    fit_feet: bool = False                # refit the clip model's foot boxes to its stance frames (foot_fit)
 
 
 def config_hash(cfg: SimulateConfig, fps: float) -> str:
     """Short hash of everything that changes the stored slots."""
     rec = {"version": VERSION, "fps": fps, **asdict(cfg)}
+    if not rec["fit_feet"]:
+        del rec["fit_feet"]           # off: the hash of the configs made before the option existed
     return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -93,6 +108,8 @@ class ClipResult:
     ground: float                # flat ground height used (canonical y, m)
     frames: int
     seconds: float
+    wrench: Wrench | None = None       # (F - 1, K) per field: external wrench on the root per physics step
+    external_wrench: dict | None = None   # its summary (wrench.external_wrench_summary)
 
 
 
@@ -182,7 +199,7 @@ class ClipReplayer:
     def track(self, runner: CRunner, body_ids, target_qpos: np.ndarray, ref_world: np.ndarray):
         """PD tracking loop (module doc, steps 4-5). target_qpos (F, nq); ref_world (F, K, 3) canonical world
         positions of the bodies ``body_ids``. Returns (qpos (F, nq), world impulses (F, C, 3) canonical N s,
-        failed (F,) bool)."""
+        failed (F,) bool, the external wrench on the root of frames 1..F-1 (``Wrench``, (F - 1, K) fields))."""
         model = runner.meta.mj_model
         F = target_qpos.shape[0]
         frame_dt = 1.0 / self.fps
@@ -199,12 +216,14 @@ class ClipReplayer:
         qpos = np.zeros((F, model.nq))
         imp = np.zeros((F, len(runner.meta.collider_geoms), 3))
         failed = np.zeros(F, bool)
+        wrench = []
         st = reset(0)
         d = st.sims[0].data
         qpos[0] = d.qpos
         for i in range(1, F):
             st, imp_i, bad = runner.step_qpos(st, target_qpos[i:i + 1])
             imp[i] = imp_i[0]
+            wrench.append(st.sims[0].wrench)
             sim_world = d.xpos[body_ids] @ C2M
             dist = np.linalg.norm(sim_world - ref_world[i], axis=-1)
             if bad[0] or not np.all(dist <= self.cfg.fail_distance):
@@ -214,7 +233,10 @@ class ClipReplayer:
             qpos[i] = d.qpos
         if F > 1:
             imp[0] = imp[1]
-        return qpos, imp, failed
+        k = runner.controller.substeps
+        wr = (Wrench(*(np.stack(a) for a in zip(*wrench))) if wrench
+              else Wrench(np.zeros((0, k)), np.zeros((0, k)), np.zeros((0, k), bool)))
+        return qpos, imp, failed, wr
 
     def targets(self, name: str, rotations: np.ndarray, translations: np.ndarray,
                 contacts: np.ndarray | None = None, terrain: Terrain | None = None) -> "Targets":
@@ -248,10 +270,38 @@ class ClipReplayer:
             # a target that pushes a collider into the ground makes the contact solver launch the body:
             # lift such frames just enough (the mocap reference used for the errors is not changed)
             tq[:, 2] += np.maximum(0.0, -clearance(model, tq, geoms, terrain))
+        foot_fit = None
+        if self.cfg.fit_feet and contacts is not None:
+            # after the lift (of the built colliders): lifting again for the refitted boxes raised the run
+            # frames they let sink by millimetres, and tracked worse (docs/physics.md)
+            foot_fit = self.fit_feet(ch, model, tq, contacts, terrain)
         sim_j = [j for j, k in enumerate(ch.kinds) if k != "above"]
         body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.sk.names[j]) for j in sim_j])
         ref = world[:, sim_j] - np.array([0.0, ground, 0.0])
-        return Targets(ch, model, pm, runner, geoms, body_ids, sim_j, tq, ref, world, ground, rms, translations)
+        return Targets(ch, model, pm, runner, geoms, body_ids, sim_j, tq, ref, world, ground, rms, translations,
+                       foot_fit)
+
+    def fit_feet(self, ch: Character, model: mujoco.MjModel, target_qpos: np.ndarray, contacts: np.ndarray,
+                 terrain: Terrain | None = None) -> dict[str, dict[str, float]]:
+        """Refit ``model``'s foot colliders (in place, ``foot_fit.fit_foot_colliders``) to the stance frames of
+        the placed targets (F, nq): a collider's stance is the ``contacts`` (F, K) column of the foot joint
+        (``features.foot_joints``, prepare's columns) its body is named after; a collider on another body is
+        kept. Returns {collider: {"tilt_deg", "shift_mm", "stance_frames"}}."""
+        feet = foot_joints(self.sk)
+        if np.shape(contacts)[-1] != len(feet):
+            raise PompInputError(f"fit_feet: contacts have {np.shape(contacts)[-1]} columns, the skeleton "
+                                 f"{len(feet)} foot joints", field="contacts")
+        column = {self.sk.names[j]: k for k, j in enumerate(feet)}
+        names, geoms, cols = [], [], []
+        for n in foot_colliders(ch):
+            g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "c_" + n)
+            body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[g])) if g >= 0 else None
+            if body in column:
+                names.append(n)
+                geoms.append(g)
+                cols.append(column[body])
+        fit = fit_foot_colliders(model, target_qpos, contacts, geoms, cols, terrain)
+        return {n: fit[g] for n, g in zip(names, geoms) if g in fit}
 
     def simulated_clip(self, t: "Targets", qpos: np.ndarray, name: str) -> Clip:
         """The canonical clip (skeleton units = metres) of simulated qpos (F, nq) placed by ``t``."""
@@ -269,7 +319,7 @@ class ClipReplayer:
         """Replay one canonical clip (``targets`` for the arguments) and return its slots and errors."""
         t0 = time.perf_counter()
         t = self.targets(name, rotations, translations, contacts, terrain)
-        qpos, imp_world, failed = self.track(t.runner, t.body_ids, t.target_qpos, t.ref)
+        qpos, imp_world, failed, wrench = self.track(t.runner, t.body_ids, t.target_qpos, t.ref)
         sim_clip = self.simulated_clip(t, qpos, name)
         feats = clip_features(sim_clip, prepare_cfg)
         sim_world = fk_clip(sim_clip).astype(np.float64)
@@ -277,11 +327,14 @@ class ClipReplayer:
         yaw = feats["root_yaw"].astype(np.float64)
         impulses = impulses_in_root_frame(imp_world, yaw)
         slots = {"sim_positions": feats["positions"], "sim_velocities": feats["velocities"],
-                 "impulses": impulses.astype(np.float32), "sim_failed": failed}
+                 "impulses": impulses.astype(np.float32), "sim_failed": failed,
+                 "external_wrench": np.concatenate([np.zeros((1,) + wrench.force.shape[1:] + (3,), np.float32),
+                                                    wrench_array(wrench)])}
         F = qpos.shape[0]
         return ClipResult(name, slots, float(1000 * err.mean()), int(failed.sum()), float(1000 * t.rms.mean()),
                           character_mass(t.model), (1000 * err.mean(-1)).astype(np.float32),
-                          (1000 * err.mean(0)).astype(np.float32), t.ground, F, time.perf_counter() - t0)
+                          (1000 * err.mean(0)).astype(np.float32), t.ground, F, time.perf_counter() - t0,
+                          wrench, wrench_summary(wrench))
 
 
 
@@ -301,6 +354,7 @@ class Targets(NamedTuple):
     ground: float                # vertical shift applied to the motion (canonical y, m)
     rms: np.ndarray              # (F,) retargeting residual, metres
     translations: np.ndarray     # (F, J, 3) the clip's local translations
+    foot_fit: dict | None = None  # ``ClipReplayer.fit_feet``'s record when ``SimulateConfig.fit_feet`` refitted
 
 
 

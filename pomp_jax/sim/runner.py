@@ -6,9 +6,12 @@ Both runners implement
     step(state, targets, pushes=None, pull=None, root_scale=None) -> (state, SimOutput)
 
 with canonical poses (``pose.Pose`` with a leading B), batched ``perturb.Pushes`` / ``Pull`` (leading B),
-``root_scale`` (B,) multipliers of the residual root limits, and ``SimOutput(pose, impulses, failed)``:
+``root_scale`` (B,) multipliers of the residual root limits, and ``SimOutput(pose, impulses, failed, wrench)``:
 the simulated pose, contact impulses (B, C, 3) N s in canonical world axes (pushes / pulls counted on the
-collider of the body they act on) and (B,) bool fault flags. Inside, both use the same controller
+collider of the body they act on), (B,) bool fault flags and the external wrench on the root in every
+physics step of the frame (``wrench.Wrench``, (B, K) fields: |F| / (m g), |tau| / (m g x 1 m), user push or
+pull active; one measure, ``wrench.RootWrench``, in both runners; a fault-reset step reports the wrench of
+the step it undid). Inside, both use the same controller
 (``controller.Controller``; its JAX path in MJX, its float64 NumPy path in C MuJoCo) with the same set-point
 conditioning (``controller.SetPoint``).
 
@@ -31,12 +34,14 @@ from pomp_jax.sim.perturb import Pull, Pushes
 from pomp_jax.sim.pose import Pose
 from pomp_jax.sim.step import Sim, SimMeta, SimState, sim_init
 from pomp_jax.sim.terrain import Terrain
+from pomp_jax.sim.wrench import Wrench
 
 
 class SimOutput(NamedTuple):
     pose: Pose              # simulated pose, canonical (leading B)
     impulses: object        # (B, C, 3) N s, canonical world axes
     failed: object          # (B,) bool: the state was bad and was reset (faults)
+    wrench: Wrench | None = None   # (B, K) per field: the external wrench on the root per physics step
 
 
 def _take(tree, i: int):
@@ -69,10 +74,10 @@ class MJXRunner:
                  root_scale: jax.Array | None = None) -> tuple[SimState, SimOutput]:
         """One frame for ONE character (unbatched arguments); what the jitted loop calls per character."""
         sp = self.setpoint
-        new, pose, imp, bad = guarded_step(self.sim, state, target, pushes, pull, self.faults, terrain=self.terrain,
-                                           lift_targets=sp.lift_targets, track_velocity=sp.track_velocity,
-                                           interpolate_targets=sp.interpolate_targets, root_scale=root_scale)
-        return new, SimOutput(pose, imp, bad)
+        new, pose, imp, bad, wrench = guarded_step(
+            self.sim, state, target, pushes, pull, self.faults, terrain=self.terrain, lift_targets=sp.lift_targets,
+            track_velocity=sp.track_velocity, interpolate_targets=sp.interpolate_targets, root_scale=root_scale)
+        return new, SimOutput(pose, imp, bad, wrench)
 
     def step(self, state: SimState, targets: Pose, pushes: Pushes | None = None, pull: Pull | None = None,
              root_scale: jax.Array | None = None) -> tuple[SimState, SimOutput]:
@@ -95,6 +100,12 @@ class CState(NamedTuple):
     def qpos(self) -> np.ndarray:
         """(B, nq) simulated qpos (a copy)."""
         return np.stack([s.data.qpos.copy() for s in self.sims])
+
+    @property
+    def wrench(self) -> Wrench:
+        """(B, K) per field: the external wrench on the root in each physics step of the last frame stepped
+        (``cmujoco.CSim.wrench``)."""
+        return Wrench(*(np.stack(a) for a in zip(*(s.wrench for s in self.sims))))
 
     def poses(self) -> Pose:
         """Simulated poses (leading B, canonical, float64)."""
@@ -144,7 +155,8 @@ class CRunner:
                   pull: Pull | None = None, root_scale=None,
                   track_velocity: str | None = None) -> tuple[CState, np.ndarray, np.ndarray]:
         """``step`` toward target qpos (B, nq); returns (state, impulses (B, C, 3), failed (B,)); the new
-        qpos is ``state.qpos``. ``track_velocity`` overrides the set point's velocity mode for this frame."""
+        qpos is ``state.qpos``, the frame's external wrench ``state.wrench``. ``track_velocity`` overrides
+        the set point's velocity mode for this frame."""
         imps, failed = [], []
         for i, s in enumerate(state.sims):
             rs = 1.0 if root_scale is None else float(np.asarray(root_scale)[i])
@@ -164,7 +176,7 @@ class CRunner:
         tq = np.stack([s.to_qpos(Pose(np.asarray(targets.root_pos)[i], np.asarray(targets.rotations)[i]))
                        for i, s in enumerate(state.sims)])
         state, imps, failed = self.step_qpos(state, tq, pushes, pull, root_scale)
-        return state, SimOutput(state.poses(), imps, failed)
+        return state, SimOutput(state.poses(), imps, failed, state.wrench)
 
 
 __all__ = ["SimOutput", "MJXRunner", "CRunner", "CState"]

@@ -1,6 +1,6 @@
 """One animation frame of simulation: PD toward a target pose, several MJX substeps, contact impulses.
 
-``sim_step(sim, state, target) -> (state, pose, impulses)`` is pure, jittable and vmappable over characters
+``sim_step(sim, state, target) -> (state, pose, impulses, wrench)`` is pure, jittable and vmappable over characters
 (``jax.vmap(sim_step, in_axes=(None, 0, 0))``). Its outputs (and the target it reads) pass through
 ``jax.lax.stop_gradient``: the simulator is a non-differentiable plug-in; gradients of surrounding code
 (e.g. the network producing the target) are unaffected. Impulses are per collider, (C, 3) N s per frame,
@@ -9,7 +9,9 @@ on); ``contacts.impulses_in_root_frame(impulses, root_yaw)`` turns them into the
 frame (heading only, the ``features.motion_features`` definition). The conversion is left to the caller on
 purpose: the root frame's heading is defined by the facing of the whole pose (hips and shoulders), which the
 data pipeline (``clip_features``) and the closed loop (``loop.facing_yaw``) compute; one conversion function
-keeps the stored impulses and the loop's impulses in the same frame.
+keeps the stored impulses and the loop's impulses in the same frame. ``wrench`` (``wrench.Wrench``, (K,) per
+field): the external wrench on the root in every substep and whether a user's push or pull acted
+(``wrench.RootWrench``, the same measure as ``cmujoco.CSim``'s).
 
 The forces come from ``controller.Controller`` (its JAX path; ``cmujoco.CSim`` runs its NumPy path on the same
 model); ``runner.MJXRunner`` is the batched interface around ``sim_step`` and ``faults.guarded_step``.
@@ -36,6 +38,7 @@ from pomp_jax.sim.perturb import Pull, Pushes, xfrc
 from pomp_jax.sim.pose import Pose, PoseMap, make_pose_map, pose_to_qpos, qpos_to_pose
 from pomp_jax.sim.scene import SceneConfig, build_model
 from pomp_jax.sim.terrain import Terrain
+from pomp_jax.sim.wrench import RootWrench, Wrench, user_force_active
 
 
 @dataclass(frozen=True)
@@ -75,6 +78,11 @@ class SimMeta:
         (``SimConfig.pull_gain_scales`` over the jointed bodies from b up to the root; 1 elsewhere; the free
         root's dofs are never scaled)."""
         return pull_dof_scales(self.mj_model, self.config.pull_gain_scales)
+
+    @functools.cached_property
+    def root_wrench(self) -> RootWrench:
+        """The external-wrench measure of this model (``wrench.RootWrench``)."""
+        return RootWrench.of(self.mj_model)
 
     @property
     def frame_dt(self) -> float:
@@ -190,9 +198,10 @@ def push_onto_colliders(meta: SimMeta) -> np.ndarray:
 def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = None,
              pull: Pull | None = None, *, terrain: Terrain | None = None, lift_targets: bool = False,
              track_velocity: str = "none", interpolate_targets: bool = False,
-             root_scale: jax.Array | None = None) -> tuple[SimState, Pose, jax.Array]:
+             root_scale: jax.Array | None = None) -> tuple[SimState, Pose, jax.Array, Wrench]:
     """Advance one animation frame. Returns (state, simulated pose, impulses (C, 3) N s in canonical
-    world axes; see ``impulses_in_root_frame``).
+    world axes (see ``impulses_in_root_frame``), the external wrench on the root per substep (``Wrench``,
+    (K,) fields)).
 
     The controller (``meta.controller``, its JAX path) turns the target into forces each substep. Its
     set-point conditioning (static switches, off by default; ``controller.SetPoint``): ``lift_targets``
@@ -211,20 +220,23 @@ def sim_step(sim: Sim, state: SimState, target: Pose, pushes: Pushes | None = No
     dt = meta.frame_dt / cfg.substeps
     geoms = np.asarray(meta.collider_geoms)
     dof_scale = ctrl.dof_scale(pull)
+    measure = meta.root_wrench
 
     def sub(d, tq_k):
         qfrc = ctrl.torques(d.qpos, d.qvel, tq_k, tv, root_scale=root_scale, dof_scale=dof_scale)
         ext = xfrc(m.nbody, state.frame, d.xpos, pushes, pull)
         d = d.replace(qfrc_applied=qfrc, xfrc_applied=ext)
         d = mjx.step(m, d)
-        return d, (geom_contact_forces(m, d)[geoms], ext[:, :3])
+        return d, (geom_contact_forces(m, d)[geoms], ext[:, :3], measure.ratios(d))
 
-    d, (forces, ext) = jax.lax.scan(sub, state.data, tqs)
+    d, (forces, ext, (w_force, w_torque)) = jax.lax.scan(sub, state.data, tqs)
+    pushed = jnp.broadcast_to(user_force_active(state.frame, pushes, pull), w_force.shape)
+    wrench = Wrench(w_force, w_torque, pushed)
     pose = qpos_to_pose(pm, d.qpos)
     # pushes / pulls count as contacts on the collider of the body they act on (as the object that bumps or
     # pulls would), like the perturbed training episodes (perturb_replay)
     forces = forces.sum(0) + jnp.asarray(push_onto_colliders(meta)) @ ext.sum(0)
     world = forces * dt @ jnp.asarray(C2M, forces.dtype)                         # (C, 3) canonical world, N s
     prev = None if state.prev_target is None else tq.astype(state.prev_target.dtype)
-    out = (SimState(d, state.frame + 1, prev), pose, world)
+    out = (SimState(d, state.frame + 1, prev), pose, world, wrench)
     return jax.tree_util.tree_map(jax.lax.stop_gradient, out)
