@@ -28,6 +28,9 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
                         help="physics steps per animation frame (default %(default)s)")
     parser.add_argument("--retarget-steps", type=int, default=SimulateConfig.retarget_steps,
                         help="LM steps per frame of retargeting (0: use the mocap rotations as they are)")
+    parser.add_argument("--fit-feet", action="store_true",
+                        help="refit each clip's foot collider boxes to its stance frames before tracking (off by "
+                             "default: the shipped dataset and model were replayed without it; docs/physics.md)")
     parser.add_argument("--workers", type=int, default=1, help="processes replaying clips (default 1)")
     parser.add_argument("--perturb", metavar="CONFIG", default=None,
                         help="instead of the plain replay, run the perturbed episodes (bumps, pulls, falls, get-ups) "
@@ -44,7 +47,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.substeps < 1:
         raise PompInputError(f"--substeps must be >= 1, got {args.substeps}", field="substeps")
     cfg = SimulateConfig(root_bound=args.root_bound, substeps=args.substeps,
-                         retarget_steps=max(0, args.retarget_steps))
+                         retarget_steps=max(0, args.retarget_steps), fit_feet=bool(getattr(args, "fit_feet", False)))
     if getattr(args, "perturb", None):
         return _simulate_perturbed(args, cfg)
     s = simulate_dataset(args.dataset, cfg, split=args.split, limit=args.limit, workers=max(1, args.workers),
