@@ -246,7 +246,7 @@ WRENCH_NOTE = ("External wrench on the root (`sim/wrench.py`): every force on th
 def wrench_cells(ew) -> dict:
     """Table cells of an ``external_wrench`` summary (``sim.wrench.external_wrench_summary``); None: a row
     without a simulator."""
-    keys = ("ext. |F|/mg", "ext. |tau|/mg·m", "ext. > 5 % (steps)", "ext. > 5 % in push")
+    keys = ("ext. F/mg", "ext. tau/mg·m", "ext. > 5 % (steps)", "ext. > 5 % in push")
     if ew is None:
         return dict.fromkeys(keys, "none")
     o, p = ew["outside_push"], ew["push"]

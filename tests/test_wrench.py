@@ -153,3 +153,28 @@ def test_summary_statistics():
     assert e["steps"] == 0 and e["force_mean"] is None and e["share_above"] is None
     with pytest.raises(ValueError):
         external_wrench_summary(f, t[:3], p)
+
+
+def test_results_tables_print_the_wrench_when_a_row_has_it():
+    """experiments/make_results.py: a row JSON with ``external_wrench`` gets the columns (None: "none", a row
+    without a simulator); rows without the key print as before."""
+    exp = Path(__file__).resolve().parents[1] / "experiments"
+    if str(exp) not in sys.path:
+        sys.path.insert(0, str(exp))
+    import make_results as mr
+
+    ew = external_wrench_summary(np.array([0.5, 0.0, 0.01]), np.array([0.0, 0.0, 0.2]), np.array([False, False, True]))
+    cells = mr.wrench_cells(ew)
+    assert cells["ext. F/mg"] == "0.250" and cells["ext. > 5 % (steps)"] == "50.0 %"
+    assert cells["ext. > 5 % in push"] == "100.0 %" and set(mr.wrench_cells(None).values()) == {"none"}
+    table = "\n".join(mr.wrench_table({"pomp": {"external_wrench": ew}, "pfnn": {"external_wrench": None},
+                                       "mocap": {"fmd": 1.0}}))
+    assert "| pomp | 0.250 |" in table and "| pfnn | none |" in table and "mocap" not in table
+    assert mr.wrench_table({"pomp": {"fmd": 1.0}}) == []
+    run = {"split": "val", "command": "x", "summary": [
+        {"content": "walk", "bound": 1.0, "clips": 1, "frames": 10, "clip_success": 1.0, "mpjpe_mm": 20.0,
+         "frame_success": 1.0, "external_wrench": ew}]}
+    text = "\n".join(mr.table3_section([run]))
+    assert "ext. F/mg" in text and "0.250" in text and mr.WRENCH_NOTE in text
+    run["summary"][0].pop("external_wrench")
+    assert "ext. F/mg" not in "\n".join(mr.table3_section([run]))

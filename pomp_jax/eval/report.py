@@ -81,7 +81,7 @@ ROW_KEYS = ("fmd", "foot_skating", "penetration", "collider_penetration", "float
 HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "penetration": "penetration",
            "collider_penetration": "collider pen.", "floating": "floating",
            "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
-           "ext_force_mean": "ext. |F|/mg", "ext_share_above": "ext. > 5 %",
+           "ext_force_mean": "ext. F/mg", "ext_share_above": "ext. > 5 %",
            "runtime_ms": "ms/frame", "n_params": "params"}
 
 
