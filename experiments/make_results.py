@@ -116,6 +116,7 @@ TITLES = {"table1": "Table 1: motion quality and cost", "table2": "Table 2: foot
           "fig4": "Fig. 4: simulated vs target velocity with and without PEM"}
 ORDER = ("table1", "fmd_scale", "table2", "table3", "fig3", "fig4")
 REQUIRED = ("table1", "table2", "table3", "fig3", "fig4")      # listed under "Not run yet" when missing
+ELSEWHERE = {"controller_study": "docs/physics.md (experiments/controller_study.py --render)"}   # not on this page
 
 
 def _provenance(r: dict) -> list[str]:
@@ -499,6 +500,8 @@ def main(argv: list[str] | None = None) -> str:
         r = json.loads(Path(f).read_text())
         if isinstance(r, dict) and r.get("experiment") == "table3":      # one file per split
             runs.setdefault("table3", {"experiment": "table3", "runs": []})["runs"].append(r)
+        elif isinstance(r, dict) and r.get("experiment") in ELSEWHERE:
+            continue
         elif isinstance(r, dict) and "experiment" in r:
             runs[r["experiment"]] = r
     lines = ["# Results", "",

@@ -150,3 +150,35 @@ def test_fmd_scale_smoke(tables, work):
     assert len(mod.time_stretch(clips[0], 0.5)) == 79
     text = _script("make_results").main([str(work / "fmd_scale.json"), "--out", str(work / "results_fmd.md")])
     assert "### Reading Table 1's FMD" in text and "| identity (Table 1 mocap row) |" in text
+
+
+def test_controller_study_smoke(tmp_path):
+    """experiments/controller_study.py --smoke: one synthetic walk, PD (built and refitted feet), ID-NNLS and
+    MJID at root bounds 1 and 0. At bound 0 nothing but contacts and gravity acts on the root (exactly 0
+    external wrench in every physics step); at bound 1 the assist is used and the PD tracks the walk without a
+    reset; the docs block renders from the JSON."""
+    mod = _script("controller_study")
+    out = tmp_path / "controller_study.json"
+    res = mod.main(["--smoke", "--work", str(tmp_path), "--frames", "40", "--bounds", "1", "0", "--fit-feet",
+                    "--also-shipped", "pd", "--json", str(out), "--no-progress"])
+    saved = json.loads(out.read_text())
+    assert saved["smoke"] and "--smoke" in saved["command"] and saved["code"]
+    summ = {(s["controller"], s["feet"], s["bound"]): s for s in saved["summary"]}
+    assert set(summ) == {(c, f, b) for c, f in (("pd", "refit"), ("id-nnls", "refit"), ("mjid", "refit"),
+                                                 ("pd", "shipped")) for b in (1.0, 0.0)}
+    for (c, f, b), s in summ.items():
+        w = s["external_wrench"]["outside_push"]
+        assert w["steps"] == 39 * res["substeps"]
+        if b == 0.0:
+            assert w["force_mean"] == 0.0 and w["torque_mean"] == 0.0 and w["share_above"] == 0.0, (c, f)
+        else:
+            assert w["force_mean"] > 0.05 and w["share_above"] > 0.5, (c, f)
+        assert s["controller_ms"] > 0 and s["frames"] == 40
+    assert summ[("pd", "shipped", 1.0)]["resets"] == 0 and summ[("pd", "shipped", 1.0)]["clip_success"] == 1.0
+    assert all(r["foot_fit"] for r in saved["rows"] if r["feet"] == "refit")
+    doc = tmp_path / "physics.md"
+    doc.write_text(f"before\n{mod.DOC_BEGIN}\nold\n{mod.DOC_END}\nafter\n")
+    mod.main(["--render", str(out), "--write-doc", str(doc)])
+    text = doc.read_text()
+    assert text.startswith("before\n") and text.endswith("\nafter\n") and "old" not in text
+    assert "| root bound (m g) | PD, refitted feet | ID-NNLS | MJID | PD, built feet |" in text and "not met." in text

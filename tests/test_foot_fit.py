@@ -46,7 +46,7 @@ def _stance_heights(ds, ref, name: str, fit: bool):
 
 def test_refit_puts_stance_feet_on_the_floor(smoke):
     ds, ref = smoke
-    name = [n for n in ds.clip_names("train") if n.startswith("walk_")][0]
+    name = next(n for n in ds.clip_names("train") if n.startswith("walk_"))
     _, before = _stance_heights(ds, ref, name, fit=False)
     t, after = _stance_heights(ds, ref, name, fit=True)
     assert set(t.foot_fit) == set(after) and len(after) == 2
@@ -62,7 +62,7 @@ def test_refitted_boxes_are_what_mujoco_collides_with(smoke):
     """geom_sameframe: unless the refit clears it, MuJoCo ignores geom_pos / geom_quat edits (the box would stay
     where it was built while the clearance computed from geom_pos said otherwise)."""
     ds, ref = smoke
-    name = [n for n in ds.clip_names("train") if n.startswith("walk_")][0]
+    name = next(n for n in ds.clip_names("train") if n.startswith("walk_"))
     t, _ = _stance_heights(ds, ref, name, fit=True)
     g = collider_geom_ids(t.model, foot_colliders(t.ch))
     assert np.all(t.model.geom_sameframe[g] == 0)

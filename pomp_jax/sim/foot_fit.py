@@ -19,7 +19,7 @@ MJX models compiled from it before the refit do not see it.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
