@@ -173,6 +173,13 @@ def test_push_reaches_only_its_character(dyn):
     assert dx[-1] > 0.02                           # 30 N s along +x moved the hips
     np.testing.assert_allclose(np.asarray(_take(ab, 1).sim_pose.root_pos), np.asarray(pushed.sim_pose.root_pos),
                                atol=1e-5)
+    # the external wrench on the root, every substep of every frame: the push's frame (1) flagged for the pushed
+    # character only (a zero push is none); the 1000 N m torque-only residual reports no force
+    w, w0 = pushed.wrench, unpushed.wrench
+    assert np.asarray(w.force).shape == (F, 8)
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(w.pushed).any(-1)), [1])
+    assert np.asarray(w.pushed)[1].all() and not np.asarray(w0.pushed).any()
+    assert np.all(np.asarray(w.force) == 0.0) and np.asarray(w.torque).max() > 0.0
 
 
 def test_gradients_simulator_contributes_exactly_zero(dyn):
@@ -197,6 +204,7 @@ def test_ablations_kinematic_only_without_phase_module():
     # no simulator: the target pose is fed back, no impulses
     np.testing.assert_array_equal(np.asarray(out.sim_positions), np.asarray(out.target_positions))
     np.testing.assert_array_equal(np.asarray(out.impulses), 0.0)
+    assert out.wrench is None                                             # no simulator, no wrench
     # no phase module: p_i is the kinematic module's own phase output (tau >= 0 exactly; tau < 0 extrapolated
     # with the centre's amplitude |a|: a random network may predict a < 0)
     s, c = lay.trajectory_samples, lay.phase_channels
