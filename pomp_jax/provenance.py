@@ -28,3 +28,9 @@ def code_state() -> dict:
     except metadata.PackageNotFoundError:          # run from a source tree that is not installed
         version = None
     return {"commit": head, "dirty": None if status is None else bool(status), "version": version}
+
+
+def head_tags() -> list[str] | None:
+    """The git tags pointing at HEAD (sorted; None outside a git checkout)."""
+    out = _git("tag", "--points-at", "HEAD")
+    return None if out is None else sorted(t for t in out.splitlines() if t)

@@ -7,7 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
-from pomp_jax.eval.config import EvalConfig
+from pomp_jax.eval.config import KINEMATIC_IMPULSES, EvalConfig
 from pomp_jax.eval.report import jsonable, result_table
 from pomp_jax.eval.scoring import evaluate
 
@@ -26,6 +26,16 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--phase-smoothing", type=float, default=None,
                    help="the loop's phase filter beta in [0, 1) (default: the loop's, 0.75; 0: the paper's "
                         "unfiltered phase encoding module)")
+    p.add_argument("--window-mode", choices=("fade", "hold"), default=None,
+                   help="the phase module's artificial frames: residual faded out (the loop's default) or held "
+                        "(the paper's)")
+    p.add_argument("--input-clip", type=float, default=EvalConfig.input_clip,
+                   help="bound on the normalised inputs of every generator, in standard deviations (default "
+                        "%(default)s)")
+    p.add_argument("--no-input-clip", action="store_true", help="no bound on the normalised inputs")
+    p.add_argument("--kinematic-impulses", choices=KINEMATIC_IMPULSES, default=EvalConfig.kinematic_impulses,
+                   help="without a simulator, the impulse inputs of a checkpoint trained on the replay's: masked "
+                        "(normalised to 0, the training mean; default) or zeros")
     p.add_argument("--pae", default=None, help="aligned-PAE model (default DATASET/models/pae_aligned.npz)")
     p.add_argument("--fmd-encoder", default=None,
                    help="pomp fmd-encoder checkpoint (default DATASET/models/fmd_encoder.npz if present)")
@@ -41,7 +51,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, use_dynamics=args.dynamics,
                      use_phase_module=not args.no_phase_module, seed=args.seed, warmup_s=args.warmup,
                      physics=args.physics, terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats,
-                     phase_smoothing=args.phase_smoothing)
+                     phase_smoothing=args.phase_smoothing, window_mode=args.window_mode,
+                     input_clip=None if args.no_input_clip else args.input_clip,
+                     kinematic_impulses=args.kinematic_impulses)
     enc = args.fmd_encoder
     if enc is None:
         cand = Path(args.dataset) / "models" / "fmd_encoder.npz"

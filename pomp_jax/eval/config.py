@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pomp_jax.errors import PompInputError
 
 MODELS_WITH_LOOP = ("pomp", "pomp-moe")
+KINEMATIC_IMPULSES = ("mask", "zeros")
 
 
 @dataclass(frozen=True)
@@ -18,7 +19,16 @@ class EvalConfig:
     substeps: simulator substeps per frame (None: the dataset's simulate stage's). style: force every
     character's style label. physics: with use_dynamics, "mujoco" (``realtime.HostLoop``) or "mjx" (jitted
     scan). phase_smoothing: the loop's ``LoopConfig.phase_smoothing`` for POMP / POMP-MoE (None: the loop's
-    default; 0: the paper's unfiltered phase encoding module)."""
+    default; 0: the paper's unfiltered phase encoding module). window_mode: the phase module's inference
+    window (``phase.window.InferenceWindowConfig.mode``: "fade" or the paper's "hold"; None: the loop's).
+
+    The rollout setting, the same for every generator (``eval.generators.rollout_setting`` records it):
+    input_clip: the bound (standard deviations) on the normalised inputs of ``loop.condition_inputs``, for the
+    loop and PFNN alike (None: no clip; the default is ``loop.LoopConfig.input_clip``'s). kinematic_impulses:
+    what a rollout WITHOUT a simulator feeds a checkpoint trained on the replay's contact impulses: "mask"
+    (normalised to exactly 0, the training mean, as inputs trained as zeros are) or "zeros" (zero impulses,
+    normalised as they come). A checkpoint trained on zero impulses always has them masked; with a simulator
+    the impulses are the simulator's."""
 
     split: str = "test"
     frames: int | None = None
@@ -38,6 +48,9 @@ class EvalConfig:
     style: int | None = None
     physics: str = "mujoco"
     phase_smoothing: float | None = None
+    window_mode: str | None = None
+    input_clip: float | None = 2.0
+    kinematic_impulses: str = "mask"
 
     def __post_init__(self) -> None:
         if self.frames is not None and self.frames < 2:
@@ -51,6 +64,14 @@ class EvalConfig:
         if self.phase_smoothing is not None and not 0.0 <= self.phase_smoothing < 1.0:
             raise PompInputError(f"phase_smoothing={self.phase_smoothing}; expected in [0, 1)",
                                  field="phase_smoothing")
+        if self.window_mode not in (None, "fade", "hold"):
+            raise PompInputError(f"window_mode={self.window_mode!r}; expected 'fade', 'hold' or None",
+                                 field="window_mode")
+        if self.input_clip is not None and not self.input_clip > 0:
+            raise PompInputError(f"input_clip={self.input_clip}; expected > 0 or None", field="input_clip")
+        if self.kinematic_impulses not in KINEMATIC_IMPULSES:
+            raise PompInputError(f"kinematic_impulses={self.kinematic_impulses!r}; expected one of "
+                                 f"{KINEMATIC_IMPULSES}", field="kinematic_impulses")
 
 
-__all__ = ["EvalConfig", "MODELS_WITH_LOOP"]
+__all__ = ["EvalConfig", "MODELS_WITH_LOOP", "KINEMATIC_IMPULSES"]

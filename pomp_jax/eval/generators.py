@@ -3,8 +3,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import jax.numpy as jnp
 import numpy as np
 
 from pomp_jax.errors import PompInputError
@@ -38,13 +39,16 @@ class PFNNSpec:
 class Generator:
     """A loaded model ready to roll out: kind ("pomp" | "pomp-moe" | "pfnn"), the LoopModels (for PFNN:
     built by ``loop.make_models`` with the PFNN parameters and config, kinematic only), the checkpoint meta,
-    the trainable parameter count and (PFNN) the ``PFNNSpec``."""
+    the trainable parameter count, (PFNN) the ``PFNNSpec``, the model files read ({"kinematic": path,
+    "pae": path or None}) and what its impulse inputs are fed (``impulse_source``)."""
 
     kind: str
     models: object
     meta: dict
     n_params: int
     pfnn: PFNNSpec | None = None
+    files: dict | None = None
+    impulses_fed: str = "simulator"
 
     @property
     def pfnn_phase(self) -> str | None:
@@ -91,6 +95,56 @@ def make_terrain_for(cfg: EvalConfig):
     return make_terrain(cfg.terrain_seed, TerrainConfig(kind=cfg.terrain))
 
 
+def impulse_source(meta: dict, use_dynamics: bool, kinematic_impulses: str) -> str:
+    """What a rollout feeds the impulse inputs of a checkpoint (``meta["pairs"]["impulses"]``: "dataset" = the
+    replay's, "zeros"): "simulator" (the loop's contacts of the last step), "masked" (normalised to exactly 0:
+    trained as zeros, or no simulator and ``kinematic_impulses`` "mask") or "zeros" (no simulator, zero
+    impulses normalised as they come)."""
+    trained = (meta.get("pairs") or {}).get("impulses", "zeros")
+    if trained == "zeros":
+        return "masked"
+    if use_dynamics:
+        return "simulator"
+    return "masked" if kinematic_impulses == "mask" else "zeros"
+
+
+def _mask_impulses(models, layout):
+    """``models`` with the impulse inputs normalised to exactly 0 (x_std = +inf)."""
+    x_std = np.array(models.norm["x_std"], np.float32)
+    x_std[layout.x_slices["impulses"]] = np.inf
+    return replace(models, norm=dict(models.norm, x_std=jnp.asarray(x_std)))
+
+
+def _with_window_mode(models, mode: str | None):
+    """``models`` with the phase module's inference window in ``mode`` (None or no window: unchanged)."""
+    cfg = models.config
+    if mode is None or cfg.window is None or cfg.window.mode == mode:
+        return models
+    return replace(models, config=replace(cfg, window=replace(cfg.window, mode=mode)))
+
+
+def rollout_setting(gen: Generator, cfg: EvalConfig) -> dict:
+    """The conditions a generator was rolled out under (every table and ``pomp eval`` JSON records it): the
+    input conditioning (``loop.condition_inputs``: the checkpoint's statistics, untrained and static columns
+    masked, the clip), what the impulse and phase inputs were trained on and are fed, the simulator, the
+    loop's phase filter and window, the sampler seed."""
+    lc = gen.models.config
+    pairs = gen.meta.get("pairs") or {}
+    if gen.kind in MODELS_WITH_LOOP:
+        phase_fed = "phase module" if lc.use_phase_module else "predicted phase"
+    else:
+        phase_fed = f"PFNN scalar phase ({gen.pfnn_phase})"
+    return {"input_conditioning": "loop.condition_inputs", "input_clip": lc.input_clip,
+            "masked_inputs": "untrained (phase / impulses trained as zeros), static (std at the floor, joints above "
+                             "the root)",
+            "impulses_trained": pairs.get("impulses"), "impulses_fed": gen.impulses_fed,
+            "phase_trained": pairs.get("phase"), "phase_fed": phase_fed,
+            "dynamics": bool(lc.use_dynamics), "physics": cfg.physics if lc.use_dynamics else None,
+            "phase_smoothing": lc.phase_smoothing if lc.use_phase_module else None,
+            "window_mode": lc.window.mode if lc.use_phase_module and lc.window is not None else None,
+            "anchor": lc.anchor if gen.kind in MODELS_WITH_LOOP else None, "sampler_seed": cfg.seed}
+
+
 def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_path=None, sim=None,
                    terrain=None, foot_rest: np.ndarray | None = None) -> Generator:
     """Load a ``pomp train`` checkpoint (POMP, POMP-MoE or PFNN) for rolling out on dataset ``ds``.
@@ -98,6 +152,8 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
     POMP / POMP-MoE: ``loop.load_models`` (with ``sim`` when cfg.use_dynamics, default ``dataset_sim``;
     ``pae_path`` default DATASET/models/pae_aligned.npz when cfg.use_phase_module and the file exists).
     PFNN: kinematic only; ``foot_rest`` (n_feet,) m: the feet's standing heights for its contact phase.
+    Both under cfg's rollout setting: the input clip, the impulses of a rollout without a simulator
+    (``impulse_source``), the loop's phase filter and window mode.
     """
     params, kcfg, meta = load_model(checkpoint_path)
     kind = meta["model"]
@@ -114,19 +170,29 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
         kw = {} if cfg.use_dynamics else {"skeleton": sk, "character": dataset_character(ds)}
         if cfg.phase_smoothing is not None:
             kw["phase_smoothing"] = float(cfg.phase_smoothing)
+        use_pem = cfg.use_phase_module and pae_path is not None
         models = load_models(checkpoint_path, pae_path, sim=sim if cfg.use_dynamics else None, terrain=terrain,
-                             fps=float(ds.fps), use_dynamics=cfg.use_dynamics,
-                             use_phase_module=cfg.use_phase_module and pae_path is not None, **kw)
-        return Generator(kind, models, meta, n_params(kind, params))
+                             fps=float(ds.fps), use_dynamics=cfg.use_dynamics, use_phase_module=use_pem,
+                             input_clip=cfg.input_clip, **kw)
+        models = _with_window_mode(models, cfg.window_mode)
+        fed = impulse_source(meta, cfg.use_dynamics, cfg.kinematic_impulses)
+        if fed == "masked":
+            models = _mask_impulses(models, meta["layout"])
+        files = {"kinematic": str(checkpoint_path), "pae": str(pae_path) if use_pem else None}
+        return Generator(kind, models, meta, n_params(kind, params), files=files, impulses_fed=fed)
     models = make_models(params, kcfg, mask_untrained_inputs(meta), meta["layout"], fps=float(ds.fps), skeleton=sk,
                          terrain=terrain, use_dynamics=False, use_phase_module=False, root=root_joint(sk),
-                         character=dataset_character(ds))
+                         character=dataset_character(ds), input_clip=cfg.input_clip)
+    fed = impulse_source(meta, False, cfg.kinematic_impulses)
+    if fed == "masked":
+        models = _mask_impulses(models, meta["layout"])
     feet = foot_joints(sk)
     rest = np.zeros(len(feet)) if foot_rest is None else np.asarray(foot_rest, np.float64)
     spec = PFNNSpec(meta["pairs"].get("pfnn_phase", "contacts"), tuple(int(f) for f in feet),
                     tuple(bool(is_left(sk.names[f])) for f in feet), tuple(float(v) for v in rest))
-    return Generator(kind, models, meta, n_params(kind, params), spec)
+    return Generator(kind, models, meta, n_params(kind, params), spec, files={"kinematic": str(checkpoint_path),
+                                                                           "pae": None}, impulses_fed=fed)
 
 
 __all__ = ["PFNNSpec", "Generator", "dataset_character", "dataset_ground_offset", "dataset_sim",
-           "make_terrain_for", "load_generator"]
+           "make_terrain_for", "impulse_source", "rollout_setting", "load_generator"]

@@ -14,6 +14,7 @@ Metrics and the reference each follows (see docs/metrics.md for the full text):
 - Penetration (Table 2): share of frames with a foot more than ``tolerance`` below the surface; mean depth.
 - Floating: share of frames with a foot marked in contact more than ``tolerance`` above the surface.
 - MPJPE (mm) and success (PHC, Luo et al. 2023: a clip fails if a joint is > 0.5 m off at any frame).
+- Jerk: mean |third difference| of joint positions (m/s^3) after subsampling to 30 fps (issue 22's measure).
 - Runtime per frame (ms) and parameter count.
 """
 
@@ -40,6 +41,8 @@ TOE_HEIGHT_THRESHOLD = 0.025
 HEEL_HEIGHT_THRESHOLD = 0.033
 # PHC (Luo et al. 2023) success threshold: 0.5 m.
 SUCCESS_THRESHOLD = 0.5
+# Jerk is measured on the motion subsampled to this rate (frames per second).
+JERK_FPS = 30.0
 
 
 # ----------------------------------------------------------------------------------------- helpers
@@ -382,6 +385,41 @@ def tracking_summary(pred: Array, ref: Array, *, mask: Array | None = None,
     }
 
 
+# ------------------------------------------------------------------------------------------- jerk
+
+def jerk_stride(fps: float, target_fps: float = JERK_FPS) -> int:
+    """Subsampling stride from ``fps`` to ``target_fps`` (an integer ratio, else PompInputError)."""
+    r = float(fps) / float(target_fps)
+    if r < 1.0 - 1e-6 or abs(r - round(r)) > 1e-6:
+        raise PompInputError(f"fps {fps:g} is not a whole multiple of the jerk rate {target_fps:g}", field="fps")
+    return int(round(r))
+
+
+@functools.partial(jax.jit, static_argnames=("stride",))
+def jerk(positions: Array, stride: int, target_fps: float = JERK_FPS, *, mask: Array | None = None,
+         joint_mask: Array | None = None) -> Array:
+    """Mean jerk of one clip in m/s^3: positions (F, J, 3) m subsampled every ``stride`` frames (to
+    ``target_fps``), third difference p[k+3] - 3 p[k+2] + 3 p[k+1] - p[k] times target_fps^3, its norm
+    averaged over the ``joint_mask`` (J,) joints and the subsampled k whose four frames are all in ``mask`` (F,)."""
+    check_shape("positions", positions, (None, None, 3))
+    m = _frame_mask(mask, positions.shape[0])[::stride]
+    p = positions[::stride]
+    d3 = p[3:] - 3.0 * p[2:-1] + 3.0 * p[1:-2] - p[:-3]
+    mag = jnp.sqrt(jnp.sum(d3 * d3, axis=-1) + 1e-20) * target_fps ** 3              # (K - 3, J)
+    valid = m[3:] * m[2:-1] * m[1:-2] * m[:-3]
+    w = valid[:, None] * _joint_weights(joint_mask, positions.shape[1])[None, :]
+    return _safe_div(jnp.sum(mag * w), jnp.sum(w))
+
+
+def jerk_batch(positions: Array, fps: float, *, mask: Array | None = None, joint_mask: Array | None = None,
+               target_fps: float = JERK_FPS) -> Array:
+    """``jerk`` over clips (B, F, J, 3) at ``fps`` (a whole multiple of ``target_fps``), mask (B, F),
+    joint_mask (J,) shared. Returns (B,) m/s^3."""
+    check_shape("positions", positions, (None, None, None, 3))
+    stride = jerk_stride(fps, target_fps)
+    return _vmap_clips(lambda p, m: jerk(p, stride, target_fps, mask=m, joint_mask=joint_mask), (positions, mask))
+
+
 # ------------------------------------------------------------------------- runtime and model size
 
 class RuntimeStats(NamedTuple):
@@ -445,5 +483,5 @@ __all__ = [
     "foot_skating_per_frame", "foot_skating", "foot_skating_batch",
     "Penetration", "penetration", "penetration_batch", "floating", "floating_batch",
     "mpjpe", "mpjpe_batch", "tracking_success", "tracking_success_batch", "tracking_summary",
-    "RuntimeStats", "runtime_per_frame", "parameter_count", "format_param_count",
+    "JERK_FPS", "jerk_stride", "jerk", "jerk_batch", "RuntimeStats", "runtime_per_frame", "parameter_count", "format_param_count",
 ]

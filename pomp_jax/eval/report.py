@@ -15,6 +15,7 @@ from pomp_jax.eval.metrics import format_param_count
 DEFAULT_FORMATS: dict[str, str] = {
     "fmd": "{:.2f}",
     "foot_skating": "{:.3f}",
+    "jerk": "{:.0f}",
     "penetration": "{:.1%}",
     "floating": "{:.1%}",
     "success_rate": "{:.1%}",
@@ -76,10 +77,11 @@ def markdown_table(results: Mapping[str, Mapping[str, Any]], *, columns: Sequenc
     return "\n".join(lines) + "\n"
 
 
-ROW_KEYS = ("fmd", "foot_skating", "penetration", "collider_penetration", "floating", "root_path_error_m",
-            "success_rate", "mpjpe_mm", "ext_force_mean", "ext_share_above", "runtime_ms", "n_params")
-HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "penetration": "penetration",
-           "collider_penetration": "collider pen.", "floating": "floating",
+ROW_KEYS = ("fmd", "foot_skating", "jerk", "penetration", "collider_penetration", "floating",
+            "root_path_error_m", "success_rate", "mpjpe_mm", "ext_force_mean", "ext_share_above", "runtime_ms",
+            "n_params")
+HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "jerk": "jerk (m/s^3)",
+           "penetration": "penetration", "collider_penetration": "collider pen.", "floating": "floating",
            "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
            "ext_force_mean": "ext. F/mg", "ext_share_above": "ext. > 5 %",
            "runtime_ms": "ms/frame", "n_params": "params"}

@@ -71,7 +71,8 @@ def _centre_amplitudes(layout, phase: Array) -> tuple[Array, Array]:
 
 def pfnn_step(spec: PFNNSpec, models, carry, controls_t):
     """One frame of PFNN (kinematic only), the structure of ``loop.pomp_step`` without the simulator and
-    the PAE: x_i from the state (``loop.assemble_x``), y_i = PFNN(x_i, phase_{i-1}), target pose, the
+    the PAE: x_i from the state (``loop.assemble_x``) conditioned as the loop's (``loop.condition_inputs``),
+    y_i = PFNN(x_i, phase_{i-1}), target pose, the
     loop's next state (``loop.root_frame_motion``, ``loop.next_state``); then the scalar phase of frame i
     (module doc). carry: (LoopState, PFNNPhase)."""
     state, ph = carry
@@ -79,7 +80,7 @@ def pfnn_step(spec: PFNNSpec, models, carry, controls_t):
     lay = cfg.layout
     key, _ = jax.random.split(state.key)
     x = L.assemble_x(models, state, controls_t)
-    xn = (x - models.norm["x_mean"]) / models.norm["x_std"]
+    xn = L.condition_inputs(cfg, models.norm, x)              # the loop's conditioning (statistics, mask, clip)
     if spec.mode == "pae":
         pe, amp = _centre_amplitudes(lay, state.phase)
         amp_sum = ph.amp + amp

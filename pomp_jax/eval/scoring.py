@@ -1,14 +1,16 @@
 """What ``pomp eval`` measures (docs/metrics.md) and ``evaluate``, which generates and measures.
 
 Metrics over the frames after ``warmup_s`` (the rest-pose start is a transient) and before the clip's end:
-MANN foot skating (m/s), penetration and floating of the foot joints against the terrain, the collider
+MANN foot skating (m/s), jerk (m/s^3 at 30 fps), penetration and floating of the foot joints against the terrain, the collider
 penetration of the simulated character's foot colliders dressed on the poses, FMD of 1 s windows embedded by
 the ``pomp fmd-encoder`` network against the split's real windows, the root path error against the clip
 (m), with dynamics the tracking of the kinematic target by the simulated body (MPJPE mm, PHC success) and
 the number of simulator resets and the external wrench on the root (``external_wrench``, over every physics
 step of the clips' frames, the start included; null for a model without a simulator), the runtime per frame
-and the parameter count. The same foot metrics on the
-split's mocap are the ``mocap`` reference row (and on ``pomp simulate``'s replay the ``replay`` row).
+and the parameter count. The same foot metrics and jerk on the
+split's mocap are the ``mocap`` reference row (and on ``pomp simulate``'s replay the ``replay`` row). The result
+records its rollout setting (``generators.rollout_setting``), the code state (``provenance.code_state``) and the
+sha256 of every model file read.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from dataclasses import asdict, dataclass, replace
 import jax.numpy as jnp
 import numpy as np
 
+from pomp_jax.checkpoint import file_sha256
 from pomp_jax.errors import PompInputError
 from pomp_jax.eval import metrics as M
 from pomp_jax.eval.clips import (ClipBatch, clip_controls, clip_rotations, foot_rest_heights, metric_mask,
@@ -27,12 +30,14 @@ from pomp_jax.eval.config import EvalConfig
 from pomp_jax.eval.fmd_encoder import (dataset_windows, embed_in_batches, load_encoder, predict,
                                        root_frame_features, window_frames)
 from pomp_jax.eval.generators import (Generator, dataset_character, dataset_ground_offset, load_generator,
-                                      make_terrain_for)
+                                      make_terrain_for, rollout_setting)
 from pomp_jax.eval.rollouts import run_generation
 from pomp_jax.motion.canonical import root_joint
 from pomp_jax.motion.prepared import PreparedDataset
 from pomp_jax.motion.features import (FeatureConfig, across_pairs, facing_directions, foot_joints,
                                       left_right_pairs)
+from pomp_jax.motion.skeleton import ancestors
+from pomp_jax.provenance import code_state
 from pomp_jax.sim.character import foot_colliders
 from pomp_jax.sim.clearance import collider_geom_ids, geom_clearance
 from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
@@ -125,6 +130,28 @@ def collider_penetration(models, ds, root: np.ndarray, rotations: np.ndarray, ma
         return {**out, "collider_penetration": None, "collider_penetration_mean_depth_m": None}
     clear = foot_collider_clearance(character, offset, root, rotations, terrain)
     return {**out, **collider_metrics(clear, mask, tolerance)}
+
+
+# --------------------------------------------------------------------------------------------------- jerk
+def jerk_metric(world: np.ndarray, mask: np.ndarray, fps: float, skeleton) -> float | None:
+    """Mean jerk (m/s^3) of world positions (B, F, J, 3) over the ``mask`` (B, F) frames, subsampled to 30 fps
+    (``metrics.jerk_batch``), per clip then averaged; the joints above the root joint (static parents such as
+    Bandai's ``joint_Root``) left out. None when ``fps`` is not a whole multiple of 30."""
+    try:
+        M.jerk_stride(fps)
+    except PompInputError:
+        return None
+    above = set(ancestors(skeleton.parents, root_joint(skeleton)))
+    joints = np.array([j not in above for j in range(skeleton.num_joints)])
+    return float(np.mean(np.asarray(M.jerk_batch(jnp.asarray(world, jnp.float32), fps, mask=jnp.asarray(mask),
+                                                 joint_mask=jnp.asarray(joints)))))
+
+
+def model_files(gen: Generator, fmd_path=None) -> dict:
+    """{role: {"path", "sha256"}} of the model files a result was made with (kinematic checkpoint, aligned
+    PAE, FMD encoder; None when not used)."""
+    paths = dict(gen.files or {"kinematic": None}, fmd_encoder=None if fmd_path is None else str(fmd_path))
+    return {k: None if v is None else {"path": str(v), "sha256": file_sha256(v)} for k, v in paths.items()}
 
 
 # ---------------------------------------------------------------------------------------------------- FMD
@@ -255,8 +282,10 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
                  "training_seed": (gen.meta.get("train_config") or {}).get("seed"),
                  "use_dynamics": bool(gen.models.config.use_dynamics),
                  "use_phase_module": bool(gen.models.config.use_phase_module),
-                 "pairs": gen.meta.get("pairs"), "pfnn_phase": gen.pfnn_phase, "load_s": load_s, **timing}
+                 "pairs": gen.meta.get("pairs"), "pfnn_phase": gen.pfnn_phase,
+                 "rollout_setting": rollout_setting(gen, cfg), "code": code_state(), "load_s": load_s, **timing}
     res.update(foot_metrics(out.positions, mask, **fm))
+    res["jerk"] = jerk_metric(out.positions, mask, batch.fps, sk)
     err = np.linalg.norm(out.root_pos - batch.root, axis=-1)
     res["root_path_error_m"] = float(np.sum(err * mask) / max(mask.sum(), 1))
     if gen.models.config.use_dynamics:
@@ -267,6 +296,7 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
                     "mpjpe_success_mm": ts["mpjpe_success_mm"], "resets": int(np.sum(out.failed & mask))})
     res["external_wrench"] = None if out.wrench is None else wrench_summary(out.wrench, batch.mask)
     ref = foot_metrics(batch.world, mask, **fm)
+    ref["jerk"] = jerk_metric(batch.world, mask, batch.fps, sk)
     # foot colliders of the simulated character, dressed on every model's poses (and on the mocap's)
     col = dict(mask=mask, terrain=terrain, tolerance=cfg.penetration_tolerance)
     res.update(collider_penetration(gen.models, ds, out.pose_root, out.pose_rotations, log=log, **col))
@@ -277,15 +307,16 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
     res["mocap"] = ref
     replayed = replay_world(ds, batch)
     if replayed is not None:
-        res["replay"] = foot_metrics(replayed, mask, **fm)
+        res["replay"] = dict(foot_metrics(replayed, mask, **fm), jerk=jerk_metric(replayed, mask, batch.fps, sk))
     if scorer is None and fmd_encoder is not None:
         scorer = load_fmd_scorer(fmd_encoder, ds, cfg.split, cfg.stride_seconds)
     if scorer is not None:
         _fmd_entries(res, scorer, ds, out, batch, mask, replayed)
+    res["model_files"] = model_files(gen, None if scorer is None else scorer.path)
     res["_rollout"] = out
     res["_mask"] = mask
     return res
 
 
 __all__ = ["foot_metrics", "foot_collider_clearance", "collider_metrics", "collider_penetration",
-           "motion_windows", "FMDScorer", "load_fmd_scorer", "evaluate"]
+           "jerk_metric", "model_files", "motion_windows", "FMDScorer", "load_fmd_scorer", "evaluate"]

@@ -29,6 +29,8 @@ from pomp_jax.motion.canonical import body_joints
 from pomp_jax.motion.dataset import PrepareConfig, prepare
 from pomp_jax.motion.prepared import PreparedDataset, split_of
 from pomp_jax.motion.synthetic import synthetic_walk
+from pomp_jax.phase.io import save_model as save_pae
+from pomp_jax.phase.pae import PAEConfig, pae_init
 
 # A tiny model config (kinematic.train.TrainOptions.model_changes), as tests/test_kinematic_cli.py's.
 TINY = (("gate_hidden", (8,)), ("expert_hidden", 16), ("d_w", 16), ("den_hidden", 16), ("time_dim", 8),
@@ -158,5 +160,21 @@ def smoke_encoder(ds, path: str | Path, epochs: int = 0, seconds: float = 1.0) -
     return path
 
 
+def smoke_pae(ds, path: str | Path, checkpoint_path: str | Path, seed: int = 0) -> Path:
+    """An untrained aligned-PAE stand-in matching the layout of ``checkpoint_path`` (its phase channels and
+    trajectory samples), a 1 s window at the dataset's fps, unit statistics: lets a smoke run switch the loop's
+    phase encoding module on. Existing files are kept."""
+    path = Path(path)
+    if path.exists():
+        return path
+    lay = checkpoint.load_meta(checkpoint_path)["layout"]
+    j = ds.skeleton().num_joints
+    cfg = PAEConfig(fps=float(ds.fps), window_seconds=1.0, latent_channels=int(lay["phase_channels"]),
+                    trajectory_samples=int(lay["trajectory_samples"]), kernel_size=2 * int(round(0.125 * ds.fps)) + 1)
+    stats = {"mean": np.zeros(3 * j, np.float32), "std": np.ones(3 * j, np.float32)}
+    save_pae(path, pae_init(jax.random.PRNGKey(seed), cfg, 3 * j), cfg, stats, {"untrained": True, "smoke": True})
+    return path
+
+
 __all__ = ["TINY", "TINY_PFNN", "smoke_names", "smoke_dataset", "untrained_checkpoint", "smoke_models",
-           "smoke_encoder"]
+           "smoke_encoder", "smoke_pae"]

@@ -132,6 +132,16 @@ def assemble_x(models: LoopModels, state: LoopState, controls_t: Controls) -> ja
     return assemble(parts, lay.x_slices, batch_dims=0, xp=jnp)
 
 
+def condition_inputs(cfg: LoopConfig, norm: dict, x: jax.Array) -> jax.Array:
+    """The network input of x (..., d_x): (x - x_mean) / x_std with the checkpoint's statistics (masked columns,
+    x_std = +inf, exactly 0), clipped to +-``cfg.input_clip`` standard deviations when set. The one input
+    conditioning of every generator (the loop's kinematic module and PFNN's rollout)."""
+    xn = (x - norm["x_mean"]) / norm["x_std"]
+    if cfg.input_clip is not None:          # inputs far outside the training range (e.g. contact spikes)
+        xn = jnp.clip(xn, -cfg.input_clip, cfg.input_clip)
+    return xn
+
+
 def target_pose(cfg: LoopConfig, y_parts: dict, root_pos: jax.Array, root_yaw: jax.Array,
                 ancestors: tuple[int, ...] = ()) -> Pose:
     """Target Pose (canonical world) from y's rot6d and positions in the root frame (root_pos, root_yaw)."""
@@ -165,9 +175,7 @@ def kinematic_stage(models: LoopModels, state: LoopState, controls_t: Controls) 
     key, k_kin = jax.random.split(state.key)
     x = assemble_x(models, state, controls_t)
     norm = models.norm
-    xn = (x - norm["x_mean"]) / norm["x_std"]
-    if cfg.input_clip is not None:          # inputs far outside the training range (e.g. contact spikes)
-        xn = jnp.clip(xn, -cfg.input_clip, cfg.input_clip)
+    xn = condition_inputs(cfg, norm, x)
     gs = lay.gate_slice
     yn = kinematic_apply(models.kinematic, cfg.kinematic, xn[None], xn[None, gs], key=k_kin,
                          steps=cfg.kinematic_steps)[0]
