@@ -31,7 +31,8 @@ from pomp_jax.sim.clearance import blend_poses, substep_qpos, substep_targets  #
 from pomp_jax.sim.controller import SetPoint  # noqa: E402
 from pomp_jax.sim.pd import LEGACY_PD, PDConfig  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes, residual_scale, residual_scale_np, xfrc, xfrc_np  # noqa: E402
-from pomp_jax.sim.pose import Pose  # noqa: E402
+from pomp_jax.sim.pose import (Pose, make_pose_map, pose_to_qpos, poses_to_qpos_np, qpos_to_pose,  # noqa: E402
+                               qpos_to_poses_np)
 from pomp_jax.sim.runner import CRunner, MJXRunner  # noqa: E402
 from pomp_jax.sim.scene import build_model, scene_xml  # noqa: E402
 from pomp_jax.sim.step import SimConfig, make_sim, sim_meta  # noqa: E402
@@ -311,3 +312,26 @@ def test_mjx_runner_matches_the_c_runner():
     np.testing.assert_allclose(m_t[:3], c_t[:3], atol=1e-3)
     assert c_t[-10:, :2].mean() > 1.0
     np.testing.assert_allclose(m_t[-10:, :2].mean(), c_t[-10:, :2].mean(), rtol=0.02)
+
+
+# ------------------------------------------------------------------------------------------------------
+# Pose <-> qpos: the JAX (one pose, float32) and the batched float64 NumPy conversions
+
+def test_pose_qpos_conversions_jax_and_numpy_agree(tiny):
+    """``pose_to_qpos`` / ``qpos_to_pose`` (JAX) against ``poses_to_qpos_np`` / ``qpos_to_poses_np`` on random
+    poses, both ways, to float32 precision (atol 1e-5 on qpos, on quaternions up to sign)."""
+    ch, m = tiny
+    pm = replace(make_pose_map(ch, m), height_offset=0.05)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        root = rng.normal(size=3)
+        rot = rng.normal(size=(pm.num_joints, 4))
+        rot /= np.linalg.norm(rot, axis=-1, keepdims=True)
+        q_np = poses_to_qpos_np(pm, root[None], rot[None])[0]
+        q_jx = np.asarray(pose_to_qpos(pm, Pose(jnp.asarray(root, jnp.float32), jnp.asarray(rot, jnp.float32))))
+        np.testing.assert_allclose(_same_sign(q_jx, q_np, pm), q_np, atol=1e-5)
+        r_np, rot_np = qpos_to_poses_np(pm, q_np[None])
+        back = qpos_to_pose(pm, jnp.asarray(q_np, jnp.float32))
+        np.testing.assert_allclose(np.asarray(back.root_pos), r_np[0], atol=1e-5)
+        dots = np.abs(np.sum(np.asarray(back.rotations) * rot_np[0], axis=-1))
+        np.testing.assert_allclose(dots, 1.0, atol=1e-5)
