@@ -12,14 +12,22 @@ need a retrained model; they are listed as not measured. Per row and seed: FMD, 
 success, the external wrench's share of physics steps above 5 % outside pushes (and MPJPE, resets); per row
 the mean and range over the seeds, beside the mocap of the same clips.
 
+``--impulses``: the kinematic-only rows instead (no simulator, so no contact impulses): the model without
+its dynamic module, and PFNN checkpoints (``--pfnn LABEL=PATH``, e.g. one trained on the replay's impulses
+and one trained without), fed masked impulses (normalised to 0, the training mean: the default) or zero
+impulses, and the setting of the tables before issue 24 (zeros, PFNN's inputs unclipped). Writes
+experiments/results/impulse_inputs.json.
+
     .venv/bin/python experiments/ablation.py DATASET [--model DIR] [--split val] [--characters 8]
         [--frames 300] [--seeds 0 1] [--rows defaults 'phase filter off' ...] [--out JSON]
-    .venv/bin/python experiments/ablation.py --smoke
+    .venv/bin/python experiments/ablation.py DATASET --impulses [--pfnn replay=P zeros=P]
+    .venv/bin/python experiments/ablation.py --smoke [--impulses]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -56,16 +64,84 @@ def run_metrics(r: dict) -> dict:
             "mpjpe_mm": r.get("mpjpe_mm"), "resets": r.get("resets")}
 
 
-def over_seeds(per_seed: dict) -> tuple[dict, dict]:
+def over_seeds(per_seed: dict, metrics=METRICS) -> tuple[dict, dict]:
     """(mean, [min, max]) of each metric over the seeds (None where a seed has none)."""
     mean, rng = {}, {}
-    for k in METRICS:
+    for k in metrics:
         vals = [m[k] for m in per_seed.values()]
         if any(v is None for v in vals):
             mean[k], rng[k] = None, None
             continue
         mean[k], rng[k] = float(np.mean(vals)), [float(min(vals)), float(max(vals))]
     return mean, rng
+
+
+def merge_runs(old: dict, new: dict) -> dict:
+    """``new`` with the seeds of ``old`` (an ablation JSON of the same model files, dataset, split, clips, frames,
+    rows and rollout settings; their seeds disjoint) folded in; the runs' records kept under ``runs``."""
+    from pomp_jax.errors import PompInputError
+
+    for k in ("dataset", "split", "clips", "frames", "model_files", "rollout_setting"):
+        if old.get(k) != new.get(k):
+            raise PompInputError(f"--add-to: {k} differs from the earlier run's", field="add_to")
+    if set(old["seeds"]) & set(new["seeds"]) or set(old["rows"]) != set(new["rows"]):
+        raise PompInputError("--add-to: the seeds must be new and the rows the same", field="add_to")
+    rows = {}
+    for name, row in new["rows"].items():
+        per_seed = {**old["rows"][name]["per_seed"], **row["per_seed"]}
+        mean, rng = over_seeds(per_seed)
+        rows[name] = dict(row, per_seed=per_seed, mean=mean, range=rng,
+                          external_wrench={**old["rows"][name]["external_wrench"], **row["external_wrench"]})
+    record = ("command", "smoke", "hardware", "date", "code", "release")
+    runs = old.get("runs") or [{k: old.get(k) for k in record} | {"seeds": old["seeds"]}]
+    return dict(new, rows=rows, seeds=sorted(old["seeds"] + new["seeds"]),
+                runs=runs + [{k: new.get(k) for k in record} | {"seeds": new["seeds"]}])
+
+
+# kinematic-only rows of --impulses: (label, EvalConfig fields); the tables before issue 24 fed zero impulses,
+# and PFNN's inputs unclipped (the loop's were clipped)
+IMPULSE_SETTINGS = (("masked", {"kinematic_impulses": "mask"}), ("zeros", {"kinematic_impulses": "zeros"}),
+                    ("zeros, inputs unclipped", {"kinematic_impulses": "zeros", "input_clip": None}))
+KINEMATIC_METRICS = ("fmd", "foot_skating", "jerk")
+
+
+def impulse_rows(ds, models: dict, pae, base, scorer, rest, seeds, log=print) -> tuple[dict, dict, dict]:
+    """The --impulses rows: every checkpoint of ``models`` ({label: path}, kinematic only; ``pae`` the phase
+    module of the POMP ones) under each of ``IMPULSE_SETTINGS`` (PFNN's unclipped row only for PFNN: the
+    setting its table rows had; a checkpoint trained on zero impulses has them masked whatever is asked).
+    Returns (rows, rollout settings, model files)."""
+    from pomp_jax.eval.generators import load_generator, make_terrain_for, rollout_setting
+    from pomp_jax.eval.scoring import evaluate, model_files
+
+    rows, settings, files = {}, {}, {}
+    for label, ckpt in models.items():
+        seen = set()
+        for what, fields in IMPULSE_SETTINGS:
+            cfg = replace(base, use_dynamics=False, **fields)
+            gen = load_generator(ckpt, ds, cfg, pae_path=pae, terrain=make_terrain_for(cfg), foot_rest=rest)
+            key = (gen.impulses_fed, gen.models.config.input_clip)
+            if key in seen or (gen.kind != "pfnn" and gen.models.config.input_clip is None):
+                continue
+            seen.add(key)
+            trained = gen.meta["pairs"].get("impulses")
+            row = (f"{label}, impulses {what}" if trained != "zeros" else
+                   f"{label}, impulses masked (trained as zeros)" + (", inputs unclipped" if key[1] is None else ""))
+            per_seed = {}
+            for seed in (seeds if gen.kind != "pfnn" else seeds[:1]):       # PFNN draws nothing: one seed
+                r = evaluate(ckpt, ds, replace(cfg, seed=seed), scorer=scorer, generator=gen, log=lambda *_: None)
+                per_seed[str(seed)] = {k: r.get(k) for k in KINEMATIC_METRICS}
+                log(f"[ablation --impulses] {row:60s} seed {seed}: " + ", ".join(
+                    f"{k} {v:.4g}" for k, v in per_seed[str(seed)].items() if v is not None))
+            mean, rng = over_seeds(per_seed, KINEMATIC_METRICS)
+            pairs, tc = gen.meta.get("pairs") or {}, gen.meta.get("train_config") or {}
+            rows[row] = {"checkpoint": label, "mean": mean, "range": rng, "per_seed": per_seed,
+                         "impulses_trained": trained,
+                         "training": {"dataset": gen.meta.get("dataset"), "clips": pairs.get("clips"),
+                                      "pairs": pairs.get("pairs"), "epochs": tc.get("epochs"),
+                                      "seed": tc.get("seed"), "n_params": gen.n_params}}
+            settings[row] = {k: v for k, v in rollout_setting(gen, cfg).items() if k != "sampler_seed"}
+            files[label] = model_files(gen, scorer.path)
+    return rows, settings, files
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -88,6 +164,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     ap.add_argument("--rows", nargs="+", default=list(ROWS), help=f"rows of {list(ROWS)}")
+    ap.add_argument("--add-to", default=None, metavar="JSON",
+                    help="an earlier ablation JSON of the same model, dataset, split, clips and frames: its seeds are "
+                         "kept and --seeds (new ones) added, means and ranges recomputed over all of them")
+    ap.add_argument("--impulses", action="store_true", help="the kinematic-only rows' impulse inputs (module doc)")
+    ap.add_argument("--pfnn", nargs="*", default=[], metavar="LABEL=PATH", help="PFNN checkpoints for --impulses")
+    ap.add_argument("--note", default=None, help="how the --pfnn checkpoints were made (recorded as is)")
     ap.add_argument("--smoke", action="store_true", help="tiny synthetic dataset and untrained model (tests)")
     ap.add_argument("--work", default=None, help="folder for the smoke dataset and models")
     ap.add_argument("--out", default=None, help=f"JSON (default experiments/results/{NAME}.json; smoke: in --work)")
@@ -101,7 +183,9 @@ def main(argv: list[str] | None = None) -> dict:
 
         work = Path(work_dir(args))
         ds = smoke_dataset(work)
-        kin = smoke_models(ds, work / "models", ("pomp",))["pomp"]
+        made = smoke_models(ds, work / "models", ("pomp", "pfnn") if args.impulses else ("pomp",))
+        kin = made["pomp"]
+        args.pfnn = [f"smoke PFNN={made['pfnn']}"] if args.impulses else []
         pae = smoke_pae(ds, work / "models" / "pae_aligned.npz", kin)
         enc = smoke_encoder(ds, work / "models" / "fmd_encoder.npz")
         args.characters, args.frames = 2, 40
@@ -113,13 +197,24 @@ def main(argv: list[str] | None = None) -> dict:
         enc = Path(args.fmd_encoder) if args.fmd_encoder else ds.path / "models" / "fmd_encoder.npz"
         if not enc.exists():
             raise PompInputError("no FMD encoder (pomp fmd-encoder DATASET ENC or --fmd-encoder)", path=enc)
-    out = Path(args.out) if args.out else (Path(work_dir(args)) / f"{NAME}.json" if args.smoke
-                                           else RESULTS / f"{NAME}.json")
+    name = "impulse_inputs" if args.impulses else NAME
+    out = Path(args.out) if args.out else (Path(work_dir(args)) / f"{name}.json" if args.smoke
+                                           else RESULTS / f"{name}.json")
     base = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, use_dynamics=True,
                       physics="mujoco", warmup_s=0.1 if args.smoke else EvalConfig.warmup_s)
     scorer = load_fmd_scorer(enc, ds, args.split)
     names = select_eval_clips(ds, args.split, args.characters)
     rest = foot_rest_heights(ds, names)
+    if args.impulses:
+        models = {"POMP w/o DM": kin, **{k: Path(v) for k, v in (kv.split("=", 1) for kv in args.pfnn)}}
+        rows, settings, files = impulse_rows(ds, models, pae, base, scorer, rest, args.seeds)
+        res = {"experiment": name, **run_record(args, argv, "ablation.py"), "dataset": str(ds.path),
+               "split": args.split, "release": release, "clips": names, "frames": args.frames,
+               "seeds": list(args.seeds), "fmd_encoder": str(enc), "model_files": files, "rows": rows,
+               "rollout_setting": settings, "metrics": list(KINEMATIC_METRICS), "note": args.note}
+        write_json(res, out, echo=False)
+        print(f"[ablation --impulses] wrote {out}")
+        return res
     rows, settings, mocap, files = {}, {}, None, None
     for row in args.rows:
         cfg = replace(base, **ROWS[row])
@@ -143,6 +238,8 @@ def main(argv: list[str] | None = None) -> dict:
            "split": args.split, "release": release, "clips": names, "frames": args.frames,
            "seeds": list(args.seeds), "fmd_encoder": str(enc), "model_files": files, "rows": rows,
            "not_measured": NOT_MEASURED, "mocap": mocap, "rollout_setting": settings, "metrics": list(METRICS)}
+    if args.add_to:
+        res = merge_runs(json.loads(Path(args.add_to).read_text()), res)
     write_json(res, out, echo=False)
     print(f"[ablation] wrote {out}")
     return res

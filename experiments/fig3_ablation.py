@@ -66,8 +66,8 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
     from pomp_jax.controls import joystick_controls
     from pomp_jax.eval.clips import foot_rest_heights
     from pomp_jax.eval.config import EvalConfig
-    from pomp_jax.eval.generators import load_generator
-    from pomp_jax.eval.scoring import collider_penetration, foot_metrics
+    from pomp_jax.eval.generators import load_generator, rollout_setting
+    from pomp_jax.eval.scoring import collider_penetration, foot_metrics, model_files
     from pomp_jax.motion.features import foot_joints
 
     dyn, pem = VARIANTS[variant]
@@ -132,7 +132,9 @@ def run_variant(ckpt, ds, variant: str, args, pae_path=None) -> dict:
     after[0, SEGMENT:] = True
     fm = foot_metrics(sim[None], after, fps, feet, rest, heel, terrain=t1)
     fm.update(collider_penetration(m1, ds, pose_root, pose_rot, after, t1))
-    return {"variant": variant, "dynamics": dyn, "phase_module": pem, "frames": frames, "obstacle_frame": SEGMENT,
+    return {"variant": variant, "rollout_setting": rollout_setting(gen, dataclasses.replace(cfg, seed=args.seed)),
+            "model_files": model_files(gen), "dynamics": dyn, "phase_module": pem, "frames": frames,
+            "obstacle_frame": SEGMENT,
             "obstacle_z": [dist, dist + args.box_depth], "box_height": args.box_height,
             "root_z": sim[:, root, 2].tolist(), "root_y": sim[:, root, 1].tolist(),
             "sim_speed": speed(sim).tolist(), "target_speed": speed(tgt).tolist(),

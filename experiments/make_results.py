@@ -2,7 +2,8 @@
 
 Each section shows our table beside the paper's, the command, data, hardware and date of the run, and a
 warning banner when the run was a ``--smoke`` run (tiny synthetic data and untrained models) or used small
-models. Nothing in docs/results.md is typed by hand except the fixed reading notes below each table.
+models. Nothing in docs/results.md is typed by hand: the reading notes below each table are written from the same
+JSON (results_notes.py), so every number on the page comes from a result file.
 
     .venv/bin/python experiments/make_results.py [JSON ...] [--out docs/results.md]
 """
@@ -17,6 +18,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import PAPER, REPO, RESULTS  # noqa: E402
+from results_notes import (NOTES, REFERENCE_ROWS, fmd_scale_note, pct, seeds_note, table3_note,  # noqa: E402
+                           why_note)
+
+from pomp_jax.sim.wrench import THRESHOLD  # noqa: E402
 
 ATTRIBUTION = (
     "Data: the Bandai-Namco-Research-Motiondataset (CC BY-NC 4.0, (c) 2022 Bandai Namco Research Inc.), the "
@@ -24,106 +29,27 @@ ATTRIBUTION = (
     "motion clips (MIT, (c) 2018 Xue Bin Peng), as described in docs/data.md; smoke runs use the project's "
     "procedural synthetic walks (pomp_jax/motion/synthetic.py).")
 
-NOTES = {
-    "table1": ("FMD values are only comparable within one encoder (ours is trained by `pomp fmd-encoder` on the "
-               "same dataset, 10 epochs, on the body joints only: docs/metrics.md; the paper's encoder is not "
-               "published), and foot skating here is in m/s with the MANN weighting of docs/metrics.md (the paper "
-               "gives no unit). With `--dynamics` the POMP and POMP-MoE rows run the closed loop with C MuJoCo "
-               "between the jitted network stages (`pomp_jax.realtime`), the characters stepped one after another; "
-               "PFNN is a kinematic rollout of the whole batch in one jitted call. Runtimes are CPU milliseconds "
-               "per frame for the batch, not the paper's RTX 3090 per-character numbers. The models are the "
-               "CPU-trained small ones of docs/model.md (10 epochs, 20-25 minutes for POMP and POMP-MoE), all "
-               "three trained on the same pairs of the fixed character's replays (docs/physics.md). The replayed "
-               "mocap row is `pomp simulate`'s replay of the same clips (the simulator tracking the real motion): "
-               "the floor for a simulated row. Two changes to the loop's phase encoding module since the first "
-               "tables (docs/phase.md): its window fed the PAE the velocity of Bandai's static `joint_Root` "
-               "(carried along with the root in the loop; ~10^5 standard deviations at the PAE's std floor), so "
-               "the phase that gates the experts had 40 % of the data's amplitude and the targets jittered (fixed "
-               "last version; the same fault the FMD encoder had, docs/metrics.md); and the PEM's phase of one "
-               "simulated window changed 0.59-0.63 per frame against the training data's 0.44-0.46 (13 windows "
-               "per frame), which stayed in the targets. This version reads it through a phase-locked filter "
-               "(`LoopConfig.phase_smoothing` 0.75, chosen on val and checked on train: 0.47-0.48 per frame). "
-               "With both, FMD follows the paper: POMP 71 (71-90 over three encoders) < POMP-MoE 87 (87-104) < "
-               "PFNN 139 (139-164), POMP ahead on each encoder (last version, the window fixed, no filter: "
-               "POMP-MoE 67 < POMP 100; before the fix POMP-MoE fell, FMD 525, and POMP scored 80). Foot "
-               "skating: POMP 0.427 and POMP-MoE 0.425 m/s, a tie, both well ahead of PFNN's 0.929 (last "
-               "version POMP 0.458 < POMP-MoE 0.487; before the fix POMP 0.865): 2.4x the mocap's 0.175 and "
-               "1.2x the replay's 0.365. Tracking success: POMP 15 of 16 (93.8 %, MPJPE 41 mm, root path "
-               "error 0.60 m; 87.5 % last version), POMP-MoE 16 of 16 (30 mm, 0.79 m). Styles reproduced: POMP "
-               "2/2, POMP-MoE 1/2. A second training seed of both models is below (\"Table 1 over training seeds\"): "
-               "POMP ahead on FMD again and on skating too. These are 0.39 M-parameter models trained for 10 CPU "
-               "epochs, not the paper's 22 M."),
-    "table2": ("Penetration: share of frames with a foot joint more than 1 cm below its standing height over "
-               "the terrain; collider penetration: share of frames with one of the simulated character's foot "
-               "colliders, dressed on the pose, more than 1 cm below the terrain (corner by corner; the same "
-               "measure for every row, docs/metrics.md). The kinematic models were trained on flat-ground data, "
-               "so the terrain heights in x are outside their training distribution and their feet go through "
-               "the bumps and boxes (the mocap path row: the same clips' own motion laid on the terrain; its "
-               "collider penetration 65 % / 7 %). With the dynamic module the simulator keeps most of the feet "
-               "on the surface: POMP's colliders are below it in 8.8 % of frames on bumps and 9.6 % on boxes "
-               "(1.8 / 2.7 cm deep on average: the soft contacts under the PD's push, and box corners inside the "
-               "heightfield's one-cell ramp at a box edge, where `height_at` follows MuJoCo's own triangles; on 60 "
-               "sampled penetrating frames of POMP on bumps MuJoCo's own contacts report 1.0 cm of penetration "
-               "along the normal on average where the measure reads 1.9 cm vertically at the corner, so the "
-               "simulator itself lets the feet sink; stiffer contacts, solref 0.01 s instead of 0.02, on the val "
-               "split's bumps: 11.1 -> 8.5 % of frames, not 0, and their mean depth 8.0 -> 23.6 cm, a few deep "
-               "outliers), "
-               "against 65 / 31 % for PFNN and 86 / 56 % without the dynamic module: far fewer, not the paper's "
-               "0 %. With the phase window fixed and the phase filtered (Table 1's note) every POMP character "
-               "stays on target on both terrains (tracking success 100 %, MPJPE 46 / 48 mm, no simulator reset; "
-               "88 / 81 % without the filter, 56 % on boxes before the window fix, when the mean collider depth "
-               "on boxes was 8.2 cm), at about the same collider share (7.4 / 9.4 % without the filter). The "
-               "joint measure reads 31-37 % for POMP because the simulated "
-               "foot is not the mocap's (the replay of the mocap on flat ground has 31 % by it). Unlike the "
-               "paper, POMP without the dynamic module penetrates more than PFNN by either measure; its kinematic "
-               "rollout also skates about twice as much as PFNN's (3.3 against 1.9 m/s on bumps, 2.3 against 1.0 on "
-               "boxes), so its feet slide through the terrain rather than plant on it, and PFNN's feet float more "
-               "(3.8 / 6.4 % of frames against 1.6 / 3.3 %): on terrain a flat-trained model never saw, feet that stay "
-               "higher penetrate less (values from the `details` of experiments/results/table2.json)."),
-    "fig3": ("Root forward position per variant; the box (0.15 m) appears at frame 40. In this run (CPU-trained "
-             "default model) the paper's Fig. 3 outcome: without the dynamic module the kinematic character "
-             "walks through the box (65 % of its foot-joint frames inside it after frame 40, 55 % by the foot "
-             "colliders), without the phase encoding module the simulated character does not get past it (it "
-             "stands with its toes against the box's edge: 61 % of frames with a collider corner more than 1 cm "
-             "inside the heightfield's edge ramp), and POMP goes over it (23 % of its frames with a foot "
-             "collider more than 1 cm below the surface, at the box edges; 45 % by the foot joints, which read "
-             "the simulated foot against the mocap's). The same outcome as in the last two versions (Table 1's "
-             "note), with POMP's collider share 14 % without the phase filter and 9.4 % before the phase window "
-             "fix. One seed, one box."),
-    "fig4": ("Mean |v_sim - v_target| of the root speed (m/s); without the dynamic module the two are equal. "
-             "With the phase-locked filter on the phase encoding module (Table 1's note) the gap over frames "
-             "40-110, after the box appears, is SMALLER with the module on every seed (0.174 against 0.221, "
-             "0.183 against 0.231, 0.199 against 0.205 m/s; 0.185 against 0.219 on average): the paper's "
-             "direction. Over all 200 frames it is larger with the module (0.376 against 0.233 on average): "
-             "without the module the kinematic module reads its own predicted phase, which is smoother than the "
-             "data's (RMS change 0.35 per frame against 0.44-0.46), so its targets barely jitter and the body "
-             "tracks them closely on flat ground, while with the module they carry what is left of the phase "
-             "noise. Without the filter (last version) the module widened the gap after the box too (0.331 "
-             "against 0.219); before the phase window fix (the module fed a static joint's velocity at 10^5 "
-             "standard deviations) it was 0.187 against 0.219, not by the paper's mechanism."),
-}
-NOTES["table3"] = (
-    "Tracking of the offline replay (`pomp simulate`: C MuJoCo, the PD of paper eq. (1) with the residual root "
-    "force / torque bounded at 1 body weight, retargeted Bandai-2 mocap) on whole clips of each split: MPJPE "
-    "(mm, mean over frames and the 21 simulated joints against the mocap, world frame, reset frames included) "
-    "and PHC's success (a clip fails if any joint is ever more than 0.5 m off; frames are reset then). Bound 0 "
-    "is fully physical: with no balance controller the character falls every 1-2 s. The paper's numbers are "
-    "POMP on AMASS in Unity, so only the order of magnitude compares. What the rows depend on is in "
-    "docs/physics.md (\"Tracking\").")
 TITLES = {"table1": "Table 1: motion quality and cost", "table2": "Table 2: foot penetration on complex terrain",
           "table3": "Table 3: tracking success and MPJPE of the replay",
           "fig3": "Fig. 3: obstacle at frame 40 (DM / PEM ablation)",
           "fig4": "Fig. 4: simulated vs target velocity with and without PEM"}
-ORDER = ("table1", "fmd_scale", "table2", "table3", "fig3", "fig4")
+ORDER = ("table1", "fmd_scale", "table2", "table3", "fig3", "fig4", "ablation", "impulse_inputs")
 REQUIRED = ("table1", "table2", "table3", "fig3", "fig4")      # listed under "Not run yet" when missing
 ELSEWHERE = {"controller_study": "docs/physics.md (experiments/controller_study.py --render)"}   # not on this page
 
 
 def _provenance(r: dict) -> list[str]:
     hw = r.get("hardware", {})
-    lines = [f"- command: `{r.get('command', '?')}`", f"- dataset: `{r.get('dataset', '?')}`",
+    runs = [x for x in r.get("runs") or [] if isinstance(x, dict) and x.get("command")]
+    cmds = ([f"- command: `{x['command']}` (seeds {', '.join(str(v) for v in x.get('seeds', []))}, {x.get('date')})"
+             for x in runs] if runs else [f"- command: `{r.get('command', '?')}`"])
+    lines = cmds + [f"- dataset: `{r.get('dataset', '?')}`",
              f"- hardware: {hw.get('cpu', '?')}, {hw.get('cores', '?')} cores, JAX {hw.get('jax', '?')} "
              f"({hw.get('device', '?')}); run {r.get('date', '?')}"]
+    code, rel = r.get("code") or {}, r.get("release") or {}
+    if code.get("commit"):
+        lines.append(f"- code: commit {code['commit'][:10]}" + (" with uncommitted changes" if code.get("dirty") else "")
+                     + (f", release {rel['release']}" if rel.get("release") else ", not a release"))
     if r.get("fmd_encoder"):
         lines.append(f"- FMD encoder: `{r['fmd_encoder']}`")
     seen = {}
@@ -136,9 +62,6 @@ def _provenance(r: dict) -> list[str]:
     for path, what in seen.items():
         lines.append(f"- checkpoint `{path}`: {what}")
     return lines
-
-
-REFERENCE_ROWS = ("mocap", "replayed mocap")     # reference rows, not models: left out of the orderings
 
 
 def _ordering(r: dict) -> list[str]:
@@ -168,32 +91,6 @@ def _banner(r: dict) -> list[str]:
             "setting.", ""]
 
 
-FMD_SCALE_NOTE = (
-    "Each row scores the mocap of Table 1's evaluated clips (16 test clips, 300 frames, the first second masked, "
-    "1 s windows every 0.25 s) after one change, with Table 1's encoder (body joints only), against all 344 "
-    "windows of the test split's 22 clips; `x identity` divides by the identity row, `floor at same N` is the mean "
-    "FMD of random subsets of the identity windows of that size (the bias of the rows with fewer windows), root "
-    "speed (mean horizontal) and accel RMS (frame-to-frame change of the joint velocities, per second) are read "
-    "from the windows the encoder sees. The generated rows are rerun with `--generated` (same settings as Table "
-    "1) and give Table 1's values (PFNN 138.93, POMP 70.62, POMP-MoE 87.26; the loop is deterministic). "
-    "Reading: (1) 8.08 is not the FMD of new real motion: 128 of the 149 identity windows are the reference's "
-    "own windows; the evaluated clips of the train and val splits, real motion of the same contents, score 61 "
-    "and 90. POMP's 71 and POMP-MoE's 87 lie between the two: on this encoder their simulated motion is "
-    "about as far from the test split as other real clips are. (2) PFNN's 139 lies where mocap played 1.5x faster (123) or 0.35x slower (193) "
-    "lies, and low-passing it brings it to 109 (0.1 s): a part of its distance is its frame-to-frame jitter "
-    "(accel RMS 121 against the mocap's 9.7). POMP low-passed: 58-66, POMP-MoE 82-93 (accel RMS 21 and 13 "
-    "unfiltered; 27 and 24 without the loop's phase filter, when POMP scored 100 and POMP-MoE 67). (3) Before "
-    "the phase encoding module's window was fixed (docs/phase.md) POMP-MoE's "
-    "characters spent the run on the ground (root speed 0.68 m/s, FMD 525, with a single content scored "
-    "against the whole split: run clips only 508) and POMP scored 80. (4) The encoder is now insensitive to what does "
-    "not look like motion change: i.i.d. jitter of 1 mm scores 8.1, of 1 cm 14; it separates time reversal "
-    "(476), the pose without its root path (334), a sliding statue (40), mirroring (68). (5) Input blocks: with "
-    "the velocities replaced by the encoder's training mean the mocap scores 64, with the positions replaced "
-    "265, so the embedding follows the root-frame pose most. Before the encoder left out Bandai's static "
-    "`joint_Root` (docs/metrics.md), every generated row sat at 654-790 on this scale, next to one content "
-    "scored against the split, whatever the model.")
-
-
 def _placement(rows: dict, value: float) -> str:
     """Which degraded-mocap rows a generated FMD lies between."""
     ref = sorted(((v["fmd"], k) for k, v in rows.items()
@@ -217,41 +114,26 @@ def fmd_scale_section(r: dict) -> list[str]:
     if chk:
         out += [f"Identity check: {chk['identity_fmd']:.4f} here against {chk['table1_fmd_mocap']:.4f} in Table 1's "
                 f"mocap row ({'same windows' if chk['matches'] else 'MISMATCH'}).", ""]
-    out += [FMD_SCALE_NOTE, ""]
+    out += [fmd_scale_note(r), ""]
     if r.get("figure"):
         out += [f"Figure: `{r['figure']}`", ""]
     return out + _provenance(r) + [""]
 
 
-SEEDS_NOTE = (
-    "Each model above is one training run. This table reruns Table 1 (same command, same encoders and clips) "
-    "with POMP and POMP-MoE retrained by the shipped model's command with another `--seed` (10 epochs each, "
-    "`docs/model.md`; validation MSE 0.1588 and 0.1774 against seed 0's 0.1578 and 0.179); seed 0 is the table "
-    "above. The loop and its choices are the same for every row. Reading: POMP's FMD is below POMP-MoE's on "
-    "both seeds (70.6 against 87.3, 92.0 against 106.5) and on each of the three encoders in both runs; foot "
-    "skating is a tie on seed 0 (0.427 against 0.425) and POMP's on seed 1 (0.372 against 0.452), so over the "
-    "two seeds POMP leads on both measures (means 81 / 0.399 against 97 / 0.439). The spread between two seeds "
-    "of one model (about 20 in FMD) is as large as the gap between the models (15-17), so two seeds show a "
-    "consistent direction, not a settled margin. The closed loop also amplifies float rounding: in a one-off "
-    "rerun of Table 1 with a mathematically identical reordering of the loop's phase arithmetic (the shift "
-    "wrapped before cos / sin; not shipped) POMP's skating read 0.440 instead of 0.427 and its FMD 70.5 "
-    "instead of 70.6, POMP-MoE's 0.425 / 87.2, PFNN's 0.903 / 140.9: differences of that size are noise.")
-
-
 WRENCH_NOTE = ("External wrench on the root (`sim/wrench.py`): every force on the free joint that is neither a "
                "contact nor gravity (today the residual root force / torque), per physics step; |F| / (m g) and "
-               "|tau| / (m g x 1 m), mean and share of steps above 5 %, outside the user's pushes (the push windows "
-               "apart). \"none\": a row without a simulator.")
+               f"|tau| / (m g x 1 m), mean and share of steps above {100 * THRESHOLD:g} %, outside the user's pushes "
+               "(the push windows apart). \"none\": a row without a simulator.")
+ABOVE = f"ext. > {100 * THRESHOLD:g} %"
 
 
 def wrench_cells(ew) -> dict:
     """Table cells of an ``external_wrench`` summary (``sim.wrench.external_wrench_summary``); None: a row
     without a simulator."""
-    keys = ("ext. F/mg", "ext. tau/mg·m", "ext. > 5 % (steps)", "ext. > 5 % in push")
+    keys = ("ext. F/mg", "ext. tau/mg·m", f"{ABOVE} (steps)", f"{ABOVE} in push")
     if ew is None:
         return dict.fromkeys(keys, "none")
     o, p = ew["outside_push"], ew["push"]
-    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     num = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
     return dict(zip(keys, (num(o["force_mean"]), num(o["torque_mean"]), pct(o["share_above"]),
                            pct(p["share_above"]) if p["steps"] else "-")))
@@ -298,7 +180,7 @@ def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
                 "success": "-", "MPJPE (mm)": "-",
                 "root path error (m)": round(sum(v["root path error (m)"] for v in mine) / len(mine), 2)}
     rows = dict(sorted(rows.items(), key=lambda kv: kv[0].split(",")[0]))
-    out = ["### Table 1 over training seeds", "", SEEDS_NOTE, "",
+    out = ["### Table 1 over training seeds", "", seeds_note(rows), "",
            markdown_table(rows, row_header="model, seed").rstrip(), ""]
     for x in seed_runs:
         out += [f"- `{x['command']}`" + (f" ({x['date']})" if x.get("date") else "")]
@@ -329,7 +211,7 @@ def table3_section(runs: list[dict]) -> list[str]:
         out += [WRENCH_NOTE, ""]
     paper = {k: {"success": f"{100 * v['success_rate']:.0f} %", "MPJPE (mm)": v["mpjpe_mm"]}
              for k, v in PAPER["table3"].items()}
-    out += ["Paper (AMASS):", "", markdown_table(paper, row_header="Paper").rstrip(), "", NOTES["table3"], ""]
+    out += ["Paper (AMASS):", "", markdown_table(paper, row_header="Paper").rstrip(), "", table3_note(runs), ""]
     for r in runs:
         out += [f"- {r['split']}: `{r['command']}`" + (f" ({r['date']})" if r.get("date") else "")]
     out += [""]
@@ -361,20 +243,182 @@ def spread_section(after: dict) -> list[str]:
         lines.append(f"| {SPREAD_LABELS.get(k, k)} | {r.get('mean', float('nan')):.4g} [{c['reference_range'][0]:.4g}, "
                      f"{c['reference_range'][1]:.4g}] | {c['new_mean']:.4g} [{c['new_range'][0]:.4g}, "
                      f"{c['new_range'][1]:.4g}] | {'yes' if c['within'] else 'no'} |")
+    srcs = after.get("sources") or []
     lines += ["", f"- command: `{after.get('command')}` ({after.get('date')}); each seed is a `pomp eval ... --split "
-              "val --characters 8 --frames 300 --dynamics --seed S` (the `command` of its JSON, listed under "
-              "`sources`); the dataset is `pomp prepare` of the default model's 289 source clips (docs/usage.md, "
-              "\"The default model\"), then `pomp simulate DATASET --split val` and `pomp fmd-encoder DATASET "
-              "DATASET/models/fmd_encoder.npz --epochs 10`", ""]
+              f"{after.get('split', 'val')} --characters {ev.get('clips')} --frames {ev.get('frames')} --dynamics "
+              "--seed S` (the `command` of its JSON, listed under `sources`" + (f": {len(srcs)} files" if srcs else "")
+              + "); the dataset is `pomp prepare` of the default model's source clips (docs/usage.md, \"The default "
+              "model\"), then `pomp simulate DATASET --split val` and `pomp fmd-encoder DATASET "
+              "DATASET/models/fmd_encoder.npz`", ""]
     return lines
 
 
-def section(r: dict) -> list[str]:
+ABLATION_COLUMNS = (("fmd", "FMD", "{:.1f}", False), ("foot_skating", "foot skating (m/s)", "{:.3f}", False),
+                    ("jerk", "jerk (m/s^3)", "{:.0f}", False), ("success_rate", "tracking success", "pct", True),
+                    ("ext_share_above", f"{ABOVE} (steps outside pushes)", "pct", False),
+                    ("ext_force_mean", "ext. F/mg (outside pushes)", "{:.3f}", False))
+
+
+def _with_force(row: dict) -> dict:
+    """An ablation row with the mean / range of the outside-push external force (from its per-seed wrench)."""
+    vals = [((w or {}).get("outside_push") or {}).get("force_mean") for w in (row.get("external_wrench") or {}).values()]
+    ok = bool(vals) and all(v is not None for v in vals)
+    return dict(row, mean={**row["mean"], "ext_force_mean": sum(vals) / len(vals) if ok else None},
+                range={**row["range"], "ext_force_mean": [min(vals), max(vals)] if ok else None})
+
+
+def _cell(v, fmt: str) -> str:
+    return "-" if v is None else (pct(v) if fmt == "pct" else fmt.format(v))
+
+
+def _mean_range(row: dict, key: str, fmt: str) -> str:
+    m, rg = row["mean"].get(key), row["range"].get(key)
+    if m is None:
+        return "-"
+    return _cell(m, fmt) + ("" if rg is None or rg[0] == rg[1] else f" [{_cell(rg[0], fmt)}, {_cell(rg[1], fmt)}]")
+
+
+def ablation_margins(r: dict, defaults: str = "defaults") -> list[str]:
+    """Per metric, the defaults' mean against every other row's (the difference, and whether it is outside the
+    two rows' seed ranges), read from the ablation JSON."""
+    rows = {k: _with_force(v) for k, v in r["rows"].items()}
+    if defaults not in rows:
+        return []
+    d = rows[defaults]
+    out = []
+    for key, label, fmt, higher in ABLATION_COLUMNS:
+        if d["mean"].get(key) is None:
+            continue
+        others = {k: v for k, v in rows.items() if k != defaults and v["mean"].get(key) is not None}
+        if not others:
+            continue
+        sep = {k: v["range"][key][0] > d["range"][key][1] or v["range"][key][1] < d["range"][key][0]
+               for k, v in others.items()}
+        better = [k for k, v in others.items() if (v["mean"][key] > d["mean"][key]) == higher
+                  and v["mean"][key] != d["mean"][key]]
+        parts = [f"{k} " + (f"{100 * (v['mean'][key] - d['mean'][key]):+.1f} points" if fmt == "pct"
+                            else f"{v['mean'][key] - d['mean'][key]:+.3g}") + (" (seed ranges apart)" if sep[k] else "")
+                 for k, v in others.items()]
+        if all(v["mean"][key] == d["mean"][key] for v in others.values()):
+            verdict = "every row the same"
+        elif not better:
+            verdict = "the defaults are the best row"
+        else:
+            verdict = "better than the defaults: " + ", ".join(
+                f"{k} ({'seed ranges apart' if sep[k] else 'within the seed ranges'})" for k in better)
+        out.append(f"- {label}: defaults {_cell(d['mean'][key], fmt)}; " + "; ".join(parts) + f": {verdict}.")
+    return out
+
+
+def defaults_spread(r: dict, spread: dict | None) -> list[str]:
+    """The defaults over more sampler seeds, from the spread run (experiments/loop_spread.py) when it evaluated the
+    same checkpoint, dataset, clip count and frames."""
+    ev = (spread or {}).get("evaluated") or {}
+    kin = ((r.get("model_files") or {}).get("kinematic") or {}).get("path")
+    same = (ev.get("checkpoint") and kin and Path(ev["checkpoint"]).resolve() == Path(kin).resolve()
+            and ev.get("dataset") == r.get("dataset") and ev.get("clips") == len(r.get("clips", []))
+            and ev.get("frames") == r.get("frames") and spread.get("split") == r.get("split"))
+    if not same:
+        return []
+    m = spread.get("metrics") or {}
+    parts = [f"{label} {_cell(m[key]['min'], fmt)}-{_cell(m[key]['max'], fmt)}" for key, label, fmt, _ in
+             ABLATION_COLUMNS if key in m]
+    return [f"The defaults over {len(spread.get('seeds', []))} sampler seeds ({', '.join(str(x) for x in spread.get('seeds', []))}; "
+            "the loop-spread run of the same checkpoint, clips and frames, experiments/results/spread/after.json): "
+            + ", ".join(parts) + ". A row whose mean lies inside these ranges is not told apart from the defaults "
+            "by this measurement.", ""]
+
+
+def ablation_section(r: dict, spread: dict | None = None) -> list[str]:
+    """The ``experiments/ablation.py`` table: each departure from the paper off alone, all off, the ones not
+    measured, the mocap of the same clips, and the defaults' margins."""
+    from pomp_jax.eval.report import markdown_table
+
+    seeds = r.get("seeds", [])
+    out = ["## The loop's departures from the paper, on and off", ""] + _banner(r)
+    files = r.get("model_files") or {}
+    kin = (files.get("kinematic") or {})
+    out += [f"{len(r.get('clips', []))} clips of the {r.get('split')} split x {r.get('frames')} frames, closed loop "
+            f"with C MuJoCo, model `{kin.get('path')}` (sha256 {str(kin.get('sha256'))[:12]}), sampler seeds "
+            f"{', '.join(str(x) for x in seeds)}: each departure switched off alone, and all of them off (the "
+            "paper's loop as written). Cells: mean over the seeds [min, max].", ""]
+    table = {}
+    for name, row in r["rows"].items():
+        row = _with_force(row)
+        sw = row.get("switched") or {}
+        table[name] = {"switched off": ", ".join(f"{k} -> {v}" for k, v in sw.items()) or "(the loop's defaults)",
+                       **{label: _mean_range(row, key, fmt) for key, label, fmt, _ in ABLATION_COLUMNS}}
+    for name, why in (r.get("not_measured") or {}).items():
+        table[name] = {"switched off": "not measured: " + why,
+                       **{label: "not measured" for _, label, _, _ in ABLATION_COLUMNS}}
+    m = r.get("mocap") or {}
+    table["mocap (same clips)"] = {"switched off": "-", **{label: _cell(m.get(key), fmt) if key in m else "-"
+                                                            for key, label, fmt, _ in ABLATION_COLUMNS}}
+    out += [markdown_table(table, row_header="row").rstrip(), ""]
+    margins = ablation_margins(r)
+    if margins:
+        out += ["The defaults' margin over each row (the row's mean minus the defaults'; lower is better but for "
+                "tracking success):", ""] + margins + [""]
+    out += defaults_spread(r, spread)
+    out += ["What is switched (docs/phase.md, docs/usage.md): `phase_smoothing` the phase-locked filter on the phase "
+            "encoding module's output (0: the module's output as it is); `window_mode` the artificial frames of the "
+            "inference window (\"hold\": the residual applied unchanged, the paper's reading; \"fade\": ramped "
+            "out); `input_clip` the bound on the normalised inputs (None: unclipped). The training-time "
+            "departures need a retrained model and are not measured here.", ""]
+    return out + _provenance(r) + [""]
+
+
+def impulse_section(r: dict) -> list[str]:
+    """The ``experiments/ablation.py --impulses`` table: kinematic-only rows under each impulse input."""
+    from pomp_jax.eval.report import markdown_table
+
+    cols = ABLATION_COLUMNS[:3]
+    out = ["## Kinematic-only rows: the impulse inputs", ""] + _banner(r)
+    out += [f"{len(r.get('clips', []))} clips of the {r.get('split')} split x {r.get('frames')} frames, no simulator: "
+            "a checkpoint trained on the replay's contact impulses gets none from the rollout. \"masked\": the "
+            "impulse inputs normalised to 0, the training mean (the default since issue 24, as inputs trained as "
+            "zeros are masked); \"zeros\": zero impulses normalised as they come (what the tables fed before); "
+            "\"inputs unclipped\": PFNN's conditioning before issue 24. Cells: mean over the sampler seeds "
+            "[min, max] (PFNN draws nothing: one seed).", ""]
+    table = {k: {"impulses trained": v.get("impulses_trained"),
+                 **{label: _mean_range(v, key, fmt) for key, label, fmt, _ in cols}} for k, v in r["rows"].items()}
+    out += [markdown_table(table, row_header="row").rstrip(), ""]
+    by = {}
+    for k, v in r["rows"].items():
+        by.setdefault(v["checkpoint"], {})[k] = v
+    lines = []
+    for ckpt, rows in by.items():
+        masked = next((v for k, v in rows.items() if "masked" in k and "unclipped" not in k), None)
+        for k, v in rows.items():
+            if v is masked or masked is None:
+                continue
+            diffs = ", ".join(f"{label} {v['mean'][key] - masked['mean'][key]:+.3g}" for key, label, _, _ in cols
+                              if v["mean"].get(key) is not None and masked["mean"].get(key) is not None)
+            lines.append(f"- {k} against masked: {diffs}.")
+    if lines:
+        out += ["Against the masked row of the same checkpoint:", ""] + lines + [""]
+    files = r.get("model_files") or {}
+    training = {v["checkpoint"]: v.get("training") or {} for v in r["rows"].values()}
+    for label, f in files.items():
+        k, t = (f or {}).get("kinematic") or {}, training.get(label, {})
+        out.append(f"- {label}: `{k.get('path')}` (sha256 {str(k.get('sha256'))[:12]}"
+                   + (f"; {t['n_params']:,} parameters trained {t.get('epochs')} epochs on {t.get('clips')} clips / "
+                      f"{t.get('pairs')} pairs of `{t.get('dataset')}`" if t.get("n_params") else "") + ")")
+    if r.get("note"):
+        out += ["", r["note"]]
+    return out + [""] + _provenance(r) + [""]
+
+
+def section(r: dict, spread: dict | None = None) -> list[str]:
     from pomp_jax.eval.report import markdown_table
 
     name = r["experiment"]
     if name == "fmd_scale":
         return fmd_scale_section(r)
+    if name == "ablation":
+        return ablation_section(r, spread)
+    if name == "impulse_inputs":
+        return impulse_section(r)
     if name == "table3":
         return table3_section(r["runs"])
     out = [f"## {TITLES.get(name, name)}", ""] + _banner(r)
@@ -407,23 +451,9 @@ def section(r: dict) -> list[str]:
                     "", markdown_table(per, row_header="Seed").rstrip(), ""]
         if r.get("figure"):
             out += [f"Figure: `{r['figure']}`", ""]
-    out += [NOTES.get(name, ""), ""] + _provenance(r) + [""]
+    note = NOTES.get(name)
+    out += ([note(r), ""] if note else []) + _provenance(r) + [""]
     return out
-
-
-WHY = (
-    "Why, as far as this project has measured: the models are the small CPU-trained ones (0.12-0.39 M "
-    "parameters, 10 epochs in 20-25 minutes, docs/model.md) against the paper's 22 M trained on a GPU; "
-    "the training data is flat ground only (every Bandai clip fits the flat terrain patch), so on bumps and "
-    "boxes the kinematic module sees terrain inputs it never learnt, and the simulator's soft contacts let "
-    "the feet sink about 1 cm under load; the kinematic module was trained on the phase of the mocap's own "
-    "windows and in the loop gets the phase of one simulated window, noisier even through the loop's "
-    "phase-locked filter (targets' foot second difference 2.1 cm/frame^2 on val against the mocap's 0.9); and "
-    "POMP and POMP-MoE are one training run each. Three faults were found and fixed, and every table above is "
-    "after all of them: the FMD encoder and the phase encoding module's window both read Bandai's static "
-    "`joint_Root` (docs/metrics.md, docs/phase.md), and the closed loop's simulator floor was 5.1 cm higher "
-    "than the replay's (docs/physics.md). The loop's choices (window fade, phase filter) were made on the val "
-    "and train splits; no number here was tuned on the test split.")
 
 
 def summary(runs: dict) -> list[str]:
@@ -450,8 +480,11 @@ def summary(runs: dict) -> list[str]:
             vals = ", ".join(f"{k} {100 * v.get('collider_penetration', float('nan')):.1f} %" for k, v in pomp.items())
             none = all(v.get("collider_penetration", 1) == 0 for v in pomp.values())
             fewer = kin and max(v.get("collider_penetration", 1) for v in pomp.values()) < min(kin)
-            out.append(f"- Table 2, no foot penetration with the dynamic module: foot colliders more than 1 cm "
-                       f"below the surface in {vals} of frames"
+            tol = next((d["config"]["penetration_tolerance"] for d in (t2.get("details") or {}).values()
+                        if isinstance(d, dict) and d.get("config")), None)
+            out.append("- Table 2, no foot penetration with the dynamic module: foot colliders more than "
+                       + ("the tolerance" if tol is None else f"{100 * tol:g} cm")
+                       + f" below the surface in {vals} of frames"
                        + (f" (kinematic rows {100 * min(kin):.0f}-{100 * max(kin):.0f} %)" if kin else "")
                        + f": **{'yes' if none else 'no'}**" + (" (fewer than every kinematic row, not none)"
                                                                if fewer and not none else "") + ".")
@@ -486,7 +519,7 @@ def summary(runs: dict) -> list[str]:
     if not out:
         return []
     return ["## Where this implementation stands", "", "The paper's claims, read off the runs below "
-            "(CPU-sized models on Bandai-Namco 2, not the paper's setting):", ""] + out + ["", WHY, ""]
+            "(CPU-sized models on Bandai-Namco 2, not the paper's setting):", ""] + out + ["", why_note(real), ""]
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -513,14 +546,15 @@ def main(argv: list[str] | None = None) -> str:
     lines += summary(runs)
     seed_runs = [] if args.results else [json.loads(f.read_text())            # only with the default results
                                          for f in sorted((RESULTS / "seeds").glob("table1_seed*.json"))]
+    spread_file = RESULTS / "spread" / "after.json"
+    spread = json.loads(spread_file.read_text()) if spread_file.exists() else None
     for name in ORDER + tuple(sorted(set(runs) - set(ORDER))):
         if name in runs:
-            lines += section(runs[name])
+            lines += section(runs[name], spread)
             if name == "table1":
                 lines += seeds_section(runs[name], seed_runs)
-    spread = RESULTS / "spread" / "after.json"
-    if not args.results and spread.exists():
-        lines += spread_section(json.loads(spread.read_text()))
+    if not args.results and spread is not None:
+        lines += spread_section(spread)
     missing = [TITLES[n] for n in REQUIRED if n not in runs]
     if missing:
         lines += ["## Not run yet", ""] + [f"- {m}" for m in missing] + [""]

@@ -78,10 +78,13 @@ def main(argv: list[str] | None = None) -> dict:
     from pomp_jax.errors import PompInputError
     from pomp_jax.eval.metrics import format_param_count
     from pomp_jax.eval.report import markdown_table
+    from pomp_jax.eval.release import release_record
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_real_arguments(ap)
     add_common_arguments(ap, NAME)
+    ap.add_argument("--release", default=None,
+                    help="the git tag this run is a release of; --split test needs clean code at a tag")
     ap.add_argument("--models", default=",".join(MODELS))
     ap.add_argument("--dynamics", action="store_true", help="POMP rows with the dynamic module (MJX compile)")
     ap.add_argument("--no-styles", action="store_true", help="skip the style count")
@@ -89,6 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
                     help="more FMD encoders (e.g. other seeds of `pomp fmd-encoder`) scoring the same windows: "
                          "the rows add their mean and range over all encoders")
     args = ap.parse_args(argv)
+    release = release_record(args.split, args.release, smoke=args.smoke)      # before any work
     models = args.models.split(",")
     if args.smoke:
         ds, paths, enc = smoke_setup(args, models)
@@ -121,7 +125,7 @@ def main(argv: list[str] | None = None) -> dict:
         gen = load_generator(paths[m], ds, cfg, terrain=make_terrain_for(cfg), foot_rest=foot_rest_heights(ds, names))
         r = evaluate(paths[m], ds, cfg, scorer=scorer, generator=gen)
         row = {"fmd": r.get("fmd"), **spread(r.get("_windows")), "foot_skating": r["foot_skating"],
-               "runtime_ms": r["runtime_ms"], "n_params": format_param_count(r["n_params"])}
+               "jerk": r.get("jerk"), "runtime_ms": r["runtime_ms"], "n_params": format_param_count(r["n_params"])}
         if scorer is not None and not args.no_styles and len(ds.vocab.get("style", [])) >= 2:
             sc = style_count(paths[m], ds, cfg, scorer, gen)
             row["styles"] = sc["styles"]
@@ -131,22 +135,26 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{m}: {row}", flush=True)
     first = next(iter(results.values()))     # the reference rows are the same clips for every model
     rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), **spread(first.get("_windows_mocap")),
-                                  "foot_skating": first["mocap"]["foot_skating"]}
+                                  "foot_skating": first["mocap"]["foot_skating"], "jerk": first["mocap"].get("jerk")}
     if first.get("replay") is not None:       # the simulator tracking the same clips (pomp simulate's replay)
         rows["replayed mocap (simulator, same clips)"] = {"fmd": first.get("fmd_replay"),
                                                           **spread(first.get("_windows_replay")),
-                                                          "foot_skating": first["replay"]["foot_skating"]}
+                                                          "foot_skating": first["replay"]["foot_skating"],
+                                                          "jerk": first["replay"].get("jerk")}
     full = {m: jsonable(r) for m, r in results.items()}
-    cols = ["fmd"] + (["fmd_mean", "fmd_range"] if more else []) + ["foot_skating", "runtime_ms", "n_params",
-                                                                     "styles"]
+    cols = ["fmd"] + (["fmd_mean", "fmd_range"] if more else []) + ["foot_skating", "jerk", "runtime_ms",
+                                                                     "n_params", "styles"]
     heads = {"fmd": "FMD", "fmd_mean": f"FMD, mean of {1 + len(more)} encoders", "fmd_range": "FMD range",
-             "foot_skating": "foot skating (m/s)", "runtime_ms": "runtime (ms/frame)",
+             "foot_skating": "foot skating (m/s)", "jerk": "jerk (m/s^3)", "runtime_ms": "runtime (ms/frame)",
              "n_params": "#params", "styles": "#styles"}
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)
     print(markdown_table(PAPER["table1"], columns=cols, headers=heads, row_header="Paper"))
     res = {"experiment": NAME, **run_record(args, argv, "table1_quality.py"), "dataset": str(ds.path),
-           "split": args.split, "dynamics": bool(args.dynamics), "fmd_encoder": None if enc is None else str(enc),
+           "split": args.split, "release": release, "dynamics": bool(args.dynamics),
+           "rollout_setting": {MODEL_NAMES.get(m, m): r["rollout_setting"] for m, r in results.items()},
+           "model_files": {MODEL_NAMES.get(m, m): r["model_files"] for m, r in results.items()},
+           "fmd_encoder": None if enc is None else str(enc),
            "more_fmd_encoders": [str(e) for e in args.more_fmd_encoders],
            "rows": rows, "paper": PAPER["table1"], "details": full, "table": table, "figure": str(fig)}
     figure({k: v for k, v in rows.items()}, fig)

@@ -55,15 +55,19 @@ def main(argv: list[str] | None = None) -> dict:
     from pomp_jax.eval.report import jsonable
     from pomp_jax.eval.scoring import evaluate
     from pomp_jax.eval.report import markdown_table
+    from pomp_jax.eval.release import release_record
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_real_arguments(ap, fmd=False)
     add_common_arguments(ap, NAME)
+    ap.add_argument("--release", default=None,
+                    help="the git tag this run is a release of; --split test needs clean code at a tag")
     ap.add_argument("--terrains", nargs="+", default=["bumps", "boxes"])
     ap.add_argument("--terrain-seed", type=int, default=0)
     ap.add_argument("--dynamics", action="store_true", help="add the POMP row (dynamic module, C MuJoCo host loop)")
     ap.add_argument("--models", default="pfnn,pomp", help="models of the kinematic rows (default pfnn,pomp)")
     args = ap.parse_args(argv)
+    release = release_record(args.split, args.release, smoke=args.smoke)      # before any work
     if args.smoke:
         ds, paths, _ = smoke_setup(args, ("pomp", "pfnn"), encoder=False)
         args.characters = args.characters or 3
@@ -100,7 +104,10 @@ def main(argv: list[str] | None = None) -> dict:
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)
     res = {"experiment": NAME, **run_record(args, argv, "table2_penetration.py"), "dataset": str(ds.path),
-           "split": args.split, "terrains": args.terrains, "terrain_seed": args.terrain_seed,
+           "split": args.split, "release": release,
+           "rollout_setting": {k: d["rollout_setting"] for k, d in details.items()},
+           "model_files": {k: d["model_files"] for k, d in details.items()},
+           "terrains": args.terrains, "terrain_seed": args.terrain_seed,
            "dynamics": bool(args.dynamics), "rows": rows, "per_terrain": per_terrain, "paper": PAPER["table2"],
            "details": details, "table": table, "figure": str(fig)}
     figure(per_terrain, fig)

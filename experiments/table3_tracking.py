@@ -29,6 +29,7 @@ from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.dataset_sim import choose_reference_clip, prepare_config  # noqa: E402
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
 from pomp_jax.sim.wrench import pooled_summary  # noqa: E402
+from pomp_jax.eval.release import release_record  # noqa: E402
 
 
 def main(argv=None) -> dict:
@@ -46,7 +47,10 @@ def main(argv=None) -> dict:
                     "no retargeting fit (retarget_steps=0): checks the script in seconds; numbers mean nothing")
     ap.add_argument("--work", default=None, help="smoke dataset folder (default: a temp dir)")
     ap.add_argument("--out", default=None, help="JSON: per-clip rows, the summary table and the run's settings")
+    ap.add_argument("--release", default=None,
+                    help="the git tag this run is a release of; --split test needs clean code at a tag")
     args = ap.parse_args(argv)
+    release = release_record(args.split, args.release, smoke=args.smoke)      # before any work
     if args.smoke:
         import tempfile
 
@@ -97,7 +101,7 @@ def main(argv=None) -> dict:
     from common import run_record
 
     res = {"experiment": "table3", **run_record(args, argv, "table3_tracking.py"), "dataset": str(ds.path),
-           "split": args.split, "every": args.every, "set": list(args.set), "summary": summary,
+           "split": args.split, "release": release, "every": args.every, "set": list(args.set), "summary": summary,
            "table": "\n".join(table), "rows": rows}
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))

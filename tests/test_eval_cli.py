@@ -59,6 +59,15 @@ def test_cli_pfnn_prints_table_and_writes_json(smoke, tmp_path, capsys):
     assert res["mocap"]["penetration"] == 0.0 and res["fmd_mocap"] < res["fmd"]
     assert not any(k.startswith("_") for k in res)
     assert res["external_wrench"] is None                                # PFNN has no simulator
+    assert res["jerk"] > 0 and res["mocap"]["jerk"] > 0 and "| jerk (m/s^3) |" in printed
+    rs = res["rollout_setting"]               # the loop's conditioning (clip at 2 std); trained as zeros: masked
+    assert (rs["input_conditioning"], rs["input_clip"], rs["impulses_fed"], rs["dynamics"]) == (
+        "loop.condition_inputs", 2.0, "masked", False)
+    from pomp_jax.checkpoint import file_sha256
+
+    assert res["model_files"]["kinematic"]["sha256"] == file_sha256(paths["pfnn"])
+    assert res["model_files"]["fmd_encoder"]["sha256"] == file_sha256(enc) and res["model_files"]["pae"] is None
+    assert len(res["code"]["commit"]) == 40 and isinstance(res["code"]["dirty"], bool)
 
 
 def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(smoke):
@@ -183,3 +192,83 @@ def test_kinematic_only_generators_start_in_the_dataset_characters_standing_pose
         gen = load_generator(paths[kind], ds, EvalConfig(use_dynamics=False))
         np.testing.assert_allclose(np.asarray(gen.models.rest_pose.rotations), ch.ref_rotations, atol=1e-6)
         np.testing.assert_allclose(np.asarray(gen.models.rest_pose.root_pos), ch.ref_root_pos, atol=1e-6)
+
+
+def test_one_input_conditioning_for_the_loop_and_pfnn(smoke, monkeypatch):
+    """PFNN's rollout and the loop's kinematic stage both condition x through ``loop.condition_inputs`` with the
+    config's clip (EvalConfig.input_clip, the same for every generator; None: unclipped)."""
+    from pomp_jax import loop as L
+    from pomp_jax.controls import Controls
+    from pomp_jax.loop import step as LS
+
+    ds, paths, _ = smoke
+    seen = []
+    real = LS.condition_inputs
+
+    def spy(cfg, norm, x):
+        seen.append(cfg.input_clip)
+        return real(cfg, norm, x)
+    monkeypatch.setattr(LS, "condition_inputs", spy)
+    monkeypatch.setattr(L, "condition_inputs", spy)
+    for clip in (2.0, None):
+        cfg = EvalConfig(use_dynamics=False, input_clip=clip)
+        for kind in ("pfnn", "pomp"):
+            gen = load_generator(paths[kind], ds, cfg)
+            assert gen.models.config.input_clip == clip
+            m = gen.models
+            lay = m.config.layout
+            state = L.init_state(m, jax.random.PRNGKey(0))
+            c = Controls(jnp.zeros(2), jnp.array([0.0, 1.0]), jnp.zeros(lay.n_gait), jnp.zeros(lay.n_style))
+            seen.clear()
+            if kind == "pfnn":
+                RO.pfnn_step(gen.pfnn, m, (state, RO._pfnn_init_phase(m)), c)
+            else:
+                L.kinematic_stage(m, state, c)
+            assert seen == [clip], (kind, clip)
+    x = jnp.array([0.0, 10.0, -10.0, 1.0])
+    norm = {"x_mean": jnp.zeros(4), "x_std": jnp.array([1.0, 1.0, 1.0, jnp.inf])}
+    cfg2 = load_generator(paths["pfnn"], ds, EvalConfig(use_dynamics=False)).models.config
+    np.testing.assert_allclose(real(cfg2, norm, x), [0.0, 2.0, -2.0, 0.0])
+
+
+def test_impulses_without_a_simulator_follow_the_rollout_setting(smoke, tmp_path):
+    """A checkpoint trained on the replay's impulses, rolled out without a simulator: masked (x_std +inf, the
+    default) or zeros (the trained statistics) as EvalConfig.kinematic_impulses says, and recorded; trained as
+    zeros: always masked. The window mode reaches the loop with a phase module."""
+    from pomp_jax import checkpoint
+    from pomp_jax.eval.generators import impulse_source, rollout_setting
+    from pomp_jax.eval.smoke import smoke_pae
+    from pomp_jax.kinematic.io import load_model
+
+    ds, paths, _ = smoke
+    assert impulse_source({"pairs": {"impulses": "zeros"}}, True, "zeros") == "masked"
+    assert impulse_source({"pairs": {"impulses": "dataset"}}, True, "mask") == "simulator"
+    assert impulse_source({"pairs": {"impulses": "dataset"}}, False, "mask") == "masked"
+    assert impulse_source({"pairs": {"impulses": "dataset"}}, False, "zeros") == "zeros"
+    with pytest.raises(PompInputError, match="kinematic_impulses"):
+        EvalConfig(kinematic_impulses="real")
+    for kind in ("pfnn", "pomp"):
+        params = load_model(paths[kind])[0]
+        meta = checkpoint.load_meta(paths[kind])
+        meta = dict(meta, pairs=dict(meta["pairs"], impulses="dataset"))
+        sl = load_model(paths[kind])[2]["layout"].x_slices["impulses"]
+        x_std = list(meta["normalisation"]["x_std"])
+        x_std[sl] = [0.5] * (sl.stop - sl.start)              # impulses that varied in training (not at the floor)
+        meta["normalisation"] = dict(meta["normalisation"], x_std=x_std)
+        ckpt = tmp_path / f"{kind}-replay-impulses.npz"
+        checkpoint.save(ckpt, (params,), meta)
+        for how, fed in (("mask", "masked"), ("zeros", "zeros")):
+            cfg = EvalConfig(use_dynamics=False, kinematic_impulses=how)
+            gen = load_generator(ckpt, ds, cfg)
+            x_std = np.asarray(gen.models.norm["x_std"])[sl]
+            assert gen.impulses_fed == fed and rollout_setting(gen, cfg)["impulses_fed"] == fed
+            assert rollout_setting(gen, cfg)["impulses_trained"] == "dataset"
+            if fed == "masked":
+                assert np.isinf(x_std).all()
+            else:
+                np.testing.assert_array_equal(x_std, 0.5)
+    pae = smoke_pae(ds, tmp_path / "pae.npz", paths["pomp"])
+    for mode in ("fade", "hold"):
+        cfg = EvalConfig(use_dynamics=False, window_mode=mode)
+        gen = load_generator(paths["pomp"], ds, cfg, pae_path=pae)
+        assert gen.models.config.window.mode == mode and rollout_setting(gen, cfg)["window_mode"] == mode

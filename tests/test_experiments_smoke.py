@@ -56,8 +56,16 @@ def test_table1_and_table2_smoke(tables, work):
         assert row["fmd_mean"] == pytest.approx(row["fmd"], rel=1e-5) and len(row["fmd_per_encoder"]) == 2
     assert saved["details"]["pomp"]["n_params"] > 0 and "--smoke" in saved["command"]
     assert (work / "table1.png").stat().st_size > 0 and "| PFNN |" in saved["table"]
+    # one rollout setting for every row, the models' hashes and the code, written by the code
+    assert set(saved["rollout_setting"]) == {"PFNN", "POMP"} and saved["release"]["release"] is None
+    for m in ("PFNN", "POMP"):
+        rs = saved["rollout_setting"][m]
+        assert rs["input_conditioning"] == "loop.condition_inputs" and rs["input_clip"] == 2.0
+        assert len(saved["model_files"][m]["kinematic"]["sha256"]) == 64 and saved["rows"][m]["jerk"] > 0
+    assert saved["rows"]["mocap (same clips)"]["jerk"] > 0 and len(saved["code"]["commit"]) == 40
 
     assert t2["terrains"] == ["bumps"] and "PFNN (bumps)" in t2["rows"] and "POMP (bumps)" not in t2["rows"]
+    assert t2["rollout_setting"]["bumps/PFNN"]["impulses_fed"] == "masked"
     assert 0.0 <= t2["rows"]["PFNN (bumps)"]["penetration"] <= 1.0 and (work / "table2.png").exists()
 
 
@@ -75,6 +83,8 @@ def test_fig3_fig4_and_results_page(tables, work):
                                           "walk", "--per-content", "0", "--bounds", "1",
                                           "--out", str(work / "table3.json")])
     assert t3["experiment"] == "table3" and t3["smoke"]
+    assert t3["release"]["split"] == "test" and t3["release"]["release"] is None      # smoke: allowed
+    assert run["rollout_setting"]["dynamics"] is False and run["model_files"]["kinematic"]["sha256"]
     files = [str(work / f"{n}.json") for n in ("table1", "table2", "table3", "fig3", "fig4")]
     text = _script("make_results").main(files + ["--out", str(work / "results.md")])
     assert "Over seeds 0, 1" in text
@@ -182,3 +192,51 @@ def test_controller_study_smoke(tmp_path):
     text = doc.read_text()
     assert text.startswith("before\n") and text.endswith("\nafter\n") and "old" not in text
     assert "| root bound (m g) | PD, refitted feet | ID-NNLS | MJID | PD, built feet |" in text and "not met." in text
+
+
+def test_test_split_tables_only_from_a_released_state(tmp_path):
+    """eval.release.release_record: the val split runs from any state; the test split (not --smoke) only from clean
+    code at a git tag, and --release must name a tag at HEAD; the table scripts check it before any work."""
+    from pomp_jax.errors import PompInputError
+    from pomp_jax.eval.release import release_record
+
+    clean, dirty = {"commit": "a" * 40, "dirty": False}, {"commit": "a" * 40, "dirty": True}
+    assert release_record("val", state=dirty, tags=[])["release"] is None
+    assert release_record("test", smoke=True, state=dirty, tags=[])["release"] is None
+    assert release_record("test", state=clean, tags=["v1"]) == {"split": "test", "release": "v1", "tags": ["v1"],
+                                                                "code": clean}
+    assert release_record("test", "v1", state=clean, tags=["v0", "v1"])["release"] == "v1"
+    for kw in (dict(state=dirty, tags=["v1"]), dict(state=clean, tags=[]), dict(state=clean, tags=["v0", "v1"])):
+        with pytest.raises(PompInputError):
+            release_record("test", **kw)
+    with pytest.raises(PompInputError, match="release"):
+        release_record("val", "v2", state=clean, tags=["v1"])
+    missing = str(tmp_path / "no-dataset")                # refused before the dataset is opened
+    for script, extra in (("table1_quality", []), ("table2_penetration", []), ("table3_tracking", [])):
+        with pytest.raises(PompInputError, match="release"):
+            _script(script).main([missing, "--split", "test", "--release", "not-a-tag-anywhere", *extra])
+
+
+def test_ablation_smoke_and_its_section(work):
+    """experiments/ablation.py --smoke: the defaults and the paper's loop (every inference-time departure off) on
+    the smoke model with an untrained phase module, C MuJoCo; the rollout settings differ exactly in the switched
+    fields; the training-time departures are listed as not measured; make_results renders the table and the
+    defaults' margins from the JSON."""
+    mod = _script("ablation")
+    res = mod.main(["--smoke", "--work", str(work / "abl"), "--seeds", "0", "--rows", "defaults",
+                    "all off (the paper's loop)"])
+    saved = json.loads((work / "abl" / "ablation.json").read_text())
+    assert saved["smoke"] and saved["seeds"] == [0] and set(saved["rows"]) == {"defaults", "all off (the paper's loop)"}
+    d, off = saved["rollout_setting"]["defaults"], saved["rollout_setting"]["all off (the paper's loop)"]
+    assert (d["phase_smoothing"], d["window_mode"], d["input_clip"]) == (0.75, "fade", 2.0)
+    assert (off["phase_smoothing"], off["window_mode"], off["input_clip"]) == (0.0, "hold", None)
+    assert {k for k in d if d[k] != off[k]} == {"phase_smoothing", "window_mode", "input_clip"}
+    for row in saved["rows"].values():
+        m = row["mean"]
+        assert m["foot_skating"] >= 0 and m["jerk"] > 0 and 0 <= m["success_rate"] <= 1
+        assert 0 <= m["ext_share_above"] <= 1 and row["range"]["jerk"][0] == row["range"]["jerk"][1] == m["jerk"]
+    assert len(saved["not_measured"]) == 2 and saved["model_files"]["pae"]["sha256"]
+    assert res["mocap"]["jerk"] > 0
+    text = _script("make_results").main([str(work / "abl" / "ablation.json"), "--out", str(work / "abl.md")])
+    assert "## The loop's departures from the paper, on and off" in text and "| defaults | (the loop's defaults) |" in text
+    assert "| self-distillation term off | not measured: training" in text and "- jerk (m/s^3): defaults" in text

@@ -278,6 +278,34 @@ def test_runtime_per_frame_and_param_count():
         M.runtime_per_frame(lambda a: a, x, frames_per_call=0)
 
 
+# ------------------------------------------------------------------------------------------ jerk
+
+def test_jerk_is_the_third_derivative_at_30_fps_over_valid_frames_and_joints():
+    """x = t^3 has jerk 6 m/s^3 whatever the rate; constant velocity 0; a +-1 mm jitter on alternate 60 fps frames
+    vanishes at 30 fps (subsampling first, issue 22's measure); masked frames and joints do not count."""
+    fps = 60.0
+    t = np.arange(120) / fps
+    p = np.zeros((3, 120, 2, 3), np.float32)
+    p[0, :, :, 0] = (t ** 3)[:, None]
+    p[1, :, :, 2] = 1.3 * t[:, None]
+    p[2, :, :, 1] = 0.001 * (-1.0) ** np.arange(120)[:, None]
+    j = np.asarray(M.jerk_batch(jnp.asarray(p), fps))
+    np.testing.assert_allclose(j, [6.0, 0.0, 0.0], rtol=0.02, atol=0.05)
+    at60 = np.asarray(M.jerk_batch(jnp.asarray(p), fps, target_fps=60.0))
+    assert at60[2] == pytest.approx(8 * 0.001 * 60.0 ** 3, rel=1e-3)          # the jitter seen at 60 fps
+    spiked = p.copy()
+    spiked[0, 100:, 0, 1] += 0.5                                                # a jump after frame 100
+    mask = np.zeros((3, 120), bool)
+    mask[:, :96] = True                                                         # frames 96.. (k = 48..) excluded
+    np.testing.assert_allclose(np.asarray(M.jerk_batch(jnp.asarray(spiked), fps, mask=jnp.asarray(mask)))[0], 6.0,
+                               rtol=0.02)
+    assert float(M.jerk_batch(jnp.asarray(spiked), fps)[0]) > 100.0
+    only = np.asarray(M.jerk_batch(jnp.asarray(spiked), fps, joint_mask=jnp.asarray([False, True])))[0]
+    assert only == pytest.approx(6.0, rel=0.02)                                 # the jumping joint left out
+    with pytest.raises(PompInputError, match="multiple"):
+        M.jerk_batch(jnp.asarray(p), 50.0)
+
+
 def test_markdown_table():
     res = {"POMP": {"fmd": 1.0234, "foot_skating": jnp.asarray(0.0612), "penetration": 0.0,
                     "params": "55.46M"},
