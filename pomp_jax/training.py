@@ -119,6 +119,25 @@ def _check_arrays(name: str, data: dict[str, np.ndarray]) -> int:
     return n
 
 
+def make_optimizer_for(cfg: OptimConfig, steps_per_epoch: int, trainable: Any | None = None
+                       ) -> optax.GradientTransformation:
+    """AdamWR (``optim.make_optimizer``) with the leaves marked False in ``trainable`` frozen (no update)."""
+    tx = make_optimizer(cfg, steps_per_epoch)
+    if trainable is None:
+        return tx
+    labels = jax.tree_util.tree_map(lambda t: "train" if t else "frozen", trainable)
+    return optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()}, labels)
+
+
+def make_train_step(loss_fn: LossFn, tx: optax.GradientTransformation) -> Callable:
+    """The step ``fit`` runs (jit it): (params, opt_state, batch, key) -> (params, opt_state, loss, aux)."""
+    def train_step(params, opt_state, batch, key):
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, key)
+        updates, opt_state = tx.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss, aux
+    return train_step
+
+
 def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchSource, cfg: TrainConfig, *,
         val_data: dict[str, np.ndarray] | BatchSource | None = None, eval_fn: Callable | None = None,
         checkpoint_path: str | Path | None = None, meta: dict | None = None,
@@ -135,10 +154,7 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
     n = len(train_src)
     batch_size, steps_per_epoch = _batch_count(n, cfg.batch_size)
     total_steps = steps_per_epoch * cfg.epochs
-    tx = make_optimizer(cfg.optim, steps_per_epoch)
-    if trainable is not None:
-        labels = jax.tree_util.tree_map(lambda t: "train" if t else "frozen", trainable)
-        tx = optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()}, labels)
+    tx = make_optimizer_for(cfg.optim, steps_per_epoch, trainable)
     opt_state = tx.init(params)
     global_step = 0
     history: list[dict] = []
@@ -180,13 +196,7 @@ def fit(loss_fn: LossFn, params: Any, train_data: dict[str, np.ndarray] | BatchS
         return {k: jax.make_array_from_process_local_data(sharded, v, (len(idx),) + np.shape(v)[1:])
                 for k, v in local.items()}
 
-    @jax.jit
-    def train_step(params, opt_state, batch, key):
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, key)
-        updates, opt_state = tx.update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
-        return params, opt_state, loss, aux
-
+    train_step = jax.jit(make_train_step(loss_fn, tx))
     eval_jit = jax.jit(eval_fn) if eval_fn is not None else None
     root_key = jax.random.PRNGKey(cfg.seed)
 

@@ -32,6 +32,7 @@ from pomp_jax.errors import PompInputError
 from pomp_jax.kinematic.config import KinematicConfig
 
 X0Fn = Callable[[jax.Array, jax.Array], jax.Array]
+MAX_UNROLL = 16          # chains up to this many steps are unrolled by ``sample``
 
 
 # -------------------------------------------------------------------------------------------- schedule
@@ -102,13 +103,17 @@ def abar_table(cfg: KinematicConfig) -> jax.Array:
 
 # ------------------------------------------------------------------------------------------- sampling
 def sample(x0_fn: X0Fn, cfg: KinematicConfig, z_T: jax.Array, key: jax.Array, gamma: jax.Array, *,
-           steps: int, variance: str | None = None) -> jax.Array:
+           steps: int, variance: str | None = None, unroll: bool | None = None) -> jax.Array:
     """DDIM / Analytic-DPM reverse process on tau (dim(tau) = steps) from z_T ~ N(0, I) to z0.
 
-    z_T (B, ...); gamma (N+1,) Gamma_n table (ignored for variance="fixed"). Deterministic given ``key``;
-    jittable with ``steps`` and ``cfg`` static. Returns z0 (B, ...).
+    z_T (B, ...); gamma (N+1,) Gamma_n table (ignored for variance="fixed"). Deterministic given ``key``
+    (step i draws its noise from ``split(key, steps)[i]``); jittable with ``steps`` and ``cfg`` static.
+    ``unroll`` (default: chains of up to ``MAX_UNROLL`` steps): the steps as straight-line code instead of a
+    ``lax.scan`` (the same values; XLA fuses across steps and its cost analysis sees every step). The last
+    step (s = 0) returns its mean: its noise scale is 0, so it draws no noise. Returns z0 (B, ...).
     """
     variance = cfg.variance if variance is None else variance
+    unroll = steps <= MAX_UNROLL if unroll is None else unroll
     co = step_coefficients(cfg, steps)
     var = reverse_variance(co, jnp.asarray(gamma)[co["t"]], variance)
     noise_scale = jnp.where(jnp.asarray(co["s"]) == 0, 0.0, jnp.sqrt(var))
@@ -117,16 +122,23 @@ def sample(x0_fn: X0Fn, cfg: KinematicConfig, z_T: jax.Array, key: jax.Array, ga
           jax.random.split(key, steps))
     b = z_T.shape[0]
 
-    def step(z, inp):
-        t, ab_t, ab_s, lam2, sd, k = inp
+    def mean_of(z, t, ab_t, ab_s, lam2):
         x0 = x0_fn(z, jnp.full((b,), t, jnp.int32))
         eps = (z - jnp.sqrt(ab_t) * x0) / jnp.sqrt(1.0 - ab_t)
-        mean = jnp.sqrt(ab_s) * x0 + jnp.sqrt(jnp.maximum(1.0 - ab_s - lam2, 0.0)) * eps
-        z_next = mean + sd * jax.random.normal(k, z.shape, z.dtype)
-        return z_next, None
+        return jnp.sqrt(ab_s) * x0 + jnp.sqrt(jnp.maximum(1.0 - ab_s - lam2, 0.0)) * eps
 
-    z0, _ = jax.lax.scan(step, z_T, xs)
-    return z0
+    def step(z, inp):
+        t, ab_t, ab_s, lam2, sd, k = inp
+        return mean_of(z, t, ab_t, ab_s, lam2) + sd * jax.random.normal(k, z.shape, z.dtype), None
+
+    noisy = jax.tree_util.tree_map(lambda a: a[:-1], xs)             # every step but the last (s = 0)
+    if unroll:
+        z = z_T
+        for i in range(steps - 1):
+            z, _ = step(z, jax.tree_util.tree_map(lambda a: a[i], noisy))
+    else:
+        z, _ = jax.lax.scan(step, z_T, noisy)
+    return mean_of(z, *(a[-1] for a in xs[:4]))
 
 
 # --------------------------------------------------------------------------------- Analytic-DPM Gamma
