@@ -4,7 +4,7 @@
 gradients, large vmapped batches on an accelerator). ``HostLoop`` runs, per frame,
 
 1. ``loop.kinematic_stage`` for all B characters (one jitted, vmapped call): x_i -> y_i -> target pose;
-2. ``sim.runner.CRunner.step``: the same MJCF, controller (its float64 NumPy path), substeps, contact-impulse
+2. ``sim.runner.CRunner.step``, all characters as one batch (``sim.cbatch``: worker threads): the same MJCF, controller (its float64 NumPy path), substeps, contact-impulse
    definition, pushes / pulls and fault reset as the MJX loop's ``MJXRunner``, with the loop's set-point
    conditioning (``loop.LoopConfig``: ``lift_targets``, ``track_velocity``, ``interpolate_targets``), the
    push schedule of the residual root limits (``push_residual_scale``, ``push_recover_s``) and the start ramp
@@ -56,9 +56,10 @@ class HostLoop:
 
     def __init__(self, models: L.LoopModels, characters: int = 1, *, lift_targets: bool | None = None,
                  ramp_seconds: float | None = None, track_velocity: str | None = None,
-                 interpolate_targets: bool | None = None):
+                 interpolate_targets: bool | None = None, threads: int | None = None):
         """The set-point conditioning options default to ``models.config``'s (``loop.LoopConfig``
-        lift_targets, ramp_seconds, track_velocity, interpolate_targets), so both loops run the same."""
+        lift_targets, ramp_seconds, track_velocity, interpolate_targets), so both loops run the same.
+        ``threads``: the C runner's worker threads (None: every CPU core; 0: characters one after another)."""
         if models.sim is None or not models.config.use_dynamics:
             raise PompInputError("HostLoop needs models built with physics on (models.sim is None or "
                                  "use_dynamics is False); use loop.rollout for the kinematic-only ablation",
@@ -74,7 +75,8 @@ class HostLoop:
         interpolate = cfg.interpolate_targets if interpolate_targets is None else bool(interpolate_targets)
         self.ramp_frames = int(round(ramp_seconds * cfg.fps))
         self.runner = CRunner.from_sim(models.sim, characters, terrain=models.terrain, faults=cfg.faults,
-                                       setpoint=SetPoint(self.lift_targets, track_velocity, interpolate))
+                                       setpoint=SetPoint(self.lift_targets, track_velocity, interpolate),
+                                       threads=threads)
         self.cstate: CState | None = None
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
@@ -109,23 +111,24 @@ class HostLoop:
     def step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
         """One frame for all characters; controls_t with a leading B."""
         ks = _kinematic_batch(self.models, state, controls_t)
-        tgt_root, tgt_rot = np.asarray(ks.target.root_pos), np.asarray(ks.target.rotations)
+        roots = np.asarray(ks.target.root_pos, np.float64)
+        rots = np.asarray(ks.target.rotations, np.float64)
         frames = np.asarray(state.frame)
         cfg = self.models.config
-        current = self.cstate.poses()
-        sim_frames = self.cstate.frame
-        roots, rots, scales = [], [], []
-        for i in range(self.characters):
-            target = Pose(np.asarray(tgt_root[i], np.float64), np.asarray(tgt_rot[i], np.float64))
-            if frames[i] < self.ramp_frames:        # blended in from the simulated pose (weight 1 - w)
-                target = blend_poses(Pose(current.root_pos[i], current.rotations[i]), target,
-                                     (frames[i] + 1) / (self.ramp_frames + 1))
-            roots.append(target.root_pos)
-            rots.append(target.rotations)
-            scales.append(residual_scale_np(_take(state.pushes, i), int(sim_frames[i]), cfg.push_recover_frames,
-                                            cfg.push_residual_scale))
-        self.cstate, o = self.runner.step(self.cstate, Pose(np.stack(roots), np.stack(rots)), state.pushes,
-                                          state.pull, root_scale=np.array(scales))
+        ramp = np.flatnonzero(frames < self.ramp_frames)
+        if ramp.size:                               # blended in from the simulated pose (weight 1 - w)
+            current = self.cstate.poses()
+            roots, rots = roots.copy(), rots.copy()
+            for i in ramp:
+                t = blend_poses(Pose(current.root_pos[i], current.rotations[i]), Pose(roots[i], rots[i]),
+                                (frames[i] + 1) / (self.ramp_frames + 1))
+                roots[i], rots[i] = t.root_pos, t.rotations
+        scales = None
+        if state.pushes is not None:
+            sim_frames = self.cstate.frame
+            scales = np.array([residual_scale_np(_take(state.pushes, i), int(sim_frames[i]), cfg.push_recover_frames,
+                                                 cfg.push_residual_scale) for i in range(self.characters)])
+        self.cstate, o = self.runner.step(self.cstate, Pose(roots, rots), state.pushes, state.pull, root_scale=scales)
         fed = Pose(jnp.asarray(o.pose.root_pos, jnp.float32), jnp.asarray(o.pose.rotations, jnp.float32))
         state, out = _feedback_batch(self.models, state, ks, fed, jnp.asarray(o.impulses, jnp.float32),
                                      jnp.asarray(o.failed), None)

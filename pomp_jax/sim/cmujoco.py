@@ -88,32 +88,53 @@ class CSim:
         name; ``root_scale`` multiplies the residual root limits; ``track_velocity`` overrides the set point's
         velocity mode for this frame."""
         ctrl = self.controller
+        tqs, tv, dof_scale = self.begin_frame(target_qpos, pushes, pull, track_velocity)
+        for k in range(ctrl.substeps):
+            self.substep(k, ctrl.torques_np(self.data.qpos, self.data.qvel, tqs[k], tv, root_scale, dof_scale))
+        return self.end_frame()
+
+    # the frame in three parts, so that a batched runner can compute the torques of every character at once
+
+    def begin_frame(self, target_qpos: np.ndarray, pushes=None, pull=None, track_velocity: str | None = None):
+        """Start a frame toward target qpos (nq,): its set points (substeps, nq), target velocity (nv,) or None
+        and dof scale (nv,) or None (the controller's NumPy path); resets the frame's accumulators."""
+        ctrl = self.controller
         tq, tqs, tv = ctrl.set_points_np(target_qpos, self.prev_target, self._lift, track_velocity)
         self.prev_target = tq.copy()
-        dof_scale = ctrl.dof_scale_np(pull)
-        dt = self.model.opt.timestep
-        acc = np.zeros((len(self._geoms), 3))
-        ext_sum = np.zeros((self.model.nbody, 3))
+        self._pushes, self._pull = pushes, pull
+        self._acc = np.zeros((len(self._geoms), 3))
+        self._ext_sum = np.zeros((self.model.nbody, 3))
+        self._w = (np.zeros(ctrl.substeps), np.zeros(ctrl.substeps))
+        return tqs, tv, ctrl.dof_scale_np(pull)
+
+    def substep(self, k: int, qfrc: np.ndarray) -> None:
+        """Physics substep ``k`` of the frame with generalised forces ``qfrc`` (nv,) in ``qfrc_applied``: the
+        frame's pushes / pulls in ``xfrc_applied``, ``mj_step``, the wrench measure, the contact forces."""
+        d = self.data
+        d.qfrc_applied[:] = qfrc
+        if self._pushes is not None or self._pull is not None:
+            ext = xfrc_np(self.model.nbody, self.frame, d.xpos, self._pushes, self._pull)
+            d.xfrc_applied[:] = ext
+            self._ext_sum += ext[:, :3]
+        mujoco.mj_step(self.model, d)
+        self._w[0][k], self._w[1][k] = self._measure.ratios_np(self.model, d)
+        if d.ncon:
+            self._acc += c_geom_contact_forces(self.model, d)[self._geoms]
+
+    def end_frame(self) -> np.ndarray:
+        """Close the frame: the wrench of its substeps into ``self.wrench``, frame + 1; returns the impulses
+        (C, 3) N s in canonical world axes."""
+        pushes, pull = self._pushes, self._pull
         perturbed = pushes is not None or pull is not None
-        w_force, w_torque = np.zeros(ctrl.substeps), np.zeros(ctrl.substeps)
-        for k in range(ctrl.substeps):
-            self.data.qfrc_applied[:] = ctrl.torques_np(self.data.qpos, self.data.qvel, tqs[k], tv, root_scale,
-                                                        dof_scale)
-            if perturbed:
-                ext = xfrc_np(self.model.nbody, self.frame, self.data.xpos, pushes, pull)
-                self.data.xfrc_applied[:] = ext
-                ext_sum += ext[:, :3]
-            mujoco.mj_step(self.model, self.data)
-            w_force[k], w_torque[k] = self._measure.ratios_np(self.model, self.data)
-            if self.data.ncon:
-                acc += c_geom_contact_forces(self.model, self.data)[self._geoms]
+        acc = self._acc
         if perturbed:
             self.data.xfrc_applied[:] = 0.0
-            acc += self._onto @ ext_sum
+            acc = acc + self._onto @ self._ext_sum
         pushed = perturbed and user_force_active_np(self.frame, pushes, pull)
-        self.wrench = Wrench(w_force, w_torque, np.full(ctrl.substeps, pushed))
+        self.wrench = Wrench(self._w[0], self._w[1], np.full(self.controller.substeps, pushed))
         self.frame += 1
-        return (acc * dt) @ C2M
+        self._pushes = self._pull = None
+        return (acc * self.model.opt.timestep) @ C2M
 
     def step(self, target: Pose, pushes=None, pull=None, root_scale: float = 1.0):
         """``step_qpos`` toward a canonical pose; returns (pose, impulses (C, 3))."""
@@ -131,11 +152,22 @@ class CSim:
         """``step_qpos`` that never leaves a bad state (as ``faults.guarded_step``): when the new state is
         non-finite, exploded (``config``) or reset by MuJoCo, the pre-step state is restored with zero
         velocity and zero impulses are returned. Returns (impulses (C, 3), failed)."""
+        saved = self.save_state()
+        imp = self.step_qpos(target_qpos, pushes, pull, root_scale, track_velocity)
+        return self.check_state(saved, imp, config)
+
+    def save_state(self) -> tuple[np.ndarray, int]:
+        """(full physics state, instability warning count): what ``check_state`` restores."""
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         saved = np.empty(mujoco.mj_stateSize(self.model, spec))
         mujoco.mj_getState(self.model, self.data, saved, spec)
-        warned = self._instability_warnings()
-        imp = self.step_qpos(target_qpos, pushes, pull, root_scale, track_velocity)
+        return saved, self._instability_warnings()
+
+    def check_state(self, saved: tuple[np.ndarray, int], imp: np.ndarray,
+                    config: FaultConfig = FaultConfig()) -> tuple[np.ndarray, bool]:
+        """After a frame from ``saved`` (``save_state``): (imp, False) when the state is good, else the saved
+        state restored with zero velocity and (zero impulses, True)."""
+        state, warned = saved
         q, v = self.data.qpos, self.data.qvel
         bad = (self._instability_warnings() > warned               # MuJoCo reset the data itself
                or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))
@@ -143,7 +175,7 @@ class CSim:
                or np.max(np.abs(np.nan_to_num(q[:3]))) > config.max_height)
         if not bad:
             return imp, False
-        mujoco.mj_setState(self.model, self.data, saved, spec)
+        mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         self.data.qvel[:] = 0.0
         self.data.qacc_warmstart[:] = 0.0
         mujoco.mj_forward(self.model, self.data)

@@ -17,7 +17,9 @@ conditioning (``controller.SetPoint``).
 
 ``MJXRunner`` is pure and jittable (its state is a batched ``step.SimState``; ``step_one`` is the
 per-character step that the jitted loop calls inside its ``lax.scan``). ``CRunner`` holds one
-``cmujoco.CSim`` per character; its state is a handle to those engines, advanced in place.
+``cmujoco.CSim`` per character; its state is a handle to those engines, advanced in place. With ``threads``
+it steps them as one batch (``cbatch.CBatch``: the controller solved for all characters at once, ``mj_step``
+on worker threads); without, one after another (the per-character reference).
 """
 
 from __future__ import annotations
@@ -27,11 +29,12 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from pomp_jax.sim.cbatch import CBatch
 from pomp_jax.sim.cmujoco import CSim
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.faults import FaultConfig, guarded_step
 from pomp_jax.sim.perturb import Pull, Pushes
-from pomp_jax.sim.pose import Pose
+from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.step import Sim, SimMeta, SimState, sim_init
 from pomp_jax.sim.terrain import Terrain
 from pomp_jax.sim.wrench import Wrench
@@ -109,18 +112,26 @@ class CState(NamedTuple):
 
     def poses(self) -> Pose:
         """Simulated poses (leading B, canonical, float64)."""
-        p = [s.pose() for s in self.sims]
-        return Pose(np.stack([x.root_pos for x in p]), np.stack([x.rotations for x in p]))
+        return Pose(*qpos_to_poses_np(self.sims[0].pm, self.qpos))
 
 
 class CRunner:
     """B characters of one model in C MuJoCo (float64), one ``cmujoco.CSim`` each. ``faults`` None: no fault
-    reset (``failed`` flags a non-finite state, left as it is for the caller to handle)."""
+    reset (``failed`` flags a non-finite state, left as it is for the caller to handle). ``threads``: 0 steps
+    the characters one after another (``CSim.guarded_step_qpos`` each); N >= 1 (None: every CPU core) steps
+    them as one batch on N worker threads (``cbatch.CBatch``; the same motion to float64 rounding)."""
 
     def __init__(self, meta: SimMeta, kp, kd, characters: int = 1, *, terrain: Terrain | None = None,
-                 setpoint: SetPoint = SetPoint(), faults: FaultConfig | None = FaultConfig()):
+                 setpoint: SetPoint = SetPoint(), faults: FaultConfig | None = FaultConfig(),
+                 threads: int | None = 0):
         self.meta, self.terrain, self.setpoint, self.faults = meta, terrain, setpoint, faults
         self._sims = tuple(CSim(meta, kp, kd, terrain=terrain, setpoint=setpoint) for _ in range(characters))
+        self._batch = None if threads == 0 else CBatch(self._sims, threads)
+
+    def close(self) -> None:
+        """Stop the worker threads (a batched runner)."""
+        if self._batch is not None:
+            self._batch.close()
 
     @classmethod
     def from_sim(cls, sim: Sim, characters: int = 1, **kwargs) -> "CRunner":
@@ -173,8 +184,8 @@ class CRunner:
     def step(self, state: CState, targets: Pose, pushes: Pushes | None = None, pull: Pull | None = None,
              root_scale=None) -> tuple[CState, SimOutput]:
         """One frame for every character toward its target pose (leading B)."""
-        tq = np.stack([s.to_qpos(Pose(np.asarray(targets.root_pos)[i], np.asarray(targets.rotations)[i]))
-                       for i, s in enumerate(state.sims)])
+        tq = poses_to_qpos_np(self.meta.pose_map, np.asarray(targets.root_pos, np.float64),
+                              np.asarray(targets.rotations, np.float64))
         state, imps, failed = self.step_qpos(state, tq, pushes, pull, root_scale)
         return state, SimOutput(state.poses(), imps, failed, state.wrench)
 
