@@ -178,6 +178,7 @@ def main(argv: list[str] | None = None) -> dict:
     if unknown or len(args.seeds) < 1:
         raise PompInputError(f"rows {unknown}: expected some of {list(ROWS)}", field="rows")
     release = release_record(args.split, args.release, smoke=args.smoke)
+    record = run_record(args, argv, "ablation.py")      # at the start: the code that runs
     if args.smoke:
         from pomp_jax.eval.smoke import smoke_dataset, smoke_encoder, smoke_models, smoke_pae
 
@@ -208,7 +209,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.impulses:
         models = {"POMP w/o DM": kin, **{k: Path(v) for k, v in (kv.split("=", 1) for kv in args.pfnn)}}
         rows, settings, files = impulse_rows(ds, models, pae, base, scorer, rest, args.seeds)
-        res = {"experiment": name, **run_record(args, argv, "ablation.py"), "dataset": str(ds.path),
+        res = {"experiment": name, **record, "dataset": str(ds.path),
                "split": args.split, "release": release, "clips": names, "frames": args.frames,
                "seeds": list(args.seeds), "fmd_encoder": str(enc), "model_files": files, "rows": rows,
                "rollout_setting": settings, "metrics": list(KINEMATIC_METRICS), "note": args.note}
@@ -234,7 +235,7 @@ def main(argv: list[str] | None = None) -> dict:
         settings[row] = {k: v for k, v in rollout_setting(gen, cfg).items() if k != "sampler_seed"}
         rows[row] = {"switched": {k: v for k, v in ROWS[row].items()}, "mean": mean, "range": rng,
                      "per_seed": per_seed, "external_wrench": wrench}
-    res = {"experiment": NAME, **run_record(args, argv, "ablation.py"), "dataset": str(ds.path),
+    res = {"experiment": NAME, **record, "dataset": str(ds.path),
            "split": args.split, "release": release, "clips": names, "frames": args.frames,
            "seeds": list(args.seeds), "fmd_encoder": str(enc), "model_files": files, "rows": rows,
            "not_measured": NOT_MEASURED, "mocap": mocap, "rollout_setting": settings, "metrics": list(METRICS)}

@@ -302,7 +302,9 @@ def ablation_margins(r: dict, defaults: str = "defaults") -> list[str]:
         if all(v["mean"][key] == d["mean"][key] for v in others.values()):
             verdict = "every row the same"
         elif not better:
-            verdict = "the defaults are the best row"
+            apart = [k for k in others if sep[k]]
+            verdict = "the defaults are the best row" + (
+                f" (seed ranges apart from {', '.join(apart)})" if apart else ", every margin within the seed ranges")
         else:
             verdict = "better than the defaults: " + ", ".join(
                 f"{k} ({'seed ranges apart' if sep[k] else 'within the seed ranges'})" for k in better)

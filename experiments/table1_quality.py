@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> dict:
                     help="more FMD encoders (e.g. other seeds of `pomp fmd-encoder`) scoring the same windows: "
                          "the rows add their mean and range over all encoders")
     args = ap.parse_args(argv)
-    release = release_record(args.split, args.release, smoke=args.smoke)      # before any work
+    release = release_record(args.split, args.release, smoke=args.smoke)
+    record = run_record(args, argv, "table1_quality.py")      # at the start: the code that runs
     models = args.models.split(",")
     if args.smoke:
         ds, paths, enc = smoke_setup(args, models)
@@ -150,7 +151,7 @@ def main(argv: list[str] | None = None) -> dict:
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)
     print(markdown_table(PAPER["table1"], columns=cols, headers=heads, row_header="Paper"))
-    res = {"experiment": NAME, **run_record(args, argv, "table1_quality.py"), "dataset": str(ds.path),
+    res = {"experiment": NAME, **record, "dataset": str(ds.path),
            "split": args.split, "release": release, "dynamics": bool(args.dynamics),
            "rollout_setting": {MODEL_NAMES.get(m, m): r["rollout_setting"] for m, r in results.items()},
            "model_files": {MODEL_NAMES.get(m, m): r["model_files"] for m, r in results.items()},

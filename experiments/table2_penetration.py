@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--dynamics", action="store_true", help="add the POMP row (dynamic module, C MuJoCo host loop)")
     ap.add_argument("--models", default="pfnn,pomp", help="models of the kinematic rows (default pfnn,pomp)")
     args = ap.parse_args(argv)
-    release = release_record(args.split, args.release, smoke=args.smoke)      # before any work
+    release = release_record(args.split, args.release, smoke=args.smoke)
+    record = run_record(args, argv, "table2_penetration.py")      # at the start: the code that runs
     if args.smoke:
         ds, paths, _ = smoke_setup(args, ("pomp", "pfnn"), encoder=False)
         args.characters = args.characters or 3
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> dict:
              "foot_skating": "foot skating (m/s)", "resets": "sim resets"}
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)
-    res = {"experiment": NAME, **run_record(args, argv, "table2_penetration.py"), "dataset": str(ds.path),
+    res = {"experiment": NAME, **record, "dataset": str(ds.path),
            "split": args.split, "release": release,
            "rollout_setting": {k: d["rollout_setting"] for k, d in details.items()},
            "model_files": {k: d["model_files"] for k, d in details.items()},

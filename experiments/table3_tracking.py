@@ -25,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from common import run_record  # noqa: E402
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.dataset_sim import choose_reference_clip, prepare_config  # noqa: E402
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
@@ -50,7 +51,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--release", default=None,
                     help="the git tag this run is a release of; --split test needs clean code at a tag")
     args = ap.parse_args(argv)
-    release = release_record(args.split, args.release, smoke=args.smoke)      # before any work
+    release = release_record(args.split, args.release, smoke=args.smoke)
+    record = run_record(args, argv, "table3_tracking.py")      # at the start: the code that runs
     if args.smoke:
         import tempfile
 
@@ -98,9 +100,7 @@ def main(argv=None) -> dict:
               f"{100 * g['frame_success']:.2f} % | {100 * g['clip_success']:.1f} % | {g['retarget_mm']:.2f} |"
               for g in summary]
     print("\n" + "\n".join(table))
-    from common import run_record
-
-    res = {"experiment": "table3", **run_record(args, argv, "table3_tracking.py"), "dataset": str(ds.path),
+    res = {"experiment": "table3", **record, "dataset": str(ds.path),
            "split": args.split, "release": release, "every": args.every, "set": list(args.set), "summary": summary,
            "table": "\n".join(table), "rows": rows}
     if args.out:
