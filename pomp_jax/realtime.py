@@ -78,6 +78,7 @@ class HostLoop:
                                        setpoint=SetPoint(self.lift_targets, track_velocity, interpolate),
                                        threads=threads)
         self.cstate: CState | None = None
+        self.last_targets: Pose | None = None        # (B, ...) the target poses the last step gave the simulator
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
 
@@ -128,7 +129,8 @@ class HostLoop:
             sim_frames = self.cstate.frame
             scales = np.array([residual_scale_np(_take(state.pushes, i), int(sim_frames[i]), cfg.push_recover_frames,
                                                  cfg.push_residual_scale) for i in range(self.characters)])
-        self.cstate, o = self.runner.step(self.cstate, Pose(roots, rots), state.pushes, state.pull, root_scale=scales)
+        self.last_targets = Pose(roots, rots)
+        self.cstate, o = self.runner.step(self.cstate, self.last_targets, state.pushes, state.pull, root_scale=scales)
         fed = Pose(jnp.asarray(o.pose.root_pos, jnp.float32), jnp.asarray(o.pose.rotations, jnp.float32))
         state, out = _feedback_batch(self.models, state, ks, fed, jnp.asarray(o.impulses, jnp.float32),
                                      jnp.asarray(o.failed), None)
@@ -144,6 +146,17 @@ class HostLoop:
             outs.append(jax.device_get(out))
         stacked = jax.tree_util.tree_map(lambda *a: np.stack(a, 1), *outs) if outs else None
         return state, stacked
+
+    def network_step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
+        """``step`` without the simulator: both jitted stages for the batch, the target pose fed back as the
+        simulated one with zero impulses (the network's share of a frame; the simulators are not touched)."""
+        ks = _kinematic_batch(self.models, state, controls_t)
+        imps = jnp.zeros((self.characters, self.models.config.layout.num_colliders, 3))
+        return _feedback_batch(self.models, state, ks, ks.target, imps, jnp.zeros((self.characters,), bool), None)
+
+    def close(self) -> None:
+        """Stop the C runner's worker threads."""
+        self.runner.close()
 
     def warmup(self, state: L.LoopState, controls_t: Controls) -> float:
         """Compile both stages (returns seconds) without advancing ``state`` or the simulators."""

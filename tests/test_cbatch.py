@@ -1,7 +1,8 @@
 """The batched C MuJoCo runner (``sim.cbatch``) against the per-character one it replaces in the host loop.
 
-``sub_quat`` is MuJoCo's ``mju_subQuat``; ``batch_torques`` is ``Controller.torques_np`` for B characters at
-once; ``CRunner(threads=N)`` steps the same motion as ``CRunner(threads=0)`` (one ``CSim`` after another).
+``pd_batch.sub_quat`` is MuJoCo's ``mju_subQuat``; ``pd_batch.batch_torques`` is ``Controller.torques_np`` for
+B characters at once; ``CRunner(threads=N)`` steps the same motion as ``CRunner(threads=0)`` (one ``CSim``
+after another).
 """
 
 from __future__ import annotations
@@ -17,10 +18,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from sim_helpers import tiny_skeleton  # noqa: E402
 
-from pomp_jax.sim.cbatch import batch_torques, sub_quat  # noqa: E402
 from pomp_jax.sim.character import build_character  # noqa: E402
 from pomp_jax.sim.controller import SetPoint  # noqa: E402
 from pomp_jax.sim.pd import LEGACY_PD, PDConfig  # noqa: E402
+from pomp_jax.sim.pd_batch import batch_torques, sub_quat  # noqa: E402
 from pomp_jax.sim.perturb import Pull, Pushes  # noqa: E402
 from pomp_jax.sim.pose import Pose  # noqa: E402
 from pomp_jax.sim.runner import CRunner  # noqa: E402
@@ -98,8 +99,9 @@ FRAMES = 40
 def test_batched_runner_steps_the_same_motion(threads):
     """5 characters of the tiny humanoid (one pushed 40 N s, one pulled by the head, root scales 0.5-1.5),
     40 frames toward a standing target with root velocity tracking and substep interpolation, fault reset on:
-    the batched runner's qpos within 1e-9 (m, quaternion units), impulses within 1e-6 N s, wrench ratios within
-    1e-9 and the fault flags, frames and push flags equal to the per-character runner's, at every frame."""
+    the batched runner's qpos, impulses, wrench ratios, fault flags, frames and push flags equal the
+    per-character runner's BITWISE at every frame (both solve the controller with ``batch_torques``; contacts
+    amplify any float64 rounding difference to millimetres within about 10 frames)."""
     ch = build_character(tiny_skeleton())
     sim = make_sim(ch, config=SimConfig(fps=30.0, substeps=8, pd=replace(LEGACY_PD, root_torque_limit=1000.0,
                                                                          root_force_limit=200.0)))
@@ -118,20 +120,21 @@ def test_batched_runner_steps_the_same_motion(threads):
     ref, bat = CRunner.from_sim(sim, B, setpoint=sp), CRunner.from_sim(sim, B, setpoint=sp, threads=threads)
     rstate, bstate = ref.reset(pose), bat.reset(pose)
     start = rstate.qpos
+    dev = ([], [], [])
     try:
         for f in range(FRAMES):
             sway = Pose(pose.root_pos + np.array([0.0, 0.0, 0.01 * f]), pose.rotations)
             rstate, ro = ref.step(rstate, sway, pushes, pull, root_scale=rs)
             bstate, bo = bat.step(bstate, sway, pushes, pull, root_scale=rs)
-            np.testing.assert_allclose(bstate.qpos, rstate.qpos, rtol=0, atol=1e-9)
-            np.testing.assert_allclose(bo.impulses, ro.impulses, rtol=0, atol=1e-6)
+            dev[0].append(np.abs(bstate.qpos - rstate.qpos).max())
+            dev[1].append(np.abs(bo.impulses - ro.impulses).max())
+            dev[2].append(max(np.abs(a - b).max() for a, b in zip(bo.wrench[:2], ro.wrench[:2])))
             np.testing.assert_array_equal(bo.failed, ro.failed)
             np.testing.assert_array_equal(bstate.frame, rstate.frame)
-            for a, b in zip(bo.wrench[:2], ro.wrench[:2]):
-                np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
             np.testing.assert_array_equal(bo.wrench.pushed, ro.wrench.pushed)
     finally:
         bat.close()
+    assert np.max(dev) == 0.0, np.max(dev, axis=1)            # bitwise: one law, the same arithmetic
     moved = np.abs(rstate.qpos[:, :3] - start[:, :3]).max(-1)
     assert moved.min() > 0.1 and abs(moved[1] - moved[0]) > 1e-3           # it moved; the push made a difference
     assert ro.impulses[..., 1].sum() > 1.0 and np.asarray(ro.wrench.pushed)[2].all()

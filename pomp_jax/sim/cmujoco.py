@@ -1,9 +1,11 @@
 """One character in C MuJoCo (float64): the per-character engine of ``runner.CRunner``.
 
-``CSim`` steps the same MJCF as MJX with the controller's NumPy path (``controller.Controller.torques_np``
-via ``qfrc_applied``; kd as joint damping), the same substeps, set-point conditioning, pushes / pulls and
-contact-impulse definition and external-wrench measure (``wrench.RootWrench``) as ``step.sim_step``
-(``tests/test_twins.py`` pins the two). ``rollout_passive`` runs many uncontrolled characters with
+``CSim`` steps the same MJCF as MJX with the controller's float64 NumPy law (``pd_batch.batch_torques`` for
+one character: ``controller.Controller.torques_np`` vectorised, via ``qfrc_applied``; kd as joint damping),
+the same substeps, set-point conditioning, pushes / pulls, contact-impulse definition and external-wrench
+measure (``wrench.RootWrench``) as ``step.sim_step`` (``tests/test_twins.py`` pins the two). A frame is
+``begin_frame`` -> ``substep`` x K -> ``end_frame``, so ``cbatch.CBatch`` can solve the controller for many
+characters between substeps. ``rollout_passive`` runs many uncontrolled characters with
 ``mujoco.rollout`` (throughput reference).
 """
 
@@ -18,6 +20,7 @@ from pomp_jax.sim.clearance import clearance
 from pomp_jax.sim.contacts import c_geom_contact_forces
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.faults import FaultConfig
+from pomp_jax.sim.pd_batch import batch_torques
 from pomp_jax.sim.perturb import xfrc_np
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.step import Sim, SimMeta, push_onto_colliders
@@ -89,8 +92,10 @@ class CSim:
         velocity mode for this frame."""
         ctrl = self.controller
         tqs, tv, dof_scale = self.begin_frame(target_qpos, pushes, pull, track_velocity)
+        tv1, dof1 = (None if tv is None else tv[None]), (None if dof_scale is None else dof_scale[None])
         for k in range(ctrl.substeps):
-            self.substep(k, ctrl.torques_np(self.data.qpos, self.data.qvel, tqs[k], tv, root_scale, dof_scale))
+            self.substep(k, batch_torques(ctrl, self.data.qpos[None], self.data.qvel[None], tqs[k][None], tv1,
+                                          np.array([root_scale], np.float64), dof1)[0])
         return self.end_frame()
 
     # the frame in three parts, so that a batched runner can compute the torques of every character at once

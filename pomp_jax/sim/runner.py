@@ -168,6 +168,9 @@ class CRunner:
         """``step`` toward target qpos (B, nq); returns (state, impulses (B, C, 3), failed (B,)); the new
         qpos is ``state.qpos``, the frame's external wrench ``state.wrench``. ``track_velocity`` overrides
         the set point's velocity mode for this frame."""
+        if self._batch is not None:
+            imps, failed = self._batch.step_qpos(target_qpos, pushes, pull, root_scale, track_velocity, self.faults)
+            return state, imps, failed
         imps, failed = [], []
         for i, s in enumerate(state.sims):
             rs = 1.0 if root_scale is None else float(np.asarray(root_scale)[i])
