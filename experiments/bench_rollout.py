@@ -1,6 +1,15 @@
 """Real-time check of the closed loop: per-frame latency of one character and throughput of batches.
 
+    .venv/bin/python experiments/bench_rollout.py --config small --characters 32 --json runs/rollout_32.json
     .venv/bin/python experiments/bench_rollout.py --config small --batches 64 512 --out runs/bench_rollout.json
+
+``--characters N``: the C MuJoCo host loop (``realtime.HostLoop``, batched runner on every core) for N
+characters, and in the same process its network alone (``HostLoop.network_step``: the loop's jitted
+kinematic and feedback stages for the same batch, no physics) and its physics alone (the runner stepping the
+N characters toward the target poses the loop gave it, replayed from the same start): character frames per
+second of each (``loop_char_frames_per_s``, ``network_char_frames_per_s``, ``physics_char_frames_per_s``),
+``--frames`` timed frames after ``--warmup`` frames, the load average and the provenance
+(``common.run_record``) in ``--json``. Without it, the older measurements below.
 
 For each config (random-weight models of the right structure, ``bundle.write_random_bundle``, on the
 shipped sample's 19-joint humanoid at 60 fps, 4 physics substeps, 13 trajectory samples, 5 phase channels,
@@ -35,13 +44,16 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from pomp_jax import loop as L  # noqa: E402
 from pomp_jax.bundle import load_bundle, write_random_bundle  # noqa: E402
 from pomp_jax.controls import stack_controls  # noqa: E402
 from pomp_jax.demo import path_controls  # noqa: E402
 from pomp_jax.motion.synthetic import synthetic_skeleton  # noqa: E402
+from pomp_jax.realtime import HostLoop  # noqa: E402
 from pomp_jax.sim.terrain import TerrainConfig, make_terrain  # noqa: E402
+from common import run_record, write_json  # noqa: E402
 
 FPS = 60.0
 
@@ -94,8 +106,6 @@ def latency(models, steps: int) -> dict:
 
 def host_latency(models, steps: int, b: int = 1) -> dict:
     """``realtime.HostLoop``: the jitted network stages around C MuJoCo, per frame for ``b`` characters."""
-    from pomp_jax.realtime import HostLoop
-
     host = HostLoop(models, b)
     keys = jax.random.split(jax.random.PRNGKey(0), b)
     xz = jnp.stack([jnp.arange(b, dtype=jnp.float32), jnp.zeros(b)], -1)
@@ -139,6 +149,58 @@ def throughput(models, b: int, frames: int, repeats: int) -> dict:
             "realtime_characters_60fps": b * frames / best / FPS, "failed": int(np.asarray(out.failed).sum())}
 
 
+def three_way(models, b: int, frames: int, warmup: int, threads: int | None = 1, log=print) -> dict:
+    """Character frames/s of the host loop, its network alone and its physics alone for ``b`` characters."""
+    host = HostLoop(models, b, threads=threads)
+    keys = jax.random.split(jax.random.PRNGKey(0), b)
+    xz = jnp.stack([jnp.arange(b, dtype=jnp.float32) * 1.5, jnp.zeros(b)], -1)
+    c = controls(models, b, warmup + frames)
+    ct = [jax.tree_util.tree_map(lambda a, t=t: a[:, t], c) for t in range(warmup + frames)]
+    state0 = host.init(keys, xz, jnp.zeros(b))
+    compile_s = host.warmup(state0, ct[0])
+    res = {"characters": b, "threads": host.runner._batch.threads if host.runner._batch else 0,
+           "compile_s": compile_s, "frames": frames, "warmup_frames": warmup}
+
+    def timed(step, state):
+        for t in range(warmup):
+            state, out = step(state, ct[t])
+        jax.block_until_ready(out)
+        t0 = time.perf_counter()
+        for t in range(warmup, warmup + frames):
+            state, out = step(state, ct[t])
+            jax.device_get(out)                     # the loop needs each frame's outputs on the host
+        return time.perf_counter() - t0, out
+
+    dt, _ = timed(host.network_step, state0)
+    res["network_s"], res["network_char_frames_per_s"] = dt, b * frames / dt
+    log(f"  network only: {b * frames / dt:,.0f} character frames/s ({dt / frames * 1e3:.1f} ms a frame)", flush=True)
+    targets = []
+
+    def loop_step(state, x):
+        state, out = host.step(state, x)
+        targets.append(host.last_targets)
+        return state, out
+
+    state = host.init(keys, xz, jnp.zeros(b))
+    dt, out = timed(loop_step, state)
+    res["loop_s"], res["loop_char_frames_per_s"] = dt, b * frames / dt
+    res["failed_frames"] = int(np.asarray(out.failed).sum())
+    log(f"  full loop:    {b * frames / dt:,.0f} character frames/s ({dt / frames * 1e3:.1f} ms a frame)", flush=True)
+    host.init(keys, xz, jnp.zeros(b))                   # the same start; the loop's targets replayed
+    runner, cs = host.runner, host.cstate
+    for t in range(warmup):
+        cs, _ = runner.step(cs, targets[t])
+    t0 = time.perf_counter()
+    for t in range(warmup, warmup + frames):
+        cs, _ = runner.step(cs, targets[t])
+    dt = time.perf_counter() - t0
+    res["physics_s"], res["physics_char_frames_per_s"] = dt, b * frames / dt
+    log(f"  physics only: {b * frames / dt:,.0f} character frames/s ({dt / frames * 1e3:.1f} ms a frame)", flush=True)
+    res["loop_over_network"] = res["loop_char_frames_per_s"] / res["network_char_frames_per_s"]
+    host.close()
+    return res
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--config", choices=("small", "paper", "both"), default="small")
@@ -152,7 +214,28 @@ def main(argv=None) -> int:
                    help="character counts timed with the C MuJoCo host loop (pomp_jax.realtime)")
     p.add_argument("--no-mjx", action="store_true", help="skip the all-MJX measurements (minutes of compile)")
     p.add_argument("--out", type=Path, default=None, help="JSON of the results")
+    p.add_argument("--characters", type=int, default=None,
+                   help="host loop vs network alone vs physics alone for this many characters (--json)")
+    p.add_argument("--warmup", type=int, default=10, help="untimed frames before the --characters timing")
+    p.add_argument("--threads", type=int, default=1, help="C runner threads for --characters (HostLoop threads)")
+    p.add_argument("--json", type=Path, default=None, help="JSON of the --characters measurement")
     args = p.parse_args(argv)
+    if args.characters is not None:
+        if args.config == "both":
+            p.error("--characters takes one --config")
+        load = os.getloadavg()
+        print(f"[{args.config}] {args.characters} characters, {args.frames} frames; load average {load[0]:.2f}",
+              flush=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            models = build(args.config, args.terrain, False, Path(tmp))
+            res = {"config": args.config, "terrain": args.terrain, "fps": FPS,
+                   **three_way(models, args.characters, args.frames, args.warmup, args.threads)}
+        res["load_average"] = {"before": list(load), "after": list(os.getloadavg())}
+        res["run"] = run_record(args, argv, "bench_rollout.py")
+        print(f"[{args.config}] loop / network = {100 * res['loop_over_network']:.0f} % "
+              f"(load average {res['load_average']['after'][0]:.2f})", flush=True)
+        write_json(res, args.json, echo=False)
+        return 0
     configs = ["small", "paper"] if args.config == "both" else [args.config]
     res = {"device": str(jax.devices()[0].device_kind), "cpu_count": os.cpu_count(), "fps": FPS,
            "terrain": args.terrain, "physics": not args.kinematic_only, "configs": {}}

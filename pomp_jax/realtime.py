@@ -35,6 +35,7 @@ from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.perturb import residual_scale_np
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np
 from pomp_jax.sim.runner import CRunner, CState
+from pomp_jax.sim.step import Sim
 
 # module-level jits: every HostLoop of models with the same static config and shapes shares one compilation
 _kinematic_batch = jax.jit(jax.vmap(L.kinematic_stage, in_axes=(None, 0, 0)))
@@ -56,10 +57,11 @@ class HostLoop:
 
     def __init__(self, models: L.LoopModels, characters: int = 1, *, lift_targets: bool | None = None,
                  ramp_seconds: float | None = None, track_velocity: str | None = None,
-                 interpolate_targets: bool | None = None, threads: int | None = None):
+                 interpolate_targets: bool | None = None, threads: int | None = 1):
         """The set-point conditioning options default to ``models.config``'s (``loop.LoopConfig``
         lift_targets, ramp_seconds, track_velocity, interpolate_targets), so both loops run the same.
-        ``threads``: the C runner's worker threads (None: every CPU core; 0: characters one after another)."""
+        ``threads``: the C runner's batch on this many threads (1: the calling thread, the default: Python's
+        GIL makes more threads slower here; None: one per CPU core; 0: characters one after another)."""
         if models.sim is None or not models.config.use_dynamics:
             raise PompInputError("HostLoop needs models built with physics on (models.sim is None or "
                                  "use_dynamics is False); use loop.rollout for the kinematic-only ablation",
@@ -81,6 +83,9 @@ class HostLoop:
         self.last_targets: Pose | None = None        # (B, ...) the target poses the last step gave the simulator
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
+        # what the jitted stages read of the simulator is its static meta: without the MJX model's hundreds of
+        # leaves, each call flattens a small pytree (about 1 ms a call less on a CPU)
+        self._stage_models = replace(models, sim=Sim(None, None, None, models.sim.meta))
 
     def init(self, keys: jax.Array, root_xz, yaw, pushes=None, pull=None) -> L.LoopState:
         """Batched initial state (keys (B, 2), root_xz (B, 2), yaw (B,), optional batched pushes / pull);
@@ -111,7 +116,7 @@ class HostLoop:
 
     def step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
         """One frame for all characters; controls_t with a leading B."""
-        ks = _kinematic_batch(self.models, state, controls_t)
+        ks = _kinematic_batch(self._stage_models, state, controls_t)
         roots = np.asarray(ks.target.root_pos, np.float64)
         rots = np.asarray(ks.target.rotations, np.float64)
         frames = np.asarray(state.frame)
@@ -120,10 +125,9 @@ class HostLoop:
         if ramp.size:                               # blended in from the simulated pose (weight 1 - w)
             current = self.cstate.poses()
             roots, rots = roots.copy(), rots.copy()
-            for i in ramp:
-                t = blend_poses(Pose(current.root_pos[i], current.rotations[i]), Pose(roots[i], rots[i]),
-                                (frames[i] + 1) / (self.ramp_frames + 1))
-                roots[i], rots[i] = t.root_pos, t.rotations
+            w = (frames[ramp, None] + 1.0) / (self.ramp_frames + 1)                      # (n, 1)
+            t = blend_poses(Pose(current.root_pos[ramp], current.rotations[ramp]), Pose(roots[ramp], rots[ramp]), w)
+            roots[ramp], rots[ramp] = t.root_pos, t.rotations
         scales = None
         if state.pushes is not None:
             sim_frames = self.cstate.frame
@@ -132,7 +136,7 @@ class HostLoop:
         self.last_targets = Pose(roots, rots)
         self.cstate, o = self.runner.step(self.cstate, self.last_targets, state.pushes, state.pull, root_scale=scales)
         fed = Pose(jnp.asarray(o.pose.root_pos, jnp.float32), jnp.asarray(o.pose.rotations, jnp.float32))
-        state, out = _feedback_batch(self.models, state, ks, fed, jnp.asarray(o.impulses, jnp.float32),
+        state, out = _feedback_batch(self._stage_models, state, ks, fed, jnp.asarray(o.impulses, jnp.float32),
                                      jnp.asarray(o.failed), None)
         return state, out._replace(wrench=o.wrench)
 
@@ -150,9 +154,10 @@ class HostLoop:
     def network_step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
         """``step`` without the simulator: both jitted stages for the batch, the target pose fed back as the
         simulated one with zero impulses (the network's share of a frame; the simulators are not touched)."""
-        ks = _kinematic_batch(self.models, state, controls_t)
+        ks = _kinematic_batch(self._stage_models, state, controls_t)
         imps = jnp.zeros((self.characters, self.models.config.layout.num_colliders, 3))
-        return _feedback_batch(self.models, state, ks, ks.target, imps, jnp.zeros((self.characters,), bool), None)
+        return _feedback_batch(self._stage_models, state, ks, ks.target, imps, jnp.zeros((self.characters,), bool),
+                               None)
 
     def close(self) -> None:
         """Stop the C runner's worker threads."""
@@ -161,12 +166,12 @@ class HostLoop:
     def warmup(self, state: L.LoopState, controls_t: Controls) -> float:
         """Compile both stages (returns seconds) without advancing ``state`` or the simulators."""
         t0 = time.perf_counter()
-        ks = _kinematic_batch(self.models, state, controls_t)
+        ks = _kinematic_batch(self._stage_models, state, controls_t)
         jax.block_until_ready(ks)
         fed = ks.target
         imps = jnp.zeros((self.characters, self.models.config.layout.num_colliders, 3))
-        jax.block_until_ready(_feedback_batch(self.models, state, ks, fed, imps, jnp.zeros((self.characters,), bool),
-                                       None))
+        jax.block_until_ready(_feedback_batch(self._stage_models, state, ks, fed, imps,
+                                              jnp.zeros((self.characters,), bool), None))
         return time.perf_counter() - t0
 
 

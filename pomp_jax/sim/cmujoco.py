@@ -175,9 +175,8 @@ class CSim:
         state, warned = saved
         q, v = self.data.qpos, self.data.qvel
         bad = (self._instability_warnings() > warned               # MuJoCo reset the data itself
-               or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))
-               or np.max(np.abs(np.nan_to_num(v))) > config.max_qvel
-               or np.max(np.abs(np.nan_to_num(q[:3]))) > config.max_height)
+               or not (np.isfinite(q).all() and np.isfinite(v).all())
+               or np.abs(v).max() > config.max_qvel or np.abs(q[:3]).max() > config.max_height)
         if not bad:
             return imp, False
         mujoco.mj_setState(self.model, self.data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
