@@ -518,6 +518,18 @@ def summary(runs: dict) -> list[str]:
             same = all(c.get(k) == v for k, v in want.items() if k in c)
             out.append(f"- Fig. 3, w/o PEM stops at the obstacle, POMP crosses it (w/o DM walks through it): "
                        f"**{'yes' if same else 'no'}**.")
+    ab = real.get("ablation")
+    if ab and "defaults" in ab.get("rows", {}):
+        rows = {k: _with_force(v) for k, v in ab["rows"].items()}
+        best = []
+        for key, label, fmt, higher in ABLATION_COLUMNS[:4]:
+            vals = {k: v["mean"].get(key) for k, v in rows.items() if v["mean"].get(key) is not None}
+            if len(vals) > 1:
+                top = (max if higher else min)(vals.values())
+                best.append(f"{label} {'yes' if vals['defaults'] == top else 'no'}")
+        out.append(f"- The loop's defaults are the measured best of its departures from the paper on and off "
+                   f"({len(ab.get('seeds', []))} sampler seeds, {ab.get('split')} split; the section below gives the "
+                   "margins and seed ranges): " + ", ".join(best) + ".")
     if not out:
         return []
     return ["## Where this implementation stands", "", "The paper's claims, read off the runs below "
