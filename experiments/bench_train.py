@@ -10,8 +10,9 @@ S = 13), random normalised data. The JSON holds ``samples_per_s``, ``flops_per_s
 the compiled step as the model code writes it: the reference formulation, no padding, no recomputation; the
 5-step training chain is straight-line code, so every step is counted; ``flops_per_sample_scan_count`` is the
 count of the same step with the chain in a ``lax.scan``, whose body the cost analysis counts once),
-``achieved_gflops``, ``matmul_gflops``, ``roofline_fraction`` = achieved / matmul, the load average and the
-provenance (``common.run_record``).
+``achieved_gflops``, ``matmul_gflops`` (the faster of a matmul timed before and one after the steps: on a
+shared machine the slower one says more about the neighbours than the hardware), ``roofline_fraction`` =
+achieved / matmul, the load average and the provenance (``common.run_record``).
 
 With ``--curves CKPT.npz ... --plot OUT.png`` it instead plots the per-epoch train/validation loss stored in
 ``pomp train`` checkpoints (docs/figures/model_val_loss.png).
@@ -148,8 +149,10 @@ def main(argv: list[str] | None = None) -> int:
     load_before = os.getloadavg()
     print(f"jax {jax.__version__}, devices {jax.devices()}; layout d_x {layout.d_x}, d_y {layout.d_y}; "
           f"load average {load_before[0]:.2f}", flush=True)
+    before = matmul_gflops()
     res = bench(args.model, args.preset, layout, args.batch, args.steps)
-    res["matmul_gflops"] = matmul_gflops()
+    after = matmul_gflops()
+    res["matmul_gflops"], res["matmul_gflops_before_after"] = max(before, after), [before, after]
     res["roofline_fraction"] = res["achieved_gflops"] / res["matmul_gflops"]
     res["layout"] = {"d_x": layout.d_x, "d_y": layout.d_y}
     res["load_average"] = {"before": list(load_before), "after": list(os.getloadavg())}

@@ -84,8 +84,9 @@ class HostLoop:
         # init_state without an MJX state (the C simulators hold it)
         self._init_models = replace(models, config=replace(models.config, use_dynamics=False))
         # what the jitted stages read of the simulator is its static meta: without the MJX model's hundreds of
-        # leaves, each call flattens a small pytree (about 1 ms a call less on a CPU)
-        self._stage_models = replace(models, sim=Sim(None, None, None, models.sim.meta))
+        # leaves each call flattens a small pytree; device_put once, so that NumPy leaves (a loaded model's
+        # weights) are not copied to the device on every call
+        self._stage_models = jax.device_put(replace(models, sim=Sim(None, None, None, models.sim.meta)))
 
     def init(self, keys: jax.Array, root_xz, yaw, pushes=None, pull=None) -> L.LoopState:
         """Batched initial state (keys (B, 2), root_xz (B, 2), yaw (B,), optional batched pushes / pull);
