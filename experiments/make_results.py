@@ -312,12 +312,21 @@ def ablation_margins(r: dict, defaults: str = "defaults") -> list[str]:
     return out
 
 
+def _repo_path(path: str) -> str:
+    """A file path as the same string on every checkout: the part from the package folder on when it lies in one
+    (``/any/clone/pomp_jax/assets/x.npz`` and ``pomp_jax/assets/x.npz`` agree), else the resolved path."""
+    parts = Path(path).parts
+    if "pomp_jax" in parts:
+        return "/".join(parts[len(parts) - 1 - parts[::-1].index("pomp_jax"):])
+    return str((REPO / path).resolve() if not Path(path).is_absolute() else Path(path).resolve())
+
+
 def defaults_spread(r: dict, spread: dict | None) -> list[str]:
     """The defaults over more sampler seeds, from the spread run (experiments/loop_spread.py) when it evaluated the
     same checkpoint, dataset, clip count and frames."""
     ev = (spread or {}).get("evaluated") or {}
     kin = ((r.get("model_files") or {}).get("kinematic") or {}).get("path")
-    same = (ev.get("checkpoint") and kin and Path(ev["checkpoint"]).resolve() == Path(kin).resolve()
+    same = (ev.get("checkpoint") and kin and _repo_path(ev["checkpoint"]) == _repo_path(kin)
             and ev.get("dataset") == r.get("dataset") and ev.get("clips") == len(r.get("clips", []))
             and ev.get("frames") == r.get("frames") and spread.get("split") == r.get("split"))
     if not same:
