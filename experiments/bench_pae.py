@@ -19,23 +19,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from pomp_jax.nn import count_params
 from pomp_jax.optim import OptimConfig, make_optimizer
 from pomp_jax.phase import PAEConfig, make_pae_loss, pae_apply, pae_init, phase_variables
-
-
-def _train_step(loss_fn, optimizer):
-    """One jitted optimiser step of a training-style loss (what ``training.fit`` runs per batch)."""
-
-    @jax.jit
-    def step(params, opt_state, batch):
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, None)
-        updates, opt_state = optimizer.update(grads, opt_state, params)
-        return optax.apply_updates(params, updates), opt_state, dict(aux, loss=loss)
-
-    return step
+from pomp_jax.training import make_train_step
 
 
 def _timed(fn, *args, repeats: int) -> tuple[float, float]:
@@ -72,17 +60,17 @@ def main(argv: list[str] | None = None) -> dict:
 
     # Training: one jitted AdamWR step of the stage-1 loss.
     opt = make_optimizer(OptimConfig(), steps_per_epoch=100)
-    step = _train_step(make_pae_loss(cfg), opt)
+    step = jax.jit(make_train_step(make_pae_loss(cfg), opt))     # the step training.fit runs
     state = opt.init(params)
     batch = {"x": jnp.asarray(rng.standard_normal((args.train_batch, T, D)), jnp.float32)}
     t0 = time.perf_counter()
-    p, s, m = step(params, state, batch)
-    jax.block_until_ready(m["loss"])
+    p, s, loss, _ = step(params, state, batch, None)
+    jax.block_until_ready(loss)
     report["train_compile_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(args.train_steps):
-        p, s, m = step(p, s, batch)
-    jax.block_until_ready(m["loss"])
+        p, s, loss, _ = step(p, s, batch, None)
+    jax.block_until_ready(loss)
     dt = time.perf_counter() - t0
     report["train_step_s"] = dt / args.train_steps
     report["train_windows_per_s"] = args.train_batch * args.train_steps / dt

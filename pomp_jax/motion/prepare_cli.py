@@ -11,28 +11,24 @@ from pomp_jax.motion.limits import DEFAULT_LIMITS, InputLimits
 from pomp_jax.motion.shards import record_path, shard_argument
 
 
-def _scale(text: str) -> float | None:
-    if text == "auto":
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--scale: expected 'auto' or a number of metres per unit, got {text!r}")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"--scale must be > 0, got {v}")
-    return v
+def _auto_or_positive(flag: str, auto, what: str):
+    """argparse type for ``flag``: 'auto' (-> ``auto``) or a number > 0 (``what`` names it in the error)."""
+    def parse(text: str):
+        if text == "auto":
+            return auto
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag}: expected 'auto' or {what}, got {text!r}") from None
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"{flag} must be > 0, got {v}")
+        return v
+
+    return parse
 
 
-def _onto_scale(text: str) -> float | str:
-    if text == "auto":
-        return text
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--onto-scale: expected 'auto' or a positive number, got {text!r}")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"--onto-scale must be > 0, got {v}")
-    return v
+_scale = _auto_or_positive("--scale", None, "a number of metres per unit")
+_onto_scale = _auto_or_positive("--onto-scale", "auto", "a positive number")
 
 
 def add_prepare_arguments(p: argparse.ArgumentParser) -> None:
