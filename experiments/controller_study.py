@@ -7,8 +7,8 @@ from the mocap: reset to the reference pose and velocity of that frame; PHC's cl
 
 - ``pd``: today's controller through the simulator boundary (``ClipReplayer.make_runner`` + ``track``: the PD of
   eq. 1 plus the residual root force / torque bounded by b m g and b m g x stature);
-- ``id-nnls`` and ``mjid``: the research controllers of ``research_controllers.py`` (joint torques only, the
-  ground acting through MuJoCo's contacts), with the ablation assist ``research_controllers.assist_wrench``
+- ``id-nnls``, ``mjid`` and ``simbicon``: the research controllers of ``research_controllers.py`` (joint torques
+  only, the ground acting through MuJoCo's contacts), with the ablation assist ``research_controllers.assist_wrench``
   (|F| <= b m g, |tau| <= b m g x 1 m) known to their plan. Their set point moves over the substeps like the
   replay's (``mj_integratePos`` of the frame's forward velocity), with reference velocities (central
   differences of the targets) and accelerations (their frame differences) as feed-forward.
@@ -40,7 +40,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from common import REPO, run_record, write_json
-from research_controllers import IDNNLS, MJID, IDNNLSParams, MJIDParams
+from research_controllers import IDNNLS, MJID, IDNNLSParams, MJIDParams, Simbicon, SimbiconParams
 from scipy.ndimage import uniform_filter1d
 from tqdm import tqdm
 
@@ -55,7 +55,7 @@ from pomp_jax.sim.wrench import RootWrench, Wrench, pooled_summary, wrench_summa
 VAL_CLIPS = ("dataset-2_walk_normal_008", "dataset-2_walk_active_022", "dataset-2_run_normal_024",
              "dataset-2_run_normal_025", "dataset-2_walk-turn-left_normal_015", "dataset-2_walk-turn-right_normal_016")
 BOUNDS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.0)
-CONTROLLERS = ("pd", "id-nnls", "mjid")
+CONTROLLERS = ("pd", "id-nnls", "mjid", "simbicon")
 DOC_BEGIN, DOC_END = "<!-- controller_study: begin (generated) -->", "<!-- controller_study: end -->"
 
 
@@ -139,6 +139,19 @@ def foot_tables(rep: ClipReplayer, t: Targets, model: mujoco.MjModel, contacts: 
     return geoms, feet, con
 
 
+def side_contacts(rep: ClipReplayer, model: mujoco.MjModel, feet, contacts: np.ndarray) -> np.ndarray:
+    """(F, K) bool: a side is labelled down when its foot body or any child of it (the toes) is."""
+    column = {rep.sk.names[j]: k for k, j in enumerate(foot_joints(rep.sk))}
+    c = np.asarray(contacts) > 0.5
+    out = []
+    for b, _ in feet:
+        bodies = [x for x in range(model.nbody) if x == b or int(model.body_parentid[x]) == b]
+        cols = [column[n] for n in (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, x) for x in bodies)
+                if n in column]
+        out.append(c[:, cols].any(-1))
+    return np.stack(out, -1)
+
+
 def run_pd(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float) -> dict:
     """Today's PD with root bound ``bound`` through the simulator boundary (the replay's ``track``)."""
     runner = rep.make_runner(t.ch, t.model, bound)
@@ -156,13 +169,19 @@ def run_pd(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float) -> dict:
 
 def run_research(rep: ClipReplayer, t: Targets, tq: np.ndarray, controller: str, bound: float,
                  contacts: np.ndarray, id_params: IDNNLSParams | None = None,
-                 mj_params: MJIDParams | None = None) -> dict:
-    """ID-NNLS or MJID (``controller``; parameters default to the dataclasses' defaults, the study's) with the
-    ablation assist ``bound``, on a copy of the clip's model with no joint damping; the replay's failure rule and
-    reset (module doc)."""
+                 mj_params: MJIDParams | None = None, sb_params: SimbiconParams | None = None) -> dict:
+    """ID-NNLS, MJID or SIMBICON (``controller``; parameters default to the dataclasses' defaults, the study's)
+    with the ablation assist ``bound``, on a copy of the clip's model (ID-NNLS, MJID: with no joint damping;
+    SIMBICON: the package PD's gains, damping in the model); the replay's failure rule and reset (module doc)."""
     id_params, mj_params = id_params or IDNNLSParams(), mj_params or MJIDParams()
+    sb_params = sb_params or SimbiconParams()
     model = copy.deepcopy(t.model)
-    model.dof_damping[:] = 0.0
+    if controller == "simbicon":
+        runner = rep.make_runner(t.ch, model, 0.0)           # writes the PD's kd into the model's damping
+        kp = np.asarray(runner.controller.kp, np.float64)
+        runner.close()
+    else:
+        model.dof_damping[:] = 0.0
     data = mujoco.MjData(model)
     F, K, fps = len(tq), rep.cfg.substeps, rep.fps
     dt = 1.0 / fps
@@ -170,6 +189,11 @@ def run_research(rep: ClipReplayer, t: Targets, tq: np.ndarray, controller: str,
     geoms, feet, con = foot_tables(rep, t, model, contacts[:F])
     if controller == "id-nnls":
         ctl = IDNNLS(model, geoms, id_params)
+    elif controller == "simbicon":
+        ctl = Simbicon(model, feet, kp, sb_params)
+        side = side_contacts(rep, model, feet, contacts[:F])
+        feats = mjid_features(model, tq, fps, [b for b, _ in feet], side, 0.0)
+        swing = uniform_filter1d(1.0 - side.astype(np.float64), 7, axis=0)
     else:
         ctl = MJID(model, feet, mj_params)
         feats = mjid_features(model, tq, fps, [b for b, _ in feet], con, mj_params.clearance)
@@ -196,6 +220,11 @@ def run_research(rep: ClipReplayer, t: Targets, tq: np.ndarray, controller: str,
             t1 = time.perf_counter()
             if controller == "id-nnls":
                 out = ctl(model, data, sp, v_ref, ac[i], bound)
+            elif controller == "simbicon":
+                f = substep_features(feats, i, w)
+                out = ctl(model, data, {"q": sp, "v": v_ref, "com": f["com"], "com_vel": f["com_vel"],
+                                        "stance": f["contact"], "swing": (1 - w) * swing[i - 1] + w * swing[i]},
+                          bound)
             else:
                 out = ctl(model, data, {"q": sp, "v": v_ref, "a": ac[i], **substep_features(feats, i, w)}, bound)
             ctrl_s += time.perf_counter() - t1
@@ -244,9 +273,10 @@ def plan(controllers, fit_feet: bool, also_shipped) -> list[tuple[str, str]]:
 
 
 def study(ds: PreparedDataset, clips, frames: int, bounds, runs, sim_cfg: SimulateConfig,
-          cache_dir: Path | None = None, progress: bool = True) -> tuple[list[dict], dict]:
+          cache_dir: Path | None = None, progress: bool = True,
+          sb_params: SimbiconParams | None = None) -> tuple[list[dict], dict]:
     """Every (controller, feet) of ``runs`` at every bound on every clip: (per-clip rows, {(controller, feet,
-    bound): [Wrench per clip]})."""
+    bound): [Wrench per clip]}); ``sb_params``: SIMBICON's parameters (None: the defaults)."""
     ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
     rows, wrenches = [], {}
     bar = tqdm(total=len(clips) * len(runs) * len(bounds), unit="run", disable=not progress, dynamic_ncols=True)
@@ -262,7 +292,7 @@ def study(ds: PreparedDataset, clips, frames: int, bounds, runs, sim_cfg: Simula
                 for b in bounds:
                     bar.set_description(f"{name[-24:]} {controller} {feet} b={b:g}")
                     r = (run_pd(rep, t, tq, b) if controller == "pd"
-                         else run_research(rep, t, tq, controller, b, a["contacts"]))
+                         else run_research(rep, t, tq, controller, b, a["contacts"], sb_params=sb_params))
                     ew = wrench_summary(r["wrench"])
                     rows.append({"controller": controller, "feet": feet, "bound": b, "clip": name, "frames": len(tq),
                                  "mpjpe_mm": mpjpe_mm(rep, t, r["qpos"], name), "resets": int(r["failed"].sum()),
@@ -298,6 +328,7 @@ def summarise(rows: list[dict], wrenches: dict) -> list[dict]:
 # ---------------------------------------------------------------------------------------------- tables
 LABELS = {("pd", "shipped"): "PD, built feet", ("pd", "refit"): "PD, refitted feet",
           ("id-nnls", "refit"): "ID-NNLS", ("mjid", "refit"): "MJID",
+          ("simbicon", "refit"): "SIMBICON", ("simbicon", "shipped"): "SIMBICON, built feet",
           ("id-nnls", "shipped"): "ID-NNLS, built feet", ("mjid", "shipped"): "MJID, built feet"}
 
 
@@ -390,6 +421,23 @@ def write_doc(path: Path, block: list[str]) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- command
+def simbicon_params(items) -> SimbiconParams:
+    """``SimbiconParams`` with KEY=VALUE overrides (bool fields: True / False; str fields as given)."""
+    base, kw = SimbiconParams(), {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not hasattr(base, key):
+            raise SystemExit(f"controller_study.py: --simbicon {item!r}: not a SimbiconParams KEY=VALUE")
+        kind = type(getattr(base, key))
+        if kind is bool:
+            if value not in ("True", "False"):
+                raise SystemExit(f"controller_study.py: --simbicon {item!r}: True or False")
+            kw[key] = value == "True"
+        else:
+            kw[key] = kind(value)
+    return replace(base, **kw)
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", default=None, help="prepared dataset (read only)")
@@ -406,6 +454,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--work", default=None, help="smoke dataset folder (default: a temp dir)")
     ap.add_argument("--render", default=None, metavar="JSON", help="print the tables of a study's JSON, run nothing")
     ap.add_argument("--write-doc", default=None, metavar="MD", help="with --render: replace the generated block")
+    ap.add_argument("--simbicon", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="override SimbiconParams fields (research_controllers.py), e.g. cv=0.2 stance_touch=False")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.render:
@@ -429,15 +479,17 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         ds = PreparedDataset(args.dataset)
     runs = plan(args.controllers, args.fit_feet, args.also_shipped)
+    sb = simbicon_params(args.simbicon)
     t0 = time.perf_counter()
     rows, wrenches = study(ds, args.clips, args.frames, args.bounds, runs, sim_cfg,
-                           Path(args.retarget_cache) if args.retarget_cache else None, not args.no_progress)
+                           Path(args.retarget_cache) if args.retarget_cache else None, not args.no_progress, sb)
     out = Path(args.json) if args.json else None
     res = {"experiment": "controller_study", **run_record(args, argv, "controller_study.py"),
            "random": "none (deterministic)", "dataset": str(ds.path), "clips": list(args.clips),
            "frames": args.frames, "bounds": list(args.bounds), "plan": [list(r) for r in runs],
            "substeps": sim_cfg.substeps, "simulate_config": asdict(sim_cfg),
            "id_nnls_params": asdict(IDNNLSParams()), "mjid_params": asdict(MJIDParams()),
+           "simbicon_params": asdict(sb),
            "seconds": time.perf_counter() - t0, "json": str(out.resolve().relative_to(REPO)) if out and
            out.resolve().is_relative_to(REPO) else str(out), "summary": summarise(rows, wrenches), "rows": rows}
     print("\n".join(tables(res)))

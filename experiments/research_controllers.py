@@ -1,11 +1,12 @@
-"""Two joint-torque-only tracking controllers tried for issue 19, measured by ``controller_study.py``.
+"""Three joint-torque-only tracking controllers tried for issue 19, measured by ``controller_study.py``.
 
 They are research code, not the package's controller (``pomp_jax.sim.controller``): at zero external wrench
-neither meets the replay target (docs/physics.md, "Toward a controller without the root assist"). Both run in
+none meets the replay target (docs/physics.md, "Toward a controller without the root assist"). All run in
 C MuJoCo (float64 NumPy) once per physics substep on an ``MjData`` that holds ``mj_forward``'s quantities of the
 current state, and return the generalised force (nv,) to write into ``qfrc_applied``: exactly 0 on the free
-root's dofs 0..5, unless the ablation assist of ``assist_wrench`` is asked for. The model handed in must have
-``dof_damping`` 0 (the controller computes the whole joint torque). MuJoCo's conventions: world z up; the free
+root's dofs 0..5, unless the ablation assist of ``assist_wrench`` is asked for. For ID-NNLS and MJID the model
+handed in must have ``dof_damping`` 0 (the controller computes the whole joint torque); SIMBICON keeps the
+package PD's kd in ``dof_damping`` (integrated implicitly by MuJoCo's Euler step, as the package does). MuJoCo's conventions: world z up; the free
 joint's dofs 0..2 are the world linear velocity, 3..5 the body-frame angular velocity; a ball joint's 3 dofs are
 its child-frame angular velocity; ``mju_subQuat(e, a, b)`` gives e with b exp(e) = a. Units: SI (m, rad, s, N,
 N m); gains in acceleration units (1/s^2, 1/s), so a PD term is an acceleration, not a torque.
@@ -33,6 +34,32 @@ and each swing foot body (w_swing, 6-D: a_ref + kp_f (x_ref [-] x) + kd_f (v_ref
 contact label on and its box touching) gets no row: MuJoCo's contacts hold it. A dual NNLS keeps every active
 contact row's predicted force >= 0 (J_a qacc(tau) <= aref_a), and the map is re-linearised once when the
 active set changed (``n_iter``). No contact force is planned, so none can be mis-delivered.
+
+**SIMBICON** (``Simbicon``): the package's PD with SIMBICON's balance (Yin, Loken, van de Panne 2007) applied to
+mocap tracking as in Lee, Kim, Lee 2010, per substep on the set point q* (nq,), v* (nv,):
+0. sides k (left, right): a side is in stance when its contact label (foot or toes) is on and one of its foot
+   boxes has a corner below ``contact_eps`` (``stance_touch``); s_k = its share of the measured contact normal
+   force among the stance sides (equal shares when none is measured);
+1. the PD of eq. 1, tau_j = kp_j (q~_j [-] q_j) + kd_j v*_j per ball joint (-kd_j qdot_j is the model's implicit
+   damping), kp the package's (x ``gain_scale``), the stance side's ankle and toes x ``foot_gain``;
+   q~ = q* except for 2 and 3;
+2. (b) swing hip: delta = c_d ((c - p_st) - (c_ref - p_st,ref)) + c_v (c' - c'_ref) + c_w (c - c_ref),
+   horizontal (c, c': the centre of mass and its velocity; p_st: the mean stance-foot position; the reference's
+   from the set point's kinematics), |delta| <= ``max_angle``; the swing thigh's world target is
+   R = exp([delta x e_z]) R_ref (a turn that moves the swing foot along delta), held in the world frame:
+   q~_hip = (R_pelvis B_hip)^-1 R (B: the body's fixed frame in its parent; ``swing_world``, else the
+   reference's pelvis); ``place`` "ik" moves the swing foot's target by ``leg`` x delta instead (as 3);
+3. swing-foot clearance: the swing leg's targets (hip, knee, ankle) moved by one damped least-squares step
+   dq = J^T (J J^T + 1e-4 I)^-1 [0, 0, h sigma_k, 0, 0, 0] at the reference pose (J: the foot body's 6-D
+   Jacobian over those 9 dofs; sigma_k: the 7-frame mean of 1 - label; h = ``clearance``), the foot's
+   orientation kept;
+4. (c) virtual model control: tau_leg,k -= k_vmc s_k J_k^T F on each stance leg's dofs, F = m (g e_z
+   + kp_c (c_ref - c) + kd_c (c'_ref - c')), J_k the stance foot body's position Jacobian;
+5. (a) the pelvis in the world frame: tau_p = kp_p R_pelvis (q*_root [-] q_root) + kd_p (w*_world - w_world);
+   each stance hip k replaces its torque by s_k (-tau_p - sum_c R_c (tau_c - kd_c qdot_c)) (world; c: the
+   pelvis's other jointed children: the spine and the swing hips), in its own frame, clipped to
+   ``torque_limit`` (``cancel_damping``: plus kd qdot, so that the model's damping there cancels).
+The root's dofs get exactly 0 (or the ablation assist).
 """
 
 from __future__ import annotations
@@ -269,4 +296,211 @@ class MJID:
         return out
 
 
-__all__ = ["IDNNLS", "MJID", "G", "IDNNLSParams", "MJIDParams", "assist_wrench", "box_corners"]
+@dataclass(frozen=True)
+class SimbiconParams:
+    gain_scale: float = 1.0        # x the package PD's joint kp (kd stays the model's implicit joint damping)
+    kp_pelvis: float = 4000.0      # N m/rad: world-frame pelvis orientation, through the stance hips
+    kd_pelvis: float = 400.0       # N m s/rad
+    cd: float = 0.2                # rad/m: swing-thigh turn per m of centre-of-mass deviation (horizontal)
+    cv: float = 0.05               # rad/(m/s): per m/s of centre-of-mass velocity deviation
+    cd_world: float = 0.0          # rad/m: per m of world drift of the centre of mass from the reference's
+    max_angle: float = 0.5         # rad: clip of the swing-thigh turn
+    swing_world: bool = True       # the swing thigh's target held in the world frame (else the pelvis's)
+    swing_foot_world: bool = False  # the swing ankle's target keeps the reference foot's world orientation
+    stance_foot_world: bool = False  # so does the stance ankle's (the foot kept as flat as the reference's)
+    foot_gain: float = 0.1         # x kp of the stance side's ankle and toes
+    stance_rule: bool = True       # stance hips: tau = -tau_pelvis - (the pelvis's other joint torques)
+    cancel_damping: bool = False   # stance hips: cancel the model's joint damping there (a pure torque source)
+    stance_touch: bool = True      # a side is stance only when labelled down and touching
+    contact_eps: float = 0.01      # m: a foot box with a corner this low touches
+    stance_ref: float = 0.0        # m, > 0: a side is labelled down when its reference foot is this low (not the labels)
+    clearance: float = 0.02        # m: the swing foot's target lifted by this x the swing indicator (leg IK)
+    place: str = "hip"             # the balance feedback through "hip" (turn the swing thigh) or "ik" (move the
+                                   # swing foot's target by leg x delta, leg IK)
+    leg: float = 0.9               # m: leg length for "ik"
+    k_vmc: float = 1.0             # weight of the Jacobian-transpose centre-of-mass force through the stance legs
+    kp_com: float = 100.0           # 1/s^2: its centre-of-mass PD (the weight m g always in it)
+    kd_com: float = 20.0           # 1/s
+    torque_limit: float = 3000.0   # N m per dof, on the computed stance-hip torques
+
+
+class Simbicon:
+    """SIMBICON-style balance on the package's PD (module doc). ``feet``: [(foot body, heel box geom)] per side;
+    ``kp`` (nv,): the package's joint gains (the model's ``dof_damping`` holds their kd, integrated implicitly)."""
+
+    def __init__(self, model: mujoco.MjModel, feet, kp: np.ndarray, params: SimbiconParams = SimbiconParams()):
+        self.p, self.mass = params, float(np.sum(model.body_mass))
+        self.kp = np.asarray(kp, np.float64) * params.gain_scale
+        self.kd = model.dof_damping.copy()
+        self.rd = mujoco.MjData(model)                         # the reference pose's kinematics
+        self.sides = []
+        for fb, _ in feet:
+            b = int(fb)
+            chain = [b]
+            while int(model.body_parentid[chain[-1]]) != 1:
+                chain.append(int(model.body_parentid[chain[-1]]))
+            hip = chain[-1]
+            sub = [x for x in range(model.nbody) if x == b or int(model.body_parentid[x]) == b]
+            geoms = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in sub]
+            legs = [x for x in range(model.nbody) if x in chain or x in sub]
+            dofs = [d for x in legs for d in range(model.body_dofadr[x], model.body_dofadr[x] + model.body_dofnum[x])]
+            ik = [d for x in chain for d in range(model.body_dofadr[x], model.body_dofadr[x] + model.body_dofnum[x])]
+            self.sides.append({"foot": b, "hip": hip, "geoms": geoms, "dofs": np.array(dofs), "chain": chain,
+                               "ik": np.array(ik)})
+        hips = {s["hip"] for s in self.sides}
+        self.others = [x for x in range(2, model.nbody) if int(model.body_parentid[x]) == 1
+                       and model.body_dofnum[x] == 3 and x not in hips]       # the spine
+        self._jp = np.zeros((3, model.nv))
+        self._jr = np.zeros((3, model.nv))
+        self._e = np.zeros(3)
+        self.last = {}
+
+    def _touch(self, model, data, side) -> bool:
+        return any(bool((box_corners(model, data, g)[:, 2] < self.p.contact_eps).any()) for g in side["geoms"])
+
+    def _normal_force(self, model, data) -> np.ndarray:
+        f, out = np.zeros(6), np.zeros(len(self.sides))
+        for i in range(data.ncon):
+            c = data.contact[i]
+            for k, s in enumerate(self.sides):
+                if c.geom1 in s["geoms"] or c.geom2 in s["geoms"]:
+                    mujoco.mj_contactForce(model, data, i, f)
+                    out[k] += abs(f[0])
+        return out
+
+    def _dof_world(self, data, body: int, gen: np.ndarray) -> np.ndarray:
+        return data.xmat[body].reshape(3, 3) @ gen
+
+    def __call__(self, model: mujoco.MjModel, data: mujoco.MjData, ref: dict, assist: float = 0.0) -> np.ndarray:
+        """(nv,) generalised force for the substep's reference ``ref``: q (nq,), v (nv,) set point and velocity;
+        com, com_vel (3,) the reference's centre of mass; stance (K,) bool, the contact labels per side."""
+        p, q, v, nv = self.p, data.qpos, data.qvel, model.nv
+        rd = self.rd
+        rd.qpos[:] = ref["q"]
+        mujoco.mj_kinematics(model, rd)
+        mujoco.mj_comPos(model, rd)
+        qt = np.array(ref["q"], np.float64, copy=True)
+        touch = [self._touch(model, data, s) for s in self.sides]
+        label = ref["stance"]
+        if p.stance_ref > 0:
+            label = [min(box_corners(model, rd, g)[:, 2].min() for g in s["geoms"]) < p.stance_ref for s in self.sides]
+        stance = [bool(label[k]) and (touch[k] or not p.stance_touch) for k in range(len(self.sides))]
+        mujoco.mj_jacSubtreeCom(model, data, self._jp, 1)
+        com, comv = data.subtree_com[1].copy(), self._jp @ v
+        # (b) swing thigh: the reference's, turned toward the centre of mass's deviation, in the world frame
+        delta = np.zeros(3)
+        if any(stance):
+            st = [k for k in range(len(self.sides)) if stance[k]]
+            ps = np.mean([data.xpos[self.sides[k]["foot"]] for k in st], axis=0)
+            ps_ref = np.mean([rd.xpos[self.sides[k]["foot"]] for k in st], axis=0)
+            d = (com - ps) - (ref["com"] - ps_ref)
+            delta = p.cd * d + p.cv * (comv - ref["com_vel"]) + p.cd_world * (com - ref["com"])
+            delta[2] = 0.0
+        rot = np.array([delta[1], -delta[0], 0.0])            # delta x z: moves the foot along delta
+        n = np.linalg.norm(rot)
+        if n > p.max_angle:
+            rot *= p.max_angle / n
+            delta[:2] *= p.max_angle / n
+        swing = ref.get("swing", np.zeros(len(self.sides)))
+        if p.clearance > 0 or p.place == "ik":
+            moved = False
+            for k, s in enumerate(self.sides):
+                if stance[k]:
+                    continue
+                o = np.array([0.0, 0.0, p.clearance * swing[k]])
+                if p.place == "ik":
+                    o[:2] += p.leg * delta[:2]
+                if not o.any():
+                    continue
+                mujoco.mj_jacBody(model, rd, self._jp, self._jr, s["foot"])
+                J = np.r_[self._jp, self._jr][:, s["ik"]]
+                dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), np.r_[o, 0.0, 0.0, 0.0])
+                for x in s["chain"]:
+                    da, qa = model.body_dofadr[x], model.jnt_qposadr[model.body_jntadr[x]]
+                    i0 = int(np.flatnonzero(s["ik"] == da)[0])
+                    mujoco.mju_quatIntegrate(qt[qa:qa + 4], dq[i0:i0 + 3], 1.0)
+                moved = True
+            if moved:
+                rd.qpos[:] = qt
+                mujoco.mj_kinematics(model, rd)
+            if p.place == "ik":
+                n = 0.0                                         # no thigh turn on top
+        parent, inv = np.zeros(4), np.zeros(4)
+        for k, s in enumerate(self.sides):
+            if stance[k]:
+                continue
+            h = s["hip"]
+            qw = rd.xquat[h].copy()
+            if n > 0:
+                mujoco.mju_quatIntegrate(qw, rd.xmat[h].reshape(3, 3).T @ rot, 1.0)   # world turn, body-frame arg
+            frame = data.xquat[1] if p.swing_world else rd.xquat[1]
+            mujoco.mju_mulQuat(parent, frame, model.body_quat[h])
+            mujoco.mju_negQuat(inv, parent)
+            qa = model.jnt_qposadr[model.body_jntadr[h]]
+            mujoco.mju_mulQuat(qt[qa:qa + 4], inv, qw)
+        for k, s in enumerate(self.sides):
+            if (p.stance_foot_world if stance[k] else p.swing_foot_world):
+                f = s["foot"]
+                pf = int(model.body_parentid[f])
+                mujoco.mju_mulQuat(parent, data.xquat[pf], model.body_quat[f])
+                mujoco.mju_negQuat(inv, parent)
+                qa = model.jnt_qposadr[model.body_jntadr[f]]
+                mujoco.mju_mulQuat(qt[qa:qa + 4], inv, rd.xquat[f])
+        # the PD of eq. 1 toward qt (the -kd qdot is the model's implicit damping)
+        out = np.zeros(nv)
+        kp = self.kp
+        if p.foot_gain != 1.0:
+            kp = kp.copy()
+            for k, s in enumerate(self.sides):
+                if stance[k]:
+                    for x in range(model.nbody):
+                        if x == s["foot"] or int(model.body_parentid[x]) == s["foot"]:
+                            da = model.body_dofadr[x]
+                            kp[da:da + 3] *= p.foot_gain
+        for j in range(1, model.njnt):
+            qa, da = model.jnt_qposadr[j], model.jnt_dofadr[j]
+            mujoco.mju_subQuat(self._e, qt[qa:qa + 4], q[qa:qa + 4])
+            out[da:da + 3] = kp[da:da + 3] * self._e + self.kd[da:da + 3] * ref["v"][da:da + 3]
+        # (c) Jacobian-transpose centre-of-mass force through the stance legs, split by their normal force
+        fn = self._normal_force(model, data)
+        st = [k for k in range(len(self.sides)) if stance[k]]
+        share = np.zeros(len(self.sides))
+        if st:
+            tot = sum(fn[k] for k in st)
+            for k in st:
+                share[k] = fn[k] / tot if tot > 1e-6 else 1.0 / len(st)
+        if p.k_vmc > 0 and st:
+            F = self.mass * (np.array([0.0, 0.0, G]) + p.kp_com * (ref["com"] - com) + p.kd_com * (ref["com_vel"] - comv))
+            for k in st:
+                s = self.sides[k]
+                mujoco.mj_jac(model, data, self._jp, None, data.xpos[s["foot"]], s["foot"])
+                out[s["dofs"]] -= p.k_vmc * share[k] * (self._jp[:, s["dofs"]].T @ F)
+        # (a) the pelvis held in the world frame by the stance hips: sum of their world torques = -tau_pelvis - others
+        tau_p = np.zeros(3)
+        if p.stance_rule and st:
+            mujoco.mju_subQuat(self._e, ref["q"][3:7], q[3:7])
+            R, Rr = data.xmat[1].reshape(3, 3), rd.xmat[1].reshape(3, 3)
+            tau_p = p.kp_pelvis * (R @ self._e) + p.kd_pelvis * (Rr @ ref["v"][3:6] - R @ v[3:6])
+            rest = -tau_p
+            for b in self.others + [self.sides[k]["hip"] for k in range(len(self.sides)) if not stance[k]]:
+                da = model.body_dofadr[b]
+                rest -= self._dof_world(data, b, out[da:da + 3] - self.kd[da:da + 3] * v[da:da + 3])
+            for k in st:
+                h = self.sides[k]["hip"]
+                da = model.body_dofadr[h]
+                g = data.xmat[h].reshape(3, 3).T @ (share[k] * rest)
+                if p.cancel_damping:
+                    g += self.kd[da:da + 3] * v[da:da + 3]
+                out[da:da + 3] = np.clip(g, -p.torque_limit, p.torque_limit)
+        self.last = {"com_vel": comv, "stance": stance, "touch": touch, "delta": delta, "share": share, "tau_pelvis": tau_p}
+        out[0:6] = assist_wrench(data, self.M(model, data), self.mass, ref["q"], ref["v"], assist) if assist > 0 else 0.0
+        return out
+
+    def M(self, model, data) -> np.ndarray:
+        M = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, M)
+        return M
+
+
+__all__ = ["IDNNLS", "MJID", "Simbicon", "G", "IDNNLSParams", "MJIDParams", "SimbiconParams", "assist_wrench",
+           "box_corners"]
