@@ -6,17 +6,19 @@ import numpy as np
 import pytest
 
 from pomp_jax.motion import rotations as R
-from pomp_jax.motion.features import FeatureConfig, across_pairs, foot_joints, motion_features, rotate_y
+from pomp_jax.motion.features import (FeatureConfig, across_pairs, foot_joints, motion_features, root_frame_to_world,
+                                      rotate_y)
 from pomp_jax.motion.skeleton import fk_clip_full
 from pomp_jax.motion.synthetic import synthetic_walk
 
 
-def _features(clip, cfg=FeatureConfig()):
+def _features(clip, cfg=FeatureConfig(), ground=None):
     clip = clip.replace(translations=clip.translations * 0.01)      # cm -> m
     gr, gp = fk_clip_full(clip)
     n = clip.skeleton.names
     pairs = [(n.index("LeftUpperLeg"), n.index("RightUpperLeg")), (n.index("LeftUpperArm"), n.index("RightUpperArm"))]
-    return motion_features(clip, gr, gp, root=0, pairs=pairs, feet=foot_joints(clip.skeleton), cfg=cfg), gp
+    return motion_features(clip, gr, gp, root=0, pairs=pairs, feet=foot_joints(clip.skeleton), cfg=cfg,
+                           ground=ground), gp
 
 
 def test_velocities_are_finite_differences_in_the_root_frame():
@@ -78,3 +80,26 @@ def test_across_pairs_skip_coincident_and_descendant_joints():
     chosen = across_pairs(clip.skeleton, gp, pairs)
     assert chosen == [(n.index("LeftUpperLeg"), n.index("RightUpperLeg")),
                       (n.index("LeftUpperArm"), n.index("RightUpperArm"))]
+
+
+def test_root_frame_stands_on_the_ground_under_the_root():
+    """With a terrain (``ground``), the root frame's origin is the terrain height under the root: the
+    positions are the flat ones lowered by it, the root path and velocities are unchanged, and
+    ``root_frame_to_world`` inverts them."""
+    clip = synthetic_walk(seconds=2.0, fps=30.0, speed_mps=1.2)
+    flat, gp = _features(clip)
+
+    def slope(xz):
+        return 0.1 * np.asarray(xz)[..., 1] + 0.05
+
+    on, _ = _features(clip, ground=slope)
+    g = slope(flat["root_position"][:, [0, 2]])
+    np.testing.assert_allclose(on["ground_height"], g, atol=1e-6)
+    np.testing.assert_allclose(on["positions"][..., 1], flat["positions"][..., 1] - g[:, None], atol=1e-5)
+    for k in ("velocities", "root_velocity", "traj_positions", "rot6d"):
+        np.testing.assert_allclose(on[k], flat[k], atol=1e-5, err_msg=k)
+    assert "ground_height" not in flat
+    back = root_frame_to_world(on["positions"], on["root_position"], on["root_yaw"], on["ground_height"])
+    np.testing.assert_allclose(back, gp, atol=1e-5)
+    np.testing.assert_allclose(root_frame_to_world(flat["positions"], flat["root_position"], flat["root_yaw"]), gp,
+                               atol=1e-5)

@@ -377,3 +377,24 @@ def test_anchors_without_a_simulator():
     sim = outs["simulated"]
     np.testing.assert_allclose(np.asarray(sim.root_pos), np.asarray(sim.sim_pose.root_pos)[:, [0, 2]], atol=1e-6)
     assert np.abs(np.asarray(outs["kinematic"].root_pos) - np.asarray(sim.root_pos)).max() > 1e-4
+
+
+def test_a_uniformly_raised_ground_raises_the_motion_and_changes_nothing_else():
+    """The root frame stands on the terrain under the root (the dataset's convention): on ground raised by
+    0.4 m everywhere the kinematic loop's inputs are the flat ones and its world motion is the flat one 0.4 m
+    higher."""
+    from pomp_jax.sim.terrain import Terrain
+
+    raised = Terrain(np.full((41, 41), 0.4), 4.0, 4.0, False)
+    runs = {}
+    for name, terrain in (("flat", None), ("raised", raised)):
+        models = tiny_models(None, use_dynamics=False, terrain=terrain)
+        init = L.batch_init(models, jax.random.split(jax.random.PRNGKey(5), 2),
+                            jnp.array([[0.0, 0.0], [1.0, 1.0]]), jnp.array([0.0, 1.0]))
+        runs[name] = L.batch_rollout_jit(models, init,
+                                         jax.tree_util.tree_map(jnp.asarray, stack_controls(list(_controls()))))[1]
+    flat, up = runs["flat"], runs["raised"]
+    np.testing.assert_allclose(np.asarray(up.x), np.asarray(flat.x), atol=1e-4)
+    lift = np.asarray(up.sim_positions) - np.asarray(flat.sim_positions)
+    np.testing.assert_allclose(lift[..., 1], 0.4, atol=1e-4)
+    np.testing.assert_allclose(lift[..., [0, 2]], 0.0, atol=1e-4)

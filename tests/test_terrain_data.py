@@ -14,14 +14,15 @@ from pomp_jax.cli import main
 from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.motion.bvh import write_bvh
 from pomp_jax.motion.dataset import PreparedDataset, prepare, split_of
-from pomp_jax.motion.features import foot_joints
+from pomp_jax.motion.features import foot_joints, root_frame_to_world
 from pomp_jax.motion.foot_ik import adapt_clip
 from pomp_jax.motion.skeleton import forward_kinematics
 from pomp_jax.motion.synthetic import synthetic_walk
 from pomp_jax.motion.types import Clip
 from pomp_jax.sim.dataset_sim import clip_terrains, clip_terrain, simulate_dataset
 from pomp_jax.sim.replayer import SimulateConfig
-from pomp_jax.sim.terrain_data import lay_dataset_terrain, lay_variant, surface_heights
+from pomp_jax.sim.terrain import surface_heights
+from pomp_jax.sim.terrain_data import lay_dataset_terrain, lay_variant
 from pomp_jax.sim.terrain_fit import terrain_library
 from pomp_jax.sim.terrain_lay import LAY_KINDS, TerrainDataConfig, footprints, load_terrain_data_config
 from pomp_jax.sim.terrain_place import PlacedTerrain
@@ -75,6 +76,18 @@ def test_each_kind_puts_the_stance_feet_on_the_surface(flat_ds, kind):
     np.testing.assert_array_equal(feats["contacts"], src["contacts"])
     assert np.abs(feats["terrain_heights"]).max() > 0.01
     assert feats["positions"].shape == ds.clip(name, ["positions"])["positions"].shape
+    # the root frame stands on the surface under the root (PFNN's convention), so the stance feet keep
+    # their flat-ground heights in it, and the world positions come back from it
+    root_xz = feats["root_position"][:, [0, 2]]
+    np.testing.assert_allclose(feats["ground_height"], surface_heights(placed.world(), root_xz), atol=1e-6)
+    assert np.ptp(feats["ground_height"]) > 0.015
+    flat_pos = ds.clip(name, ["positions"])["positions"]
+    step = np.abs(h - feats["ground_height"][:, None])                 # surface under the foot vs the root
+    assert np.all(np.abs(feats["positions"][..., feet, 1] - flat_pos[..., feet, 1])[c] <= step[c] + TOL)
+    world = root_frame_to_world(feats["positions"], feats["root_position"], feats["root_yaw"],
+                                feats["ground_height"])
+    np.testing.assert_allclose(world, forward_kinematics(sk, feats["local_rotations"],
+                                                         feats["local_translations"])[1], atol=1e-4)
 
 
 def test_stage_keeps_split_and_labels_resumes_and_refreshes_stats(flat_ds, tmp_path):
@@ -172,24 +185,22 @@ def test_simulate_replays_a_laid_clip_on_its_terrain(tmp_path):
     assert rec["terrain"].startswith("step:") and rec["failures"] <= 5, rec   # tracking is the controller's job
     feet = foot_joints(ds.skeleton())
     world = PlacedTerrain.from_record(ds.manifest["clips"][v]["terrain"]).world()
-    a = ds.clip(v, ["sim_positions", "contacts", "root_position", "root_yaw"])
+    a = ds.clip(v, ["sim_positions", "contacts", "root_position", "root_yaw", "ground_height"])
     flat = ds.clip("walk_normal_000", ["sim_positions", "contacts"])
     c = a["contacts"] > 0.5
-    # root frame -> world x, z of the simulated feet; y is world height already
-    yaw = a["root_yaw"].astype(np.float64)[:, None]
-    p = a["sim_positions"][:, feet].astype(np.float64)
-    wx = np.cos(yaw) * p[..., 0] + np.sin(yaw) * p[..., 2] + a["root_position"][:, None, 0]
-    wz = -np.sin(yaw) * p[..., 0] + np.cos(yaw) * p[..., 2] + a["root_position"][:, None, 2]
-    h = surface_heights(world, np.stack([wx, wz], -1))
+    # root frame (on the surface under the root) -> world, laid on the mocap's root path
+    w = root_frame_to_world(a["sim_positions"], a["root_position"], a["root_yaw"], a["ground_height"])[:, feet]
+    h = surface_heights(world, w[..., [0, 2]])
     up = c & (h > 0.15)
     assert up.sum() > 10, "some stance frames stand on the step"
-    assert p[..., 1][up].mean() > 0.18                             # on the raised surface, not at y = 0
-    assert np.abs((p[..., 1] - h)[up].mean() - flat["sim_positions"][:, feet][..., 1][flat["contacts"] > 0.5].mean()) < 0.03
+    assert w[..., 1][up].mean() > 0.18                             # on the raised surface, not at y = 0
+    stance_flat = flat["sim_positions"][:, feet][..., 1][flat["contacts"] > 0.5].mean()
+    assert np.abs((w[..., 1] - h)[up].mean() - stance_flat) < 0.03
 
 
 def test_fit_finds_a_platform_stepped_onto_and_off(tmp_path):
     """A walk adapted onto a 0.15 m platform (up, along, down) is fitted by `pomp terrain --fit` to a non-flat
-    patch with a small contact residual, and its terrain features are non-zero."""
+    patch with a small contact residual, its terrain features are non-zero and its root frame stands on it."""
     flat = tmp_path / "flat"
     flat.mkdir()
     write_bvh(flat / "walk_normal_000.bvh", synthetic_walk(seconds=4.0, fps=30.0, speed_mps=1.0,
@@ -221,8 +232,14 @@ def test_fit_finds_a_platform_stepped_onto_and_off(tmp_path):
     # prepare's height-threshold contacts miss the raised feet: the contacts of the motion's own timing
     assert ds.manifest["clips"]["walk_normal_000"]["frames"] == len(contacts)
     ds.write_arrays("walk_normal_000", {"contacts": contacts})
+    keys = ["positions", "root_position", "root_yaw"]
+    before = root_frame_to_world(*(ds.clip("walk_normal_000", keys)[k] for k in keys))
     assert main(["terrain", str(tmp_path / "ds"), "--fit", "--no-progress"]) == 0
     ds = PreparedDataset(tmp_path / "ds")
+    # the root frame moves onto the fitted surface; the motion in the world stays where it was
+    after = ds.clip("walk_normal_000", keys + ["ground_height"])
+    assert np.ptp(after["ground_height"]) > 0.1
+    np.testing.assert_allclose(root_frame_to_world(*(after[k] for k in keys + ["ground_height"])), before, atol=1e-4)
     fit = ds.manifest["stages"]["terrain"]["clips"]["walk_normal_000"]
     assert fit["kind"] != "flat" and fit["rms_mm"] < 10.0, fit
     assert ds.manifest["clips"]["walk_normal_000"]["terrain"]["origin"] == "fitted"

@@ -17,7 +17,7 @@ from pomp_jax.controls import Controls
 from pomp_jax.errors import DatasetError
 from pomp_jax.eval.config import EvalConfig
 from pomp_jax.kinematic.data import select_clips
-from pomp_jax.motion.features import foot_joints, rotate_y
+from pomp_jax.motion.features import foot_joints, root_frame_to_world
 
 MAX_FRAMES = 600
 
@@ -58,11 +58,17 @@ def foot_rest_heights(ds, names: list[str]) -> np.ndarray:
 
 
 def clip_world_positions(clip: dict) -> np.ndarray:
-    """World joint positions (F, J, 3) from a prepared clip's root-frame ``positions``, ``root_position`` and
-    ``root_yaw`` (the inverse of ``features.motion_features``)."""
-    yaw = np.asarray(clip["root_yaw"], np.float64)
-    ground = np.asarray(clip["root_position"], np.float64) * np.array([1.0, 0.0, 1.0])
-    return rotate_y(np.asarray(clip["positions"], np.float64), yaw[:, None]) + ground[:, None]
+    """World joint positions (F, J, 3) from a prepared clip's root-frame ``positions``, ``root_position``,
+    ``root_yaw`` and ``ground_height`` when it has one (``features.root_frame_to_world``)."""
+    return root_frame_to_world(clip["positions"], clip["root_position"], clip["root_yaw"],
+                               clip.get("ground_height"))
+
+
+def read_root_frame(ds, name: str, keys: list[str]) -> dict:
+    """``ds.clip(name, keys)`` plus the clip's ``ground_height`` when it has one (what
+    ``clip_world_positions`` needs besides ``keys``)."""
+    extra = ["ground_height"] if "ground_height" in ds.array_names(name) else []
+    return ds.clip(name, list(keys) + extra)
 
 
 def replay_world(ds, batch: ClipBatch) -> np.ndarray | None:
@@ -74,7 +80,7 @@ def replay_world(ds, batch: ClipBatch) -> np.ndarray | None:
     for i, name in enumerate(batch.names):
         if "sim_positions" not in ds.array_names(name):
             return None
-        c = ds.clip(name, ["sim_positions", "root_position", "root_yaw"])
+        c = read_root_frame(ds, name, ["sim_positions", "root_position", "root_yaw"])
         w = clip_world_positions({**c, "positions": c["sim_positions"]})
         rp = np.asarray(c["root_position"], np.float64)[0]
         w[..., 0] -= rp[0]
@@ -101,7 +107,7 @@ def clip_rotations(ds, batch: ClipBatch) -> np.ndarray:
 def clip_controls(ds, names: list[str], frames: int | None, cfg: EvalConfig, layout) -> ClipBatch:
     """Controls of each clip (module doc), padded to ``frames`` (None: longest clip, capped at 600)."""
     fps = float(ds.fps)
-    clips = [ds.clip(n, ["positions", "root_position", "root_yaw", "content", "style"]) for n in names]
+    clips = [read_root_frame(ds, n, ["positions", "root_position", "root_yaw", "content", "style"]) for n in names]
     lens = [len(c["root_yaw"]) for c in clips]
     f = min(max(lens), MAX_FRAMES) if frames is None else int(frames)
     hz = max(1, int(round(cfg.horizon_s * fps)))

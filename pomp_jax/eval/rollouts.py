@@ -91,10 +91,10 @@ def pfnn_step(spec: PFNNSpec, models, carry, controls_t):
     yn = pfnn_apply(models.kinematic, cfg.kinematic, xn[None], scalar[None])[0]
     yp = split(yn * models.norm["y_std"] + models.norm["y_mean"], lay.y_slices)
     kin_pos, kin_yaw = L.advance_root(state.root_pos, state.root_yaw, yp["root_vel"], cfg.fps)
-    target = L.target_pose(cfg, yp, kin_pos, kin_yaw)
+    target = L.target_pose(cfg, yp, kin_pos, kin_yaw, ground=L.ground_under(models, kin_pos))
     gp = L.world_positions(models.skeleton, target, cfg.root)
     rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], L.facing_yaw(gp, cfg.pairs)
-    positions, velocities = L.root_frame_motion(cfg, state, gp, rpos, ryaw)
+    positions, velocities = L.root_frame_motion(cfg, state, gp, rpos, ryaw, L.ground_under(models, rpos))
     phase = (L.phase_from_prediction(cfg, yp["phase_out"]) if spec.mode == "pae"
              else jnp.zeros_like(state.phase))
     new = L.next_state(cfg, state, key, yp, gp, rpos, ryaw, positions, velocities, phase)

@@ -46,15 +46,15 @@ from pomp_jax.loop.geometry import (advance_root, facing_yaw, heading, ring_orde
                                     world_positions, wrap_angle)
 from pomp_jax.loop.phase import future_targets, phase_from_params, phase_from_prediction, smooth_phase
 from pomp_jax.loop.step import (KinematicStage, assemble_x, batch_init, batch_rollout, batch_rollout_jit,
-                                condition_inputs,
-                                feedback_stage, init_state, initial_pose, kinematic_stage, next_state, pomp_step,
-                                ramp_target, root_frame_motion,
+                                condition_inputs, feedback_stage, ground_under, init_state, initial_pose,
+                                kinematic_stage, next_state, pomp_step, ramp_target, root_frame_motion,
                                 rollout, rollout_jit, target_pose, trajectory_window)
 from pomp_jax.loop.types import LoopConfig, LoopModels, LoopState, StepOutputs
 
 __all__ = ["LoopConfig", "LoopModels", "LoopState", "StepOutputs", "make_models", "load_models", "init_state",
            "batch_init", "pomp_step", "ramp_target", "mask_static_inputs", "mask_static_window", "KinematicStage",
-           "kinematic_stage", "feedback_stage", "root_frame_motion", "next_state", "initial_pose", "rollout",
+           "kinematic_stage", "feedback_stage", "ground_under", "root_frame_motion", "next_state", "initial_pose",
+           "rollout",
            "batch_rollout", "rollout_jit", "condition_inputs",
            "batch_rollout_jit", "assemble_x", "target_pose", "trajectory_window", "advance_root", "facing_yaw",
            "default_pairs", "mask_untrained_inputs", "rest_pose", "world_positions", "rotate_xz", "rotate_y", "heading", "wrap_angle",

@@ -40,6 +40,14 @@ def init_state(models: LoopModels, key: jax.Array, root_xz=(0.0, 0.0), yaw=0.0, 
                            pushes, pull)
 
 
+def ground_under(models: LoopModels, xz: jax.Array) -> jax.Array:
+    """Terrain height (m) under canonical ``xz`` (..., 2): the root frame origin's height (0 without a
+    terrain; the dataset's convention, ``features.root_frame_origin``)."""
+    if models.terrain is None:
+        return jnp.zeros(jnp.shape(xz)[:-1])
+    return height_at(models.terrain, xz)
+
+
 def initial_pose(models: LoopModels, root_xz, yaw) -> Pose:
     """The rest pose standing at canonical (x, z) = ``root_xz`` with its facing (``facing_yaw``, the root
     frame's heading) at ``yaw`` (canonical world Pose): the pose ``init_state`` starts the character (and its
@@ -62,7 +70,7 @@ def initial_pose(models: LoopModels, root_xz, yaw) -> Pose:
     # the root joint right above root_xz at its rest height (a reference pose taken from a clip keeps the
     # clip's horizontal position, which is not an offset to carry over)
     p0 = jnp.asarray(rest.root_pos, jnp.float32)
-    return Pose(jnp.stack([xz[0], p0[1], xz[1]]), rot)
+    return Pose(jnp.stack([xz[0], ground_under(models, xz) + p0[1], xz[1]]), rot)
 
 
 def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) -> LoopState:
@@ -77,7 +85,7 @@ def _init_state(models: LoopModels, key: jax.Array, root_xz, yaw, pushes, pull) 
         rpos, ryaw = gp[cfg.root, jnp.array([0, 2])], facing_yaw(gp, cfg.pairs)
     else:
         rpos, ryaw = xz, yaw
-    local = rotate_y(gp - jnp.stack([rpos[0], 0.0, rpos[1]]), -ryaw)
+    local = rotate_y(gp - jnp.stack([rpos[0], ground_under(models, rpos), rpos[1]]), -ryaw)
     k = lay.trajectory_samples // 2
     h = cfg.window.half_frames if cfg.window is not None else 0
     sim_state = None
@@ -143,15 +151,16 @@ def condition_inputs(cfg: LoopConfig, norm: dict, x: jax.Array) -> jax.Array:
 
 
 def target_pose(cfg: LoopConfig, y_parts: dict, root_pos: jax.Array, root_yaw: jax.Array,
-                ancestors: tuple[int, ...] = ()) -> Pose:
-    """Target Pose (canonical world) from y's rot6d and positions in the root frame (root_pos, root_yaw)."""
+                ancestors: tuple[int, ...] = (), ground: jax.Array | float = 0.0) -> Pose:
+    """Target Pose (canonical world) from y's rot6d and positions in the root frame (root_pos (2,), root_yaw
+    (), its origin at height ``ground``, m: ``ground_under``)."""
     j = cfg.layout.num_joints
     rot = R.sixd_to_quat(y_parts["rot6d"].reshape(j, 6))
     rot = rot.at[cfg.root].set(R.quat_mul(R.yaw_to_quat(root_yaw), rot[cfg.root]))
     if ancestors:
         rot = rot.at[np.asarray(ancestors)].set(jnp.array([1.0, 0.0, 0.0, 0.0], rot.dtype))
     p = rotate_y(y_parts["positions"].reshape(j, 3)[cfg.root], root_yaw)
-    return Pose(jnp.stack([root_pos[0] + p[0], p[1], root_pos[1] + p[2]]), rot)
+    return Pose(jnp.stack([root_pos[0] + p[0], ground + p[1], root_pos[1] + p[2]]), rot)
 
 
 class KinematicStage(NamedTuple):
@@ -184,16 +193,16 @@ def kinematic_stage(models: LoopModels, state: LoopState, controls_t: Controls) 
     # target pose in the root frame of i (previous frame advanced by the predicted d_i)
     kin_pos, kin_yaw = advance_root(state.root_pos, state.root_yaw, yp["root_vel"], cfg.fps)
     anc = models.sim.meta.pose_map.ancestors if models.sim is not None else ()
-    target = target_pose(cfg, yp, kin_pos, kin_yaw, anc)
+    target = target_pose(cfg, yp, kin_pos, kin_yaw, anc, ground_under(models, kin_pos))
     return KinematicStage(key, x, y, yp, kin_pos, kin_yaw, target)
 
 
 def root_frame_motion(cfg: LoopConfig, state: LoopState, world: jax.Array, root_pos: jax.Array,
-                      root_yaw: jax.Array) -> tuple[jax.Array, jax.Array]:
+                      root_yaw: jax.Array, ground: jax.Array | float = 0.0) -> tuple[jax.Array, jax.Array]:
     """Step 6's joint positions (J, 3) m and velocities (J, 3) m/s of world positions ``world`` (J, 3) in the
-    root frame (root_pos (2,), root_yaw ()): velocities are the backward difference against
-    ``state.world_positions`` times fps."""
-    origin = jnp.stack([root_pos[0], 0.0, root_pos[1]])
+    root frame (root_pos (2,), root_yaw (), origin at height ``ground``: ``ground_under``): velocities are the
+    backward difference against ``state.world_positions`` times fps."""
+    origin = jnp.stack([root_pos[0], jnp.asarray(ground, world.dtype), root_pos[1]])
     return rotate_y(world - origin, -root_yaw), rotate_y((world - state.world_positions) * cfg.fps, -root_yaw)
 
 
@@ -243,7 +252,7 @@ def feedback_stage(models: LoopModels, state: LoopState, ks: KinematicStage, fed
     else:
         rpos, ryaw = ks.kin_pos, ks.kin_yaw
     impulses = impulses_in_root_frame(impulses, ryaw)         # world axes -> this root frame (as the dataset)
-    positions, velocities = root_frame_motion(cfg, state, gp, rpos, ryaw)
+    positions, velocities = root_frame_motion(cfg, state, gp, rpos, ryaw, ground_under(models, rpos))
 
     # phase p_i
     sim_vel, sim_idx, phase_params = state.sim_vel, state.sim_idx, state.phase_params

@@ -46,7 +46,7 @@ from pomp_jax.motion.bvh import parse_bvh
 from pomp_jax.motion.canonical import canonicalize, mirror, resample, root_joint
 from pomp_jax.motion.deepmimic import (find_deepmimic_character, is_deepmimic_motion, parse_deepmimic,
                                        read_deepmimic_character)
-from pomp_jax.motion.features import FeatureConfig, foot_joints, left_right_pairs, motion_features
+from pomp_jax.motion.features import FeatureConfig, GroundFn, foot_joints, left_right_pairs, motion_features
 from pomp_jax.motion.limits import DEFAULT_LIMITS, InputLimits
 from pomp_jax.motion.prepared import FORMAT_VERSION, PreparedDataset, describe, split_of
 from pomp_jax.motion.shards import Shard, read_records, record_path, remove_records, write_record
@@ -253,12 +253,14 @@ def load_canonical_clip(item: SourceItem, cfg: PrepareConfig, label_map: dict | 
     return clip.replace(name=item.name, labels=labels)
 
 
-def clip_features(clip, cfg: PrepareConfig) -> dict[str, np.ndarray]:
-    """Motion variables of a canonical clip (FK, skeleton roles, features)."""
+def clip_features(clip, cfg: PrepareConfig, ground: GroundFn | None = None) -> dict[str, np.ndarray]:
+    """Motion variables of a canonical clip (FK, skeleton roles, features) standing on ``ground`` (None:
+    flat; ``features.motion_features``)."""
     sk = clip.skeleton
     grot, gpos = fk_clip_full(clip)
     return motion_features(clip, grot, gpos, root=root_joint(sk, clip.translations),
-                           pairs=left_right_pairs(sk.names), feet=foot_joints(sk), cfg=cfg.features)
+                           pairs=left_right_pairs(sk.names), feet=foot_joints(sk), cfg=cfg.features,
+                           ground=ground)
 
 
 # ------------------------------------------------------------------------------------------------------

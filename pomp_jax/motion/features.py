@@ -1,10 +1,12 @@
 """The paper's per-frame motion variables (section 3.1 "Motion Representation") for any skeleton.
 
-For a canonical clip (metres, Y up, forward +Z, ground y = 0) this computes, for every frame i:
+For a canonical clip (metres, Y up, forward +Z; flat ground at y = 0 unless a terrain is given) this computes,
+for every frame i:
 
-- the **character root frame** of frame i: the root joint (hips) projected on the ground, and the facing
-  direction, the horizontal normal of the "across" vector between the left and right hips and shoulders
-  (PFNN, Holden et al. 2017), smoothed with a Gaussian of ``facing_smoothing_s`` seconds;
+- the **character root frame** of frame i: the root joint (hips) projected on the ground (the terrain's
+  height under the root, ``ground``; y = 0 on flat ground, PFNN's convention), and the facing direction,
+  the horizontal normal of the "across" vector between the left and right hips and shoulders (PFNN, Holden
+  et al. 2017), smoothed with a Gaussian of ``facing_smoothing_s`` seconds;
 - joint positions q_i and velocities qdot_i (finite differences, m/s) in that root frame;
 - local joint rotations as 6D (Zhou et al. 2019), the root joint's expressed relative to the root frame
   (the PD controller's target needs rotations; see docs/model.md for this addition to the paper's list);
@@ -28,6 +30,7 @@ variables from simulator state with the JAX functions of ``pomp_jax.loop``.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +59,12 @@ LATER_SLOTS = {
     "sim_failed": "pomp simulate: per-frame tracking failure flag, (F,)",
     "phase_input": "pomp phase: input phase features, (F, 2 C S)",
     "phase_output": "pomp phase: future-half phase variables, (F, 5 C (S//2 + 1))",
+    "ground_height": "terrain stages: the terrain height under the root (F,), m, the root frame origin's y "
+                     "(absent: flat ground, 0)",
 }
+
+# (..., 2) canonical (x, z) -> (...,) terrain height (m): the ground a clip stands on.
+GroundFn = Callable[[np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -213,13 +221,33 @@ def finite_difference(x: np.ndarray, fps: float) -> np.ndarray:
 # The motion variables
 
 
+def root_frame_origin(root_position: np.ndarray, ground_height: np.ndarray | None = None) -> np.ndarray:
+    """Root frame origins (F, 3): the root's (x, z) at the ground's height under it (``ground_height`` (F,),
+    None: flat ground, y = 0)."""
+    o = np.asarray(root_position, np.float64) * np.array([1.0, 0.0, 1.0])
+    if ground_height is not None:
+        o[:, 1] = np.asarray(ground_height, np.float64)
+    return o
+
+
+def root_frame_to_world(positions: np.ndarray, root_position: np.ndarray, root_yaw: np.ndarray,
+                        ground_height: np.ndarray | None = None) -> np.ndarray:
+    """World joint positions (F, J, 3) of root-frame ``positions`` (F, J, 3), the inverse of
+    ``motion_features``' positions (root_position (F, 3), root_yaw (F,), ground_height (F,) or None)."""
+    yaw = np.asarray(root_yaw, np.float64)
+    origin = root_frame_origin(root_position, ground_height)
+    return rotate_y(np.asarray(positions, np.float64), yaw[:, None]) + origin[:, None]
+
+
 def motion_features(clip: Clip, global_rotations: np.ndarray, global_positions: np.ndarray, *,
                     root: int, pairs: list[tuple[int, int]], feet: list[int],
-                    cfg: FeatureConfig = FeatureConfig()) -> dict[str, np.ndarray]:
+                    cfg: FeatureConfig = FeatureConfig(), ground: GroundFn | None = None) -> dict[str, np.ndarray]:
     """All prepare-stage arrays for one canonical clip (metres, Y up).
 
-    global_rotations (F, J, 4) and global_positions (F, J, 3) are the clip's FK. Returns a dict of float32
-    (int32 for labels, bool for masks) arrays with leading axis F; see ``PREPARE_KEYS``.
+    global_rotations (F, J, 4) and global_positions (F, J, 3) are the clip's FK. ``ground``: the terrain the
+    clip stands on (None: flat, y = 0); the root frame's origin is at its height under the root, written as
+    ``ground_height`` (F,) when given. Returns a dict of float32 (int32 for labels, bool for masks) arrays with
+    leading axis F; see ``PREPARE_KEYS``.
     """
     f, j = global_positions.shape[:2]
     fps = clip.fps
@@ -227,7 +255,8 @@ def motion_features(clip: Clip, global_rotations: np.ndarray, global_positions: 
     facing = facing_directions(gp, across_pairs(clip.skeleton, gp, pairs), fps, cfg.facing_smoothing_s)
     yaw = np.arctan2(facing[:, 0], facing[:, 2])                     # heading about +Y
     root_pos = gp[:, root].copy()
-    root_ground = root_pos * np.array([1.0, 0.0, 1.0])              # root frame origin, on the ground
+    ground_height = None if ground is None else np.asarray(ground(root_pos[:, [0, 2]]), np.float64)
+    root_ground = root_frame_origin(root_pos, ground_height)          # root frame origin, on the ground
 
     local_p = rotate_y(gp - root_ground[:, None], -yaw[:, None])
     world_v = finite_difference(gp, fps)
@@ -262,7 +291,9 @@ def motion_features(clip: Clip, global_rotations: np.ndarray, global_positions: 
     contacts = (fh < rest + cfg.contact_height_m) & (hspeed < cfg.contact_speed_mps)
 
     s = cfg.trajectory_samples
+    extra = {} if ground_height is None else {"ground_height": ground_height.astype(np.float32)}
     return {
+        **extra,
         "positions": local_p.astype(np.float32),
         "velocities": local_v.astype(np.float32),
         "rot6d": rot6d.astype(np.float32),

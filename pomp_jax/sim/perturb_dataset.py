@@ -25,6 +25,7 @@ from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.dataset_sim import choose_reference_clip, clip_terrain, clip_terrains, prepare_config
 from pomp_jax.sim.perturb_replay import STATES, PerturbConfig, perturb_hash, run_episode
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig
+from pomp_jax.sim.terrain import ground_fn
 
 
 @dataclass
@@ -158,7 +159,7 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
                     bar.update()
                 continue
             sim_clip = rep.simulated_clip(t, ep.qpos, name)
-            feats = clip_features(sim_clip, pcfg)
+            feats = clip_features(sim_clip, pcfg, ground=ground_fn(terrain))
             yaw = feats["root_yaw"].astype(np.float64)
             base_content = clips[base]["labels"].get("content")
             own = content_vocab.index(base_content) if base_content in content_vocab else -1

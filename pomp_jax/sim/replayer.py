@@ -56,10 +56,11 @@ from pomp_jax.sim.retarget import retarget_frames
 from pomp_jax.sim.runner import CRunner
 from pomp_jax.sim.scene import SceneConfig, build_model
 from pomp_jax.sim.step import SimConfig, sim_meta
-from pomp_jax.sim.terrain import Terrain
+from pomp_jax.sim.terrain import Terrain, ground_fn
 from pomp_jax.sim.wrench import Wrench, wrench_array, wrench_summary
 
-VERSION = 3          # bumped when the stored slots change for the same config
+VERSION = 4          # bumped when the stored slots change for the same config (4: on a terrain, the sim_* slots'
+#                      root frame stands on the surface under the root, features.root_frame_origin)
 
 
 @dataclass(frozen=True)
@@ -321,7 +322,8 @@ class ClipReplayer:
         t = self.targets(name, rotations, translations, contacts, terrain)
         qpos, imp_world, failed, wrench = self.track(t.runner, t.body_ids, t.target_qpos, t.ref)
         sim_clip = self.simulated_clip(t, qpos, name)
-        feats = clip_features(sim_clip, prepare_cfg)
+        ground = ground_fn(self.terrain if terrain is None else terrain)     # the root frame on the terrain
+        feats = clip_features(sim_clip, prepare_cfg, ground=ground)
         sim_world = fk_clip(sim_clip).astype(np.float64)
         err = np.linalg.norm(sim_world[:, t.sim_j] - t.world[:, t.sim_j], axis=-1)        # (F, K)
         yaw = feats["root_yaw"].astype(np.float64)

@@ -154,3 +154,25 @@ def terrain_features(terrain: Terrain, traj_xz: jax.Array, traj_dir: jax.Array, 
     left = jnp.stack([d[..., 1], -d[..., 0]], axis=-1)  # rotate (x, z) by +90 deg about y: z-forward -> +x
     pts = jnp.stack([traj_xz + offset * left, traj_xz, traj_xz - offset * left], axis=-2)
     return height_at(terrain, pts) - jnp.asarray(root_height)[..., None]
+
+
+_height_at = jax.jit(height_at)
+
+
+def surface_heights(world: Terrain, xz: np.ndarray) -> np.ndarray:
+    """``height_at`` of a world terrain at ``xz`` (..., 2), float64; points padded to a multiple of 4096 so one
+    compilation serves every clip of a terrain size."""
+    xz = np.asarray(xz, np.float64)
+    flat = xz.reshape(-1, 2)
+    n = -(-max(len(flat), 1) // 4096) * 4096
+    pts = np.zeros((n, 2), np.float32)
+    pts[: len(flat)] = flat
+    return np.asarray(_height_at(world, jnp.asarray(pts)), np.float64)[: len(flat)].reshape(xz.shape[:-1])
+
+
+def ground_fn(terrain: Terrain | None):
+    """The ``features.GroundFn`` of a world terrain (``surface_heights``), None for no terrain or flat ground
+    (the root frame then sits at y = 0)."""
+    if terrain is None or terrain.flat:
+        return None
+    return lambda xz: surface_heights(terrain, xz)

@@ -27,8 +27,6 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
@@ -40,11 +38,11 @@ from pomp_jax.motion.foot_ik import adapt_clip, foot_groups
 from pomp_jax.motion.skeleton import forward_kinematics
 from pomp_jax.motion.types import Clip
 from pomp_jax.sim.dataset_sim import prepare_config
-from pomp_jax.sim.terrain import Terrain, height_at
+from pomp_jax.sim.terrain import surface_heights
 from pomp_jax.sim.terrain_lay import TerrainDataConfig, lay_terrain
 from pomp_jax.sim.terrain_place import PlacedTerrain, placed_features
 
-VERSION = 1
+VERSION = 2          # 2: the variants' root frame stands on the surface under the root (ground_height)
 STAGE = "terrain_data"
 
 
@@ -81,20 +79,6 @@ def _remove_variants(ds: PreparedDataset) -> int:
     for n in gone:
         (ds.path / clips.pop(n)["file"]).unlink(missing_ok=True)
     return len(gone)
-
-
-_height_at = jax.jit(height_at)
-
-
-def surface_heights(world: Terrain, xz: np.ndarray) -> np.ndarray:
-    """``height_at`` of a world terrain at ``xz`` (..., 2), float64; points padded to a multiple of 4096 so one
-    compilation serves every clip of a terrain size."""
-    xz = np.asarray(xz, np.float64)
-    flat = xz.reshape(-1, 2)
-    n = -(-max(len(flat), 1) // 4096) * 4096
-    pts = np.zeros((n, 2), np.float32)
-    pts[: len(flat)] = flat
-    return np.asarray(_height_at(world, jnp.asarray(pts)), np.float64)[: len(flat)].reshape(xz.shape[:-1])
 
 
 def lay_variant(ds: PreparedDataset, name: str, v: int, cfg: TerrainDataConfig, seed: list[int]):
@@ -140,7 +124,7 @@ def lay_variant(ds: PreparedDataset, name: str, v: int, cfg: TerrainDataConfig, 
                        f"({placed.kind})")
     if low is not None and low < -tol:
         return vname, f"swing foot {-low:.1f} mm below the surface (> tolerance {tol:.1f} mm; {placed.kind})"
-    feats = clip_features(res.clip, prepare_config(ds))
+    feats = clip_features(res.clip, prepare_config(ds), ground=height_fn)   # root frame on the surface
     feats["contacts"] = np.asarray(a["contacts"], np.float32)          # the source's timing, not re-detected
     feats["terrain_heights"] = placed_features(world, 0.0, np.zeros(2), feats["root_position"], feats["root_yaw"],
                                                feats["traj_positions"], feats["traj_directions"])

@@ -28,8 +28,8 @@ from tqdm import tqdm
 
 from pomp_jax.errors import check_shape
 from pomp_jax.motion.dataset import PreparedDataset
-from pomp_jax.motion.features import foot_joints, rotate_y
-from pomp_jax.sim.terrain import Terrain, TerrainConfig, height_at, make_terrain
+from pomp_jax.motion.features import foot_joints, root_frame_origin, root_frame_to_world, rotate_y
+from pomp_jax.sim.terrain import Terrain, TerrainConfig, height_at, make_terrain, surface_heights
 from pomp_jax.sim.terrain_place import PlacedTerrain, bake, local_xz as _local, placed_features, placed_height
 
 
@@ -219,15 +219,19 @@ def fit_dataset_terrain(path, library: list[Patch] | None = None, clips: list[st
     keys = ["positions", "root_position", "root_yaw", "traj_positions", "traj_directions", "contacts"]
     for n in it:
         a = ds.clip(n, keys)
+        old_ground = ds.clip(n, ["ground_height"])["ground_height"] if "ground_height" in ds.array_names(n) else None
         yaw = a["root_yaw"].astype(np.float64)
-        ground = a["root_position"].astype(np.float64) * np.array([1.0, 0.0, 1.0])
-        world = rotate_y(a["positions"].astype(np.float64), yaw[:, None]) + ground[:, None]
+        world = root_frame_to_world(a["positions"], a["root_position"], yaw, old_ground)
         fit = fit_terrain(world[:, feet], a["contacts"], library)
         th = terrain_heights_features(fit, library, a["root_position"], yaw, a["traj_positions"],
                                       a["traj_directions"])
-        ds.write_arrays(n, {"terrain_heights": th})
+        placed = fit.placement(library)
+        ground = surface_heights(placed.world(), np.asarray(a["root_position"], np.float64)[:, [0, 2]])
+        positions = rotate_y(world - root_frame_origin(a["root_position"], ground)[:, None], -yaw[:, None])
+        ds.write_arrays(n, {"terrain_heights": th, "positions": positions.astype(np.float32),   # root frame on it
+                            "ground_height": ground.astype(np.float32)})
         done[n] = fit.record()
-        ds.manifest["clips"][n]["terrain"] = {**fit.placement(library).record(), "origin": "fitted"}
+        ds.manifest["clips"][n]["terrain"] = {**placed.record(), "origin": "fitted"}
     rms = [r["rms_mm"] for r in done.values()]
     kinds: dict[str, int] = {}
     for r in done.values():
