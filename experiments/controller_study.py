@@ -11,14 +11,17 @@ from the mocap: reset to the reference pose and velocity of that frame; PHC's cl
   only, the ground acting through MuJoCo's contacts), with the ablation assist ``research_controllers.assist_wrench``
   (|F| <= b m g, |tau| <= b m g x 1 m) known to their plan. Their set point moves over the substeps like the
   replay's (``mj_integratePos`` of the frame's forward velocity), with reference velocities (central
-  differences of the targets) and accelerations (their frame differences) as feed-forward.
+  differences of the targets) and accelerations (their frame differences) as feed-forward;
+- ``mpc``: predictive sampling over the package PD's set-point offsets (``research_controllers.SamplingMPC``,
+  ``run_mpc``), on the same set points, its rollouts in C MuJoCo from the character's state (the assist, when
+  b > 0, in its rollouts too). Seeded (``MPCParams.seed``), so deterministic too.
 
 Reported per controller, feet and bound (``summary``; per clip in ``rows``): clip success, MPJPE (mm, the
 replay's definition: simulated skeleton FK against the mocap, world frame, mean over frames and simulated joints,
 a reset frame counted at its reset pose), reset frames, the controller's cost per substep (ms; ``pd``: its
 ``torques_np`` timed on the recorded states) and the whole step's, and the external wrench on the root
 (``pomp_jax.sim.wrench``: mean / 95th percentile of |F| / (m g) and |tau| / (m g x 1 m), share of physics steps
-above 5 %). Deterministic (no random draws).
+above 5 %). Deterministic (no random draws but the MPC's seeded noise).
 
     .venv/bin/python experiments/controller_study.py --dataset /tmp/ds --fit-feet --also-shipped pd \\
         --json experiments/results/controller_study.json
@@ -40,7 +43,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from common import REPO, run_record, write_json
-from research_controllers import IDNNLS, MJID, IDNNLSParams, MJIDParams, Simbicon, SimbiconParams
+from research_controllers import (IDNNLS, MJID, IDNNLSParams, MJIDParams, MPCParams, SamplingMPC, Simbicon,
+                                  SimbiconParams)
 from scipy.ndimage import uniform_filter1d
 from tqdm import tqdm
 
@@ -55,7 +59,7 @@ from pomp_jax.sim.wrench import RootWrench, Wrench, pooled_summary, wrench_summa
 VAL_CLIPS = ("dataset-2_walk_normal_008", "dataset-2_walk_active_022", "dataset-2_run_normal_024",
              "dataset-2_run_normal_025", "dataset-2_walk-turn-left_normal_015", "dataset-2_walk-turn-right_normal_016")
 BOUNDS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.0)
-CONTROLLERS = ("pd", "id-nnls", "mjid", "simbicon")
+CONTROLLERS = ("pd", "id-nnls", "mjid", "simbicon", "mpc")
 DOC_BEGIN, DOC_END = "<!-- controller_study: begin (generated) -->", "<!-- controller_study: end -->"
 
 
@@ -242,6 +246,77 @@ def run_research(rep: ClipReplayer, t: Targets, tq: np.ndarray, controller: str,
             "controller_ms": 1000 * ctrl_s / n, "step_ms": 1000 * (time.perf_counter() - t0) / n}
 
 
+def mpc_references(model: mujoco.MjModel, tq: np.ndarray, fps: float, K: int):
+    """(sp (F, K, nq), vref (F, K, nv)): the research loop's substep set points (frame i's substep s:
+    ``mj_integratePos`` of tq[i - 1] by the forward velocity for (s + 1) / K of a frame) and velocities (the
+    central velocities interpolated); row 0 holds tq[0] at rest."""
+    F, dt = len(tq), 1.0 / fps
+    vf, vc, _ = reference_motion(model, tq, fps)
+    sp, vref = np.zeros((F, K, model.nq)), np.zeros((F, K, model.nv))
+    sp[0] = tq[0]
+    for i in range(1, F):
+        for s in range(K):
+            w = (s + 1) / K
+            sp[i, s] = tq[i - 1]
+            mujoco.mj_integratePos(model, sp[i, s], vf[i], w * dt)
+            vref[i, s] = (1 - w) * vc[i - 1] + w * vc[i]
+    return sp, vref, vc
+
+
+def run_mpc(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float = 0.0, mpc_params: MPCParams | None = None,
+            trace: list | None = None) -> dict:
+    """Predictive sampling over the package PD's set-point offsets (``research_controllers.SamplingMPC``), with the
+    ablation assist ``bound`` in its rollouts and in the character's steps (none at 0), the replay's failure rule
+    and reset; ``trace``: a list to append per-update diagnostics to."""
+    p = mpc_params or MPCParams()
+    model = copy.deepcopy(t.model)
+    runner = rep.make_runner(t.ch, model, 0.0)               # writes the PD's kd into the model's damping
+    kp = np.asarray(runner.controller.kp, np.float64)
+    runner.close()
+    F, K, fps = len(tq), rep.cfg.substeps, rep.fps
+    sp, vref, vc = mpc_references(model, tq, fps, K)
+    ctl = SamplingMPC(model, kp, sp, vref, tq, t.ref[:F], t.body_ids, C2M, rep.cfg.fail_distance, p)
+    ctl.bound = bound
+    m = ctl.model
+    data = mujoco.MjData(m)
+    measure = RootWrench.of(m)
+
+    def reset(i: int) -> None:
+        mujoco.mj_resetData(m, data)
+        data.qpos[:], data.qvel[:] = tq[i], vc[i]
+        mujoco.mj_forward(m, data)
+        ctl.reset()
+
+    qpos, failed = np.zeros((F, m.nq)), np.zeros(F, bool)
+    force, torque = np.zeros((F - 1, K)), np.zeros((F - 1, K))
+    reset(0)
+    qpos[0] = data.qpos
+    ctrl_s, plan, at = 0.0, None, 0
+    t0 = time.perf_counter()
+    for i in range(1, F):
+        if plan is None or at >= len(plan):
+            t1 = time.perf_counter()
+            plan, at = ctl.plan(data, i), 0
+            ctrl_s += time.perf_counter() - t1
+            if trace is not None:
+                trace.append({"frame": i, **ctl.last})
+        for s in range(K):
+            ctl.apply(data, i, s, plan[at, s])
+            mujoco.mj_step(m, data)
+            force[i - 1, s], torque[i - 1, s] = measure.ratios_np(m, data)
+        at += 1
+        ok = np.all(np.isfinite(data.qpos))
+        dist = np.linalg.norm(data.xpos[t.body_ids] @ C2M - t.ref[i], axis=-1) if ok else np.inf
+        if not np.all(dist <= rep.cfg.fail_distance):
+            failed[i] = True
+            reset(i)
+            plan = None
+        qpos[i] = data.qpos
+    n = max(force.size, 1)
+    return {"qpos": qpos, "failed": failed, "wrench": Wrench(force, torque, np.zeros_like(force, bool)),
+            "controller_ms": 1000 * ctrl_s / n, "step_ms": 1000 * (time.perf_counter() - t0) / n}
+
+
 def mpjpe_mm(rep: ClipReplayer, t: Targets, qpos: np.ndarray, name: str) -> float:
     """The replay's MPJPE (``ClipReplayer.replay``): simulated skeleton FK against the mocap, world, mm."""
     world = fk_clip(rep.simulated_clip(t, qpos, name)).astype(np.float64)
@@ -274,9 +349,10 @@ def plan(controllers, fit_feet: bool, also_shipped) -> list[tuple[str, str]]:
 
 def study(ds: PreparedDataset, clips, frames: int, bounds, runs, sim_cfg: SimulateConfig,
           cache_dir: Path | None = None, progress: bool = True,
-          sb_params: SimbiconParams | None = None) -> tuple[list[dict], dict]:
+          sb_params: SimbiconParams | None = None, mpc_params: MPCParams | None = None) -> tuple[list[dict], dict]:
     """Every (controller, feet) of ``runs`` at every bound on every clip: (per-clip rows, {(controller, feet,
-    bound): [Wrench per clip]}); ``sb_params``: SIMBICON's parameters (None: the defaults)."""
+    bound): [Wrench per clip]}); ``sb_params``, ``mpc_params``: SIMBICON's and the MPC's parameters (None: the
+    defaults)."""
     ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
     rows, wrenches = [], {}
     bar = tqdm(total=len(clips) * len(runs) * len(bounds), unit="run", disable=not progress, dynamic_ncols=True)
@@ -291,8 +367,12 @@ def study(ds: PreparedDataset, clips, frames: int, bounds, runs, sim_cfg: Simula
             for controller in [c for c, f in runs if f == feet]:
                 for b in bounds:
                     bar.set_description(f"{name[-24:]} {controller} {feet} b={b:g}")
-                    r = (run_pd(rep, t, tq, b) if controller == "pd"
-                         else run_research(rep, t, tq, controller, b, a["contacts"], sb_params=sb_params))
+                    if controller == "pd":
+                        r = run_pd(rep, t, tq, b)
+                    elif controller == "mpc":
+                        r = run_mpc(rep, t, tq, b, mpc_params)
+                    else:
+                        r = run_research(rep, t, tq, controller, b, a["contacts"], sb_params=sb_params)
                     ew = wrench_summary(r["wrench"])
                     rows.append({"controller": controller, "feet": feet, "bound": b, "clip": name, "frames": len(tq),
                                  "mpjpe_mm": mpjpe_mm(rep, t, r["qpos"], name), "resets": int(r["failed"].sum()),
@@ -329,6 +409,7 @@ def summarise(rows: list[dict], wrenches: dict) -> list[dict]:
 LABELS = {("pd", "shipped"): "PD, built feet", ("pd", "refit"): "PD, refitted feet",
           ("id-nnls", "refit"): "ID-NNLS", ("mjid", "refit"): "MJID",
           ("simbicon", "refit"): "SIMBICON", ("simbicon", "shipped"): "SIMBICON, built feet",
+          ("mpc", "refit"): "MPC", ("mpc", "shipped"): "MPC, built feet",
           ("id-nnls", "shipped"): "ID-NNLS, built feet", ("mjid", "shipped"): "MJID, built feet"}
 
 
@@ -421,17 +502,18 @@ def write_doc(path: Path, block: list[str]) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- command
-def simbicon_params(items) -> SimbiconParams:
-    """``SimbiconParams`` with KEY=VALUE overrides (bool fields: True / False; str fields as given)."""
-    base, kw = SimbiconParams(), {}
+def simbicon_params(items, base=None, flag: str = "--simbicon"):
+    """``SimbiconParams`` (or ``base``'s dataclass) with KEY=VALUE overrides (bool fields: True / False; str
+    fields as given)."""
+    base, kw = base or SimbiconParams(), {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not hasattr(base, key):
-            raise SystemExit(f"controller_study.py: --simbicon {item!r}: not a SimbiconParams KEY=VALUE")
+            raise SystemExit(f"controller_study.py: {flag} {item!r}: not a {type(base).__name__} KEY=VALUE")
         kind = type(getattr(base, key))
         if kind is bool:
             if value not in ("True", "False"):
-                raise SystemExit(f"controller_study.py: --simbicon {item!r}: True or False")
+                raise SystemExit(f"controller_study.py: {flag} {item!r}: True or False")
             kw[key] = value == "True"
         else:
             kw[key] = kind(value)
@@ -456,6 +538,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--write-doc", default=None, metavar="MD", help="with --render: replace the generated block")
     ap.add_argument("--simbicon", nargs="*", default=[], metavar="KEY=VALUE",
                     help="override SimbiconParams fields (research_controllers.py), e.g. cv=0.2 stance_touch=False")
+    ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="override MPCParams fields (research_controllers.py), e.g. samples=64 horizon=12")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.render:
@@ -480,16 +564,19 @@ def main(argv: list[str] | None = None) -> dict:
         ds = PreparedDataset(args.dataset)
     runs = plan(args.controllers, args.fit_feet, args.also_shipped)
     sb = simbicon_params(args.simbicon)
+    mp = simbicon_params(args.mpc, MPCParams(), "--mpc")
+    if args.smoke and not args.mpc:
+        mp = replace(mp, samples=4, horizon=4, knots=2)      # a tiny setting: the smoke run stays seconds
     t0 = time.perf_counter()
     rows, wrenches = study(ds, args.clips, args.frames, args.bounds, runs, sim_cfg,
-                           Path(args.retarget_cache) if args.retarget_cache else None, not args.no_progress, sb)
+                           Path(args.retarget_cache) if args.retarget_cache else None, not args.no_progress, sb, mp)
     out = Path(args.json) if args.json else None
     res = {"experiment": "controller_study", **run_record(args, argv, "controller_study.py"),
-           "random": "none (deterministic)", "dataset": str(ds.path), "clips": list(args.clips),
+           "random": "none but the MPC's noise, seeded (MPCParams.seed): deterministic", "dataset": str(ds.path), "clips": list(args.clips),
            "frames": args.frames, "bounds": list(args.bounds), "plan": [list(r) for r in runs],
            "substeps": sim_cfg.substeps, "simulate_config": asdict(sim_cfg),
            "id_nnls_params": asdict(IDNNLSParams()), "mjid_params": asdict(MJIDParams()),
-           "simbicon_params": asdict(sb),
+           "simbicon_params": asdict(sb), "mpc_params": asdict(mp),
            "seconds": time.perf_counter() - t0, "json": str(out.resolve().relative_to(REPO)) if out and
            out.resolve().is_relative_to(REPO) else str(out), "summary": summarise(rows, wrenches), "rows": rows}
     print("\n".join(tables(res)))

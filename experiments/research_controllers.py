@@ -1,4 +1,4 @@
-"""Three joint-torque-only tracking controllers tried for issue 19, measured by ``controller_study.py``.
+"""Four joint-torque-only tracking controllers tried for issue 19, measured by ``controller_study.py``.
 
 They are research code, not the package's controller (``pomp_jax.sim.controller``): at zero external wrench
 none meets the replay target (docs/physics.md, "Toward a controller without the root assist"). All run in
@@ -60,6 +60,30 @@ mocap tracking as in Lee, Kim, Lee 2010, per substep on the set point q* (nq,), 
    pelvis's other jointed children: the spine and the swing hips), in its own frame, clipped to
    ``torque_limit`` (``cancel_damping``: plus kd qdot, so that the model's damping there cancels).
 The root's dofs get exactly 0 (or the ablation assist).
+
+**Sampling MPC** (``SamplingMPC``): predictive sampling (Howell et al. 2022, the planner of MuJoCo MPC; the online
+form of SAMCON, Liu et al. 2010) over offsets u to the package PD's set points, the PD's gains and implicit
+damping as they are:
+0. the plant: the package's PD (kp log(q^-1 q*) + kd v* - kd qdot per ball joint) with the kp term as MuJoCo's
+   joint stiffness (``spring_model``: a model copy with ``jnt_stiffness`` = kp, ``qpos_spring`` = the substep's
+   set point q*; MuJoCo's passive -kp log(q*^-1 q) is the same torque, to the bit on a test pose), kd in
+   ``dof_damping``, + kd v* + kp u in ``qfrc_applied``: u (D,) on the ``dofs`` (spine, chest, legs, feet and toes,
+   D = 30; or all 45) moves the set point by u in its tangent space, to first order. Rollouts and the
+   simulated character run this same model, so a rollout from a copy of the character's ``MjData``
+   (``mj_copyData``) is what the character will do;
+1. u(t): a linear spline through ``knots`` knots evenly over the horizon (H frames, H K substeps);
+2. each update (every ``every`` frames), N = ``samples`` candidates: U_0 = the previous best shifted by ``every``
+   frames (its last knot held), U_1 = 0 (the plain PD), U_n = U_0 + sigma eps_n (eps_n ~ N(0, I) per knot and
+   dof), each clipped to |u| <= ``limit``; each rolled out for H frames (H K ``mj_step``, Python loop over a pool
+   of MjData);
+3. cost J_n = sum over the horizon's frames f of w_body mean_b |x_b - x^_b|^2 + w_root |p - p^|^2
+   + w_vel |p' - p'^|^2 + w_up sum_{pelvis, chest} |z - z^|^2 + w_com |c_xy - c^_xy|^2 + w_fail [failed by f],
+   plus w_effort H mean(U_n^2) (x_b: the tracked bodies against the mocap, the failure rule's distance; p, p':
+   the root position and linear velocity against the target's; z: the body's world z axis; c: the centre of
+   mass against the target pose's; failed: a body beyond the failure distance at some frame up to f);
+4. the best candidate (``temperature`` > 0: the MPPI mean, weights exp(-(J_n - J_min) / (T mean(J - J_min))))
+   becomes the next nominal; its first ``every`` frames are applied.
+The root's dofs get exactly 0 in the rollouts and in the character's steps (or the ablation assist in both).
 """
 
 from __future__ import annotations
@@ -502,5 +526,174 @@ class Simbicon:
         return M
 
 
-__all__ = ["IDNNLS", "MJID", "Simbicon", "G", "IDNNLSParams", "MJIDParams", "SimbiconParams", "assist_wrench",
+@dataclass(frozen=True)
+class MPCParams:
+    samples: int = 32              # N candidate offset trajectories per update (candidate 0: the shifted best)
+    horizon: int = 24              # frames (60 fps): 0.4 s
+    knots: int = 3                 # linear-spline knots over the horizon
+    every: int = 1                 # frames between updates (the best's first ``every`` frames are applied)
+    sigma: float = 0.02            # rad: Gaussian noise on each knot's set-point offset
+    dofs: str = "legs_torso"       # "legs_torso" (spine, chest, legs, feet, toes) or "all" ball-joint dofs
+    limit: float = 0.2             # rad: |offset| clip per dof
+    w_body: float = 10.0           # mean squared body-origin error (m^2), mocap frame
+    w_root: float = 10.0           # squared root position error (m^2)
+    w_up: float = 1.0              # squared pelvis and chest z-axis error
+    w_vel: float = 0.1             # squared root linear velocity error ((m/s)^2)
+    w_com: float = 10.0            # squared horizontal centre-of-mass error (m^2)
+    w_fail: float = 100.0          # per frame with a body beyond the failure distance
+    w_effort: float = 0.0          # squared offset (rad^2, mean over dofs and knots)
+    temperature: float = 0.0       # 0: take the best; > 0: MPPI, the softmax(-cost / (T mean cost)) mean
+    seed: int = 0
+
+
+def spring_model(model: mujoco.MjModel, kp: np.ndarray) -> mujoco.MjModel:
+    """A copy of ``model`` whose ball joints carry the PD's kp as MuJoCo joint stiffness toward ``qpos_spring``:
+    MuJoCo's passive force -kp log(q_spring^-1 q) is the PD's kp log(q^-1 q*) with q* = ``qpos_spring``."""
+    import copy as _copy
+    m = _copy.deepcopy(model)
+    for j in range(1, m.njnt):
+        m.jnt_stiffness[j] = float(kp[m.jnt_dofadr[j]])
+    m.jnt_stiffness[0] = 0.0
+    return m
+
+
+class SamplingMPC:
+    """Predictive sampling over the PD's set-point offsets (module doc). ``model``: the clip model with the PD's
+    kd as ``dof_damping``; ``kp`` (nv,) the PD's gains; ``sp`` (F, K, nq) the substeps' set points, ``vref``
+    (F, K, nv) their velocities; ``tq`` (F, nq) the frame targets; ``ref_body`` (F, B, 3) the mocap's body
+    positions (mocap frame, ``C2M`` from MuJoCo's), ``body_ids`` (B,) the tracked bodies. ``self.model`` is the
+    spring model (``spring_model``) that both the rollouts and the simulated character run on."""
+
+    def __init__(self, model: mujoco.MjModel, kp: np.ndarray, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray,
+                 ref_body: np.ndarray, body_ids, c2m: np.ndarray, fail_distance: float,
+                 params: MPCParams = MPCParams()):
+        self.p, self.model = params, spring_model(model, kp)
+        m = self.model
+        self.sp, self.tq, self.ref_body = sp, tq, ref_body
+        self.ids, self.c2m, self.fail = np.asarray(body_ids), c2m, fail_distance
+        self.K = sp.shape[1]
+        self.ff = np.zeros_like(vref)
+        self.ff[..., 6:] = m.dof_damping[6:] * vref[..., 6:]       # + kd v* (the -kd v is the model's damping)
+        self.vref = vref
+        names = ("Spine", "Chest", "UpperLeg", "LowerLeg", "Foot", "Toes")
+        dofs = []
+        for j in range(1, m.njnt):
+            nm = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) or ""
+            if params.dofs == "all" or any(x in nm for x in names):
+                dofs += list(range(m.jnt_dofadr[j], m.jnt_dofadr[j] + 3))
+        self.dofs = np.array(dofs)
+        self.kpd = np.asarray(kp, np.float64)[self.dofs]
+        # the reference's centre of mass and pelvis / chest z axes per frame
+        d = mujoco.MjData(m)
+        chest = [b for b in range(m.nbody) if "Chest" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "")]
+        self.up_bodies = np.array([1] + chest[:1])
+        F = len(tq)
+        self.ref_com, self.ref_up = np.zeros((F, 3)), np.zeros((F, len(self.up_bodies), 3))
+        for i in range(F):
+            d.qpos[:] = tq[i]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            self.ref_com[i], self.ref_up[i] = d.subtree_com[1], d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
+        self.pool = [mujoco.MjData(m) for _ in range(params.samples)]
+        self.rng = np.random.default_rng(params.seed)
+        self.best = np.zeros((params.knots, len(self.dofs)))
+        self.last = {}
+        self.bound, self.mass, self._M = 0.0, float(np.sum(m.body_mass)), np.zeros((m.nv, m.nv))
+
+    def reset(self) -> None:
+        self.best[:] = 0.0
+
+    def apply(self, data: mujoco.MjData, i: int, s: int, offset: np.ndarray) -> None:
+        """Set up substep s of frame i on ``data`` / the model: set point, + kd v*, + kp offset on the dofs (and
+        the ablation assist on the root when ``self.bound`` > 0)."""
+        self.model.qpos_spring[:] = self.sp[i, s]
+        data.qfrc_applied[:] = self.ff[i, s]
+        data.qfrc_applied[self.dofs] += self.kpd * offset
+        self._assist(data, i, s)
+
+    def _assist(self, data: mujoco.MjData, i: int, s: int) -> None:
+        if self.bound > 0:                                      # ABLATION ONLY (assist_wrench); 0 at bound 0
+            mujoco.mj_fullM(self.model, data, self._M)
+            data.qfrc_applied[0:6] = assist_wrench(data, self._M, self.mass, self.sp[i, s], self.vref[i, s],
+                                                   self.bound)
+
+    def _spline(self, knots: np.ndarray, L: int) -> np.ndarray:
+        """(N, L, D) offsets per substep from (N, knots, D), knots evenly over substeps 0 .. L - 1."""
+        nk = knots.shape[1]
+        if nk == 1:
+            return np.repeat(knots, L, axis=1)
+        x = np.arange(L) * (nk - 1) / max(L - 1, 1)
+        k0 = np.minimum(x.astype(int), nk - 2)
+        w = (x - k0)[None, :, None]
+        return (1 - w) * knots[:, k0] + w * knots[:, k0 + 1]
+
+    def plan(self, data: mujoco.MjData, i: int) -> np.ndarray:
+        """Offsets (every, K, D) for frames i .. i + every - 1 from the current state ``data`` (before frame i's
+        first substep)."""
+        p, m, K = self.p, self.model, self.K
+        F = len(self.tq)
+        H = min(p.horizon, F - i)
+        L = H * K
+        # shift the previous best by the frames applied since (``every``), holding its last knot
+        nk = p.knots
+        if nk > 1:
+            tk = np.linspace(0, p.horizon * K - 1, nk)
+            shifted = np.array([np.interp(tk + p.every * K, tk, self.best[:, j]) for j in range(self.best.shape[1])]).T
+        else:
+            shifted = self.best.copy()
+        N = p.samples
+        cand = np.repeat(shifted[None], N, axis=0)
+        cand[1] = 0.0                                           # the plain PD
+        cand[2:] += p.sigma * self.rng.standard_normal(cand[2:].shape)
+        np.clip(cand, -p.limit, p.limit, out=cand)
+        U = self._spline(cand, p.horizon * K)[:, :L]
+        for d in self.pool:
+            mujoco.mj_copyData(d, m, data)
+        cost = p.w_effort * np.mean(cand ** 2, axis=(1, 2)) * H
+        failed = np.zeros(N, bool)
+        X = np.zeros((N, len(self.ids), 3))
+        Q = np.zeros((N, 6))
+        UP = np.zeros((N, len(self.up_bodies), 3))
+        COM = np.zeros((N, 3))
+        for h in range(H):
+            f = i + h
+            for s in range(K):
+                m.qpos_spring[:] = self.sp[f, s]
+                ff = self.ff[f, s]
+                u = U[:, h * K + s] * self.kpd
+                for n, d in enumerate(self.pool):
+                    d.qfrc_applied[:] = ff
+                    d.qfrc_applied[self.dofs] += u[n]
+                    self._assist(d, f, s)
+                    mujoco.mj_step(m, d)
+            for n, d in enumerate(self.pool):
+                X[n] = d.xpos[self.ids]
+                Q[n, 0:3], Q[n, 3:6] = d.qpos[0:3], d.qvel[0:3]
+                UP[n] = d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
+                COM[n] = d.subtree_com[1]
+            dist = np.linalg.norm(X @ self.c2m - self.ref_body[f], axis=-1)          # (N, B)
+            bad = ~np.all(dist <= self.fail, axis=1) | ~np.isfinite(dist).all(axis=1)
+            failed |= bad
+            dist = np.where(np.isfinite(dist), dist, 10.0)
+            c = (p.w_body * np.mean(dist ** 2, axis=1)
+                 + p.w_root * np.sum((Q[:, 0:3] - self.tq[f, 0:3]) ** 2, axis=1)
+                 + p.w_vel * np.sum((Q[:, 3:6] - self.vref[f, -1, 0:3]) ** 2, axis=1)
+                 + p.w_up * np.sum((UP - self.ref_up[f]) ** 2, axis=(1, 2))
+                 + p.w_com * np.sum((COM[:, 0:2] - self.ref_com[f, 0:2]) ** 2, axis=1)
+                 + p.w_fail * failed)
+            cost += np.where(np.isfinite(c), c, 1e9)
+        if p.temperature > 0:
+            w = np.exp(-(cost - cost.min()) / (p.temperature * max(np.mean(cost - cost.min()), 1e-12)))
+            self.best = np.tensordot(w / w.sum(), cand, axes=1)
+            k = int(np.argmin(cost))
+        else:
+            k = int(np.argmin(cost))
+            self.best = cand[k].copy()
+        best_u = self._spline(self.best[None], p.horizon * K)[0, :p.every * K]
+        self.last = {"cost": float(cost[k]), "cost_pd": float(cost[1]), "cost_nominal": float(cost[0]),
+                     "best": k, "failed": int(failed.sum())}
+        return best_u.reshape(p.every, K, -1)
+
+
+__all__ = ["IDNNLS", "MJID", "Simbicon", "G", "IDNNLSParams", "MJIDParams", "SimbiconParams", "MPCParams", "SamplingMPC", "spring_model", "assist_wrench",
            "box_corners"]

@@ -163,10 +163,10 @@ def test_fmd_scale_smoke(tables, work):
 
 
 def test_controller_study_smoke(tmp_path):
-    """experiments/controller_study.py --smoke: one synthetic walk, PD (built and refitted feet), ID-NNLS, MJID
-    and SIMBICON at root bounds 1 and 0. At bound 0 nothing but contacts and gravity acts on the root (exactly 0
-    external wrench in every physics step); at bound 1 the assist is used and the PD tracks the walk without a
-    reset; the docs block renders from the JSON."""
+    """experiments/controller_study.py --smoke: one synthetic walk, PD (built and refitted feet), ID-NNLS, MJID,
+    SIMBICON and the sampling MPC (a tiny setting) at root bounds 1 and 0. At bound 0 nothing but contacts and
+    gravity acts on the root (exactly 0 external wrench in every physics step); at bound 1 the assist is used and
+    the PD tracks the walk without a reset; the docs block renders from the JSON."""
     mod = _script("controller_study")
     out = tmp_path / "controller_study.json"
     res = mod.main(["--smoke", "--work", str(tmp_path), "--frames", "40", "--bounds", "1", "0", "--fit-feet",
@@ -175,7 +175,7 @@ def test_controller_study_smoke(tmp_path):
     assert saved["smoke"] and "--smoke" in saved["command"] and saved["code"]
     summ = {(s["controller"], s["feet"], s["bound"]): s for s in saved["summary"]}
     assert set(summ) == {(c, f, b) for c, f in (("pd", "refit"), ("id-nnls", "refit"), ("mjid", "refit"),
-                                                 ("simbicon", "refit"), ("pd", "shipped")) for b in (1.0, 0.0)}
+                                                 ("simbicon", "refit"), ("mpc", "refit"), ("pd", "shipped")) for b in (1.0, 0.0)}
     for (c, f, b), s in summ.items():
         w = s["external_wrench"]["outside_push"]
         assert w["steps"] == 39 * res["substeps"]
@@ -191,7 +191,7 @@ def test_controller_study_smoke(tmp_path):
     mod.main(["--render", str(out), "--write-doc", str(doc)])
     text = doc.read_text()
     assert text.startswith("before\n") and text.endswith("\nafter\n") and "old" not in text
-    assert "| root bound (m g) | PD, refitted feet | ID-NNLS | MJID | SIMBICON | PD, built feet |" in text and "not met." in text
+    assert "| root bound (m g) | PD, refitted feet | ID-NNLS | MJID | SIMBICON | MPC | PD, built feet |" in text and "not met." in text
 
 
 def test_test_split_tables_only_from_a_released_state(tmp_path):
