@@ -297,10 +297,11 @@ def shared_windows(ds, split: str, windows: np.ndarray, stride_seconds: float, t
                    joints: tuple[int, ...] = ()) -> int:
     """How many of ``windows`` (N, T, D) are, within ``tol`` (max abs, metres or m/s), one of the split's own
     reference windows (``dataset_windows``): the identity row scores mostly the reference against itself."""
+    from pomp_jax.eval.clips import recorded_clips
     from pomp_jax.eval.fmd_encoder import dataset_windows
 
     real, _ = dataset_windows(ds, split, seconds=windows.shape[1] / float(ds.fps), stride_seconds=stride_seconds,
-                              joints=joints or None)
+                              joints=joints or None, names=recorded_clips(ds, split))
     if real.shape[1:] != windows.shape[1:]:
         return 0
     return int(sum(np.abs(real - w[None]).max(axis=(1, 2)).min() < tol for w in windows))

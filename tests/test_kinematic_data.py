@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from pomp_jax.errors import DatasetError
+from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.kinematic import data as kd
 from pomp_jax.motion.bvh import write_bvh
 from pomp_jax.motion.dataset import PreparedDataset, prepare, split_of
@@ -148,6 +148,11 @@ def test_simulated_poses_and_impulses_are_used_when_present(ds, tmp_path):
     assert m.meta["pose_source"] == "mocap"
     np.testing.assert_array_equal(split(m.x[m.clip_id == 0], lay.x_slices)["positions"],
                                   c["positions"][i - 1].reshape(len(i), -1))
+    # a model for rollouts without a simulator: the mocap's poses and no impulses
+    k = kd.build_pairs(d2, "train", kd.PairsConfig(pose_source="mocap", impulses="zeros"))
+    assert k.meta["impulses"] == "zeros" and (split(k.x, lay.x_slices)["impulses"] == 0).all()
+    with pytest.raises(PompInputError, match="impulses"):
+        kd.PairsConfig(impulses="replay")
 
 
 def test_normalisation_round_trip_and_floor(ds):

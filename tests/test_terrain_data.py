@@ -260,3 +260,21 @@ def test_pipeline_runs_the_terrain_stages_after_prepare_and_before_simulate():
     assert d["fit-terrain"] == ["terrain", "out", "--fit"]
     plain = [s for s, _ in stage_commands(p.parse_args(["src", "out"]))]
     assert "terrain-data" not in plain and "fit-terrain" not in plain
+
+
+def test_evaluation_compares_with_recorded_clips_only(flat_ds, tmp_path):
+    """Terrain variants train the model; the evaluation's controls, foot rest heights and FMD reference come
+    from the recorded clips of the split (a variant climbs stairs that the evaluated terrain need not have)."""
+    import shutil
+
+    from pomp_jax.eval.clips import recorded_clips, select_eval_clips
+
+    path = tmp_path / "ds"
+    shutil.copytree(flat_ds, path)
+    lay_dataset_terrain(path, TerrainDataConfig(variants=1, seed=3), progress=False)
+    ds = PreparedDataset(path)
+    for split in ("train", "val", "test"):
+        every = ds.clip_names(split)
+        assert any("~" in n for n in every), split
+        assert recorded_clips(ds, split) == [n for n in every if "~" not in n]
+        assert set(select_eval_clips(ds, split, None)) == set(recorded_clips(ds, split))

@@ -38,11 +38,22 @@ class ClipBatch:
     fps: float
 
 
+# Clips a stage made from others (manifest ``origin``): terrain variants (``pomp terrain``) and perturbed
+# episodes (``pomp simulate --perturb``). They train the model; evaluation compares with recorded motion.
+MADE_ORIGINS = ("terrain", "perturb")
+
+
+def recorded_clips(ds, split: str | None) -> list[str]:
+    """The clips of ``split`` that are recorded motion (not of ``MADE_ORIGINS``), sorted."""
+    return [n for n in ds.clip_names(split) if ds.manifest["clips"][n].get("origin") not in MADE_ORIGINS]
+
+
 def select_eval_clips(ds, split: str, characters: int | None, min_frames: int = 2) -> list[str]:
-    """Evenly spread clips of ``split`` (``kinematic.data.select_clips``) at least ``min_frames`` long."""
-    names = [n for n in ds.clip_names(split) if int(ds.manifest["clips"][n]["frames"]) >= min_frames]
+    """Evenly spread recorded clips (``recorded_clips``) of ``split`` (``kinematic.data.select_clips``) at
+    least ``min_frames`` long: their controls drive the generators, their motion is the reference."""
+    names = [n for n in recorded_clips(ds, split) if int(ds.manifest["clips"][n]["frames"]) >= min_frames]
     if not names:
-        raise DatasetError(f"no clip of split {split!r} with at least {min_frames} frames", path=ds.path)
+        raise DatasetError(f"no recorded clip of split {split!r} with at least {min_frames} frames", path=ds.path)
     return select_clips(names, characters)
 
 
@@ -159,5 +170,5 @@ def metric_mask(batch: ClipBatch, warmup_s: float) -> np.ndarray:
     return m
 
 
-__all__ = ["ClipBatch", "select_eval_clips", "foot_rest_heights", "clip_world_positions", "replay_world",
+__all__ = ["ClipBatch", "MADE_ORIGINS", "recorded_clips", "select_eval_clips", "foot_rest_heights", "clip_world_positions", "replay_world",
            "clip_rotations", "clip_controls", "metric_mask"]

@@ -222,9 +222,11 @@ def embed_in_batches(params: Params, cfg: FMDEncoderConfig, windows: Array, batc
 
 def dataset_windows(ds, split: str | None = "train", *, seconds: float = 1.0, stride_seconds: float = 0.5,
                     keys: tuple[str, ...] = ("positions", "velocities"),
-                    joints: tuple[int, ...] | list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    joints: tuple[int, ...] | list[int] | None = None,
+                    names: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Windows and labels from a prepared dataset (``pomp_jax.motion.dataset.PreparedDataset``, or any
-    object with ``fps``, ``clip_names(split)`` and ``clip(name, keys)``).
+    object with ``fps``, ``clip_names(split)`` and ``clip(name, keys)``); ``names``: these clips instead of
+    the split's.
 
     Each clip's root-frame ``keys`` arrays (F, J, 3), of the ``joints`` only when given, are flattened per
     frame to (F, D) and cut into windows
@@ -236,7 +238,7 @@ def dataset_windows(ds, split: str | None = "train", *, seconds: float = 1.0, st
     t = window_frames(fps, seconds)
     stride = max(1, int(round(stride_seconds * fps)))
     xs, ys = [], []
-    for name in ds.clip_names(split):
+    for name in ds.clip_names(split) if names is None else names:
         c = ds.clip(name, list(keys) + ["content", "style"])
         arrays = [np.asarray(c[k], np.float32) for k in keys]
         if joints is not None:

@@ -31,6 +31,7 @@ from pomp_jax.eval.clips import (
     foot_rest_heights,
     metric_mask,
     replay_world,
+    recorded_clips,
     select_eval_clips,
 )
 from pomp_jax.eval.config import EvalConfig
@@ -194,14 +195,15 @@ class FMDScorer:
 
 
 def load_fmd_scorer(path, ds, split: str, stride_seconds: float = 0.25) -> FMDScorer:
-    """The encoder of ``pomp fmd-encoder`` and the features of ``split``'s real windows."""
+    """The encoder of ``pomp fmd-encoder`` and the features of ``split``'s real windows (its recorded clips,
+    ``clips.recorded_clips``)."""
     params, ecfg, _ = load_encoder(path)
     n_j = len(ds.skeleton().names)
     if ecfg.joints and max(ecfg.joints) >= n_j:
         raise PompInputError(f"encoder reads joints {list(ecfg.joints)}, the dataset's skeleton has {n_j}",
                              path=path, field="fmd_encoder_config.joints")
     real, _ = dataset_windows(ds, split, seconds=ecfg.window_seconds, stride_seconds=stride_seconds,
-                              joints=ecfg.joints or None)
+                              joints=ecfg.joints or None, names=recorded_clips(ds, split))
     if real.shape[2] != ecfg.in_dim:
         raise PompInputError(f"encoder expects {ecfg.in_dim} features per frame, dataset windows have "
                              f"{real.shape[2]}", path=path)

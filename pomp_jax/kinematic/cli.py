@@ -38,6 +38,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="train without the phase slots (zeros; ablations and smoke runs only; recorded)")
     p.add_argument("--pose-source", choices=("auto", "sim", "mocap"), default="auto",
                    help="x-side joint positions/velocities: simulated when present (auto), or forced")
+    p.add_argument("--impulses", choices=("auto", "zeros"), default="auto",
+                   help="contact-impulse inputs: the replay's when present (auto), or zeros (a model for rollouts "
+                        "without a simulator, e.g. the kinematic-only rows; the evaluation then masks them)")
     p.add_argument("--pfnn-phase", choices=("auto", "pae", "contacts"), default="auto",
                    help="PFNN scalar phase: dominant PAE channel (default with phase slots) or foot contacts")
     p.add_argument("--trajectory-target", choices=("current", "next"), default="current",
@@ -69,7 +72,7 @@ def options_from_args(args: argparse.Namespace) -> TrainOptions:
     """TrainOptions from the parsed arguments."""
     pairs = PairsConfig(use_phase=not args.no_phase, pose_source=args.pose_source,
                         trajectory_target=args.trajectory_target, pfnn_phase=args.pfnn_phase,
-                        perturbed_share=args.perturbed_share)
+                        perturbed_share=args.perturbed_share, impulses=args.impulses)
     return TrainOptions(model=args.model, preset=args.config, epochs=args.epochs, batch_size=args.batch_size,
                         seed=args.seed, lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout,
                         pairs=pairs, max_clips=args.max_clips, max_val_clips=args.max_val_clips,

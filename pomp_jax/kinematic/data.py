@@ -49,7 +49,8 @@ _BASE_KEYS = ["positions", "velocities", "rot6d", "root_velocity", "traj_positio
 
 @dataclass(frozen=True)
 class PairsConfig:
-    """How pairs are built. pose_source: "auto" (sim when present), "sim" or "mocap"."""
+    """How pairs are built. pose_source: "auto" (sim when present), "sim" or "mocap". impulses: "auto" (the
+    replay's contact impulses when present) or "zeros" (a model for rollouts without a simulator)."""
 
     use_phase: bool = True
     pose_source: str = "auto"
@@ -57,6 +58,7 @@ class PairsConfig:
     std_floor: float = 1e-2
     pfnn_phase: str = "auto"          # "pae" (dominant PAE channel), "contacts", or "auto" (pae if phase)
     perturbed_share: float | None = None   # share of training frames from perturbed episodes (None: all of them)
+    impulses: str = "auto"
 
     def __post_init__(self) -> None:
         if self.pose_source not in ("auto", "sim", "mocap"):
@@ -64,6 +66,8 @@ class PairsConfig:
         if self.trajectory_target not in ("next", "current"):
             raise PompInputError(f"trajectory_target={self.trajectory_target!r}; expected next|current",
                                  field="trajectory_target")
+        if self.impulses not in ("auto", "zeros"):
+            raise PompInputError(f"impulses={self.impulses!r}; expected auto|zeros", field="impulses")
         if self.pfnn_phase not in ("auto", "pae", "contacts"):
             raise PompInputError(f"pfnn_phase={self.pfnn_phase!r}; expected auto|pae|contacts", field="pfnn_phase")
         if self.perturbed_share is not None and not 0.0 <= self.perturbed_share < 1.0:
@@ -125,7 +129,8 @@ def resolve_sources(ds, cfg: PairsConfig) -> dict:
         pfnn = "pae" if cfg.use_phase else "contacts"
     if pfnn == "pae" and not cfg.use_phase:
         raise PompInputError("pfnn_phase='pae' needs the phase slots (use_phase=True)", field="pfnn_phase")
-    return {"pose_source": pose, "impulses": "dataset" if ds.has_arrays(["impulses"]) else "zeros",
+    imp = "dataset" if cfg.impulses == "auto" and ds.has_arrays(["impulses"]) else "zeros"
+    return {"pose_source": pose, "impulses": imp,
             "phase": "pae" if cfg.use_phase else "zeros", "trajectory_target": cfg.trajectory_target,
             "pfnn_phase": pfnn}
 
