@@ -1,7 +1,7 @@
 """``pomp simulate DATASET``: replay every prepared clip through the simulator and store what it did.
 
-Argument parsing only: the replay is ``sim.replayer.ClipReplayer``, the dataset stage
-``sim.dataset_sim.simulate_dataset``, the perturbed episodes (``--perturb``) ``sim.perturb_dataset``.
+Argument parsing only: the replay is ``sim.replayer.ClipReplayer`` (``--controller mpc``: ``sim.mpc``), the
+dataset stage ``sim.dataset_sim.simulate_dataset``, the perturbed episodes (``--perturb``) ``sim.perturb_dataset``.
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from pomp_jax.motion.shards import record_path, shard_argument
 from pomp_jax.sim.dataset_sim import simulate_dataset
 from pomp_jax.sim.perturb_dataset import perturb_dataset
 from pomp_jax.sim.perturb_replay import load_perturb_config
-from pomp_jax.sim.replayer import SimulateConfig
+from pomp_jax.sim.mpc import MPCConfig
+from pomp_jax.sim.replayer import CONTROLLERS, SimulateConfig
 
 
 def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,6 +32,13 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit-feet", action="store_true",
                         help="refit each clip's foot collider boxes to its stance frames before tracking (off by "
                              "default: the shipped dataset and model were replayed without it; docs/physics.md)")
+    parser.add_argument("--controller", choices=CONTROLLERS, default=SimulateConfig.controller,
+                        help="tracking controller: 'pd' (the PD plus the residual root force of --root-bound) or "
+                             "'mpc' (sim/mpc.py: predictive-sampling MPC over the PD's set points, which holds the "
+                             "character up with joint torques and contacts alone at --root-bound 0; about 0.1 s of "
+                             "planning per frame on one core, so hours for a full dataset: default %(default)s)")
+    parser.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="override MPCConfig fields of --controller mpc, e.g. samples=16 horizon=12 seed=1")
     parser.add_argument("--workers", type=int, default=1, help="processes replaying clips (default 1)")
     parser.add_argument("--perturb", metavar="CONFIG", default=None,
                         help="instead of the plain replay, run the perturbed episodes (bumps, pulls, falls, get-ups) "
@@ -46,21 +54,44 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise PompInputError(f"--root-bound must be >= 0, got {args.root_bound}", field="root_bound")
     if args.substeps < 1:
         raise PompInputError(f"--substeps must be >= 1, got {args.substeps}", field="substeps")
+    controller = getattr(args, "controller", SimulateConfig.controller)
     cfg = SimulateConfig(root_bound=args.root_bound, substeps=args.substeps,
-                         retarget_steps=max(0, args.retarget_steps), fit_feet=bool(getattr(args, "fit_feet", False)))
+                         retarget_steps=max(0, args.retarget_steps), fit_feet=bool(getattr(args, "fit_feet", False)),
+                         controller=controller, mpc=mpc_config(getattr(args, "mpc", None) or []))
     if getattr(args, "perturb", None):
+        if controller != "pd":
+            raise PompInputError("--perturb runs its episodes with the PD; drop --controller", field="controller")
         return _simulate_perturbed(args, cfg)
     s = simulate_dataset(args.dataset, cfg, split=args.split, limit=args.limit, workers=max(1, args.workers),
                          progress=not args.no_progress, shard=args.shard)
     frames = sum(r.frames for r in s.results)
     fails = sum(r.failures for r in s.results)
     mp = sum(r.mpjpe_mm * r.frames for r in s.results) / max(frames, 1)
-    print(f"simulated {s.written} clips ({frames} frames; {fails} failed frames; MPJPE {mp:.1f} mm), "
+    secs = sum(r.seconds for r in s.results)
+    print(f"simulated {s.written} clips ({frames} frames; {fails} failed frames; MPJPE {mp:.1f} mm; "
+          f"{secs / max(frames, 1):.3f} s per frame, controller {cfg.controller}), "
           f"skipped {s.skipped}, errors {len(s.failed_clips)}")
     for n, e in s.failed_clips[:10]:
         print(f"  {n}: {e}")
     _report_shards(args, "simulate", s.merged_shards)
     return 0 if not s.failed_clips else 1
+
+
+def mpc_config(overrides) -> MPCConfig:
+    """``MPCConfig`` with ``KEY=VALUE`` overrides (``--mpc``), each value parsed as its field's default's type."""
+    kw = {}
+    fields = MPCConfig.__dataclass_fields__
+    for item in overrides:
+        key, sep, value = str(item).partition("=")
+        if not sep or key not in fields:
+            raise PompInputError(f"--mpc expects KEY=VALUE with KEY one of {sorted(fields)}, got {item!r}",
+                                 field="mpc")
+        kind = type(getattr(MPCConfig(), key))
+        try:
+            kw[key] = kind(value)
+        except ValueError:
+            raise PompInputError(f"--mpc {key}: {value!r} is not a {kind.__name__}", field=f"mpc.{key}") from None
+    return MPCConfig(**kw)
 
 
 def _simulate_perturbed(args: argparse.Namespace, sim_cfg: SimulateConfig) -> int:

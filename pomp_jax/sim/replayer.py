@@ -10,7 +10,9 @@ Per clip (``runner.CRunner``: C MuJoCo on the same MJCF as MJX, float64, the con
    with welded joints at their reference);
 4. PD tracking of the retargeted poses (``substeps`` physics steps per animation frame) on the clip's
    terrain (a plane for flat ground), with a residual root force/torque bounded by ``root_bound`` body
-   weights (0: fully physical). Frame 0 starts at the reference pose and velocity. With ``fit_feet`` the
+   weights (0: fully physical); with ``controller = "mpc"`` the predictive-sampling MPC of ``sim.mpc`` over
+   the PD's set points instead (``track_mpc``: no root force at bound 0). Frame 0 starts at the reference pose
+   and velocity. With ``fit_feet`` the
    clip model's foot boxes are first refitted to the placed (and lifted) targets' stance frames
    (``foot_fit``);
 5. a frame whose simulated joints are more than ``fail_distance`` (0.5 m, as PHC) from the reference (any
@@ -50,6 +52,8 @@ from pomp_jax.sim.clearance import clearance
 from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.foot_fit import fit_foot_colliders
+from pomp_jax.sim.mpc import MPCConfig, track_mpc
+from pomp_jax.sim.pd_batch import batch_torques
 from pomp_jax.sim.pd import PDConfig, root_bounded_pd
 from pomp_jax.sim.pose import PoseMap, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.retarget import retarget_frames
@@ -63,13 +67,18 @@ VERSION = 4          # bumped when the stored slots change for the same config (
 #                      root frame stands on the surface under the root, features.root_frame_origin)
 
 
+CONTROLLERS = ("pd", "mpc")
+
+
 @dataclass(frozen=True)
 class SimulateConfig:
     """Replay options. ``root_bound``: residual root force limit in body weights (N = b m g) and torque
     limit b m g h (N m, h = stature); 0 = fully physical. ``fail_distance`` metres (any joint). ``fit_feet``:
     refit each clip model's foot boxes to the clip's stance frames (``ClipReplayer.fit_feet``); off by default
     because the shipped dataset and model were replayed without it (the closed loop's character keeps the
-    built feet either way)."""
+    built feet either way). ``controller``: ``"pd"`` (the package PD, ``controller.Controller``, through the C
+    runner) or ``"mpc"`` (``sim.mpc``: predictive sampling over the PD's set-point offsets with ``mpc``'s
+    parameters; holds the character up at ``root_bound`` 0, about 0.1 s of planning a frame here)."""
 
     substeps: int = 4
     root_bound: float = 1.0
@@ -85,6 +94,17 @@ class SimulateConfig:
     interpolate_targets: bool = True      # PD set point moves from the previous frame's target to this one's
                                           # over the substeps (else: this frame's target for every substep)
     fit_feet: bool = False                # refit the clip model's foot boxes to its stance frames (foot_fit)
+    controller: str = "pd"                # "pd": the PD (+ the bounded root residual); "mpc": sim.mpc's
+                                          # sampling MPC over the PD's set points (~0.1 s a frame on one core)
+    mpc: MPCConfig = field(default_factory=MPCConfig)     # the MPC's parameters (controller "mpc")
+
+    def __post_init__(self):
+        if self.controller not in CONTROLLERS:
+            raise PompInputError(f"SimulateConfig.controller must be one of {CONTROLLERS}, got {self.controller!r}",
+                                 field="controller")
+        if not isinstance(self.mpc, MPCConfig):
+            raise PompInputError(f"SimulateConfig.mpc must be an MPCConfig, got {type(self.mpc).__name__}",
+                                 field="mpc")
 
 
 def config_hash(cfg: SimulateConfig, fps: float) -> str:
@@ -92,6 +112,8 @@ def config_hash(cfg: SimulateConfig, fps: float) -> str:
     rec = {"version": VERSION, "fps": fps, **asdict(cfg)}
     if not rec["fit_feet"]:
         del rec["fit_feet"]           # off: the hash of the configs made before the option existed
+    if rec["controller"] == "pd":
+        del rec["controller"], rec["mpc"]      # the PD: the hash of the configs made before the MPC existed
     return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -239,6 +261,23 @@ class ClipReplayer:
               else Wrench(np.zeros((0, k)), np.zeros((0, k)), np.zeros((0, k), bool)))
         return qpos, imp, failed, wr
 
+    def track_mpc(self, t: "Targets"):
+        """``track``'s loop with the sampling MPC (``mpc.track_mpc``, ``cfg.mpc``) on the clip's model ``t``: the
+        PD's gains and kd of ``t.runner``; the package's residual root force (``t.runner``'s controller, bounded
+        by ``root_bound``) only when the bound is > 0, else the root gets exactly 0. Returns ``track``'s 4
+        values."""
+        ctrl = t.runner.controller
+        root = None
+        if ctrl.pd.root_force_limit > 0 or ctrl.pd.root_torque_limit > 0:
+            def root(q, v, sp, vref):
+                b = q.shape[0]
+                return batch_torques(ctrl, q, v, np.broadcast_to(sp, (b, sp.shape[0])),
+                                     np.broadcast_to(vref, (b, vref.shape[0])))[:, 0:6]
+        qpos, imp, failed, wr, _ = track_mpc(t.model, np.asarray(ctrl.kp, np.float64), t.target_qpos, t.ref,
+                                             t.body_ids, t.geoms, self.fps, self.cfg.substeps,
+                                             self.cfg.fail_distance, self.cfg.mpc, root)
+        return qpos, imp, failed, wr
+
     def targets(self, name: str, rotations: np.ndarray, translations: np.ndarray,
                 contacts: np.ndarray | None = None, terrain: Terrain | None = None) -> "Targets":
         """Steps 1-4 of the module doc for one canonical clip (local rotations (F, J, 4), translations
@@ -320,7 +359,10 @@ class ClipReplayer:
         """Replay one canonical clip (``targets`` for the arguments) and return its slots and errors."""
         t0 = time.perf_counter()
         t = self.targets(name, rotations, translations, contacts, terrain)
-        qpos, imp_world, failed, wrench = self.track(t.runner, t.body_ids, t.target_qpos, t.ref)
+        if self.cfg.controller == "mpc":
+            qpos, imp_world, failed, wrench = self.track_mpc(t)
+        else:
+            qpos, imp_world, failed, wrench = self.track(t.runner, t.body_ids, t.target_qpos, t.ref)
         sim_clip = self.simulated_clip(t, qpos, name)
         ground = ground_fn(self.terrain if terrain is None else terrain)     # the root frame on the terrain
         feats = clip_features(sim_clip, prepare_cfg, ground=ground)
@@ -360,4 +402,4 @@ class Targets(NamedTuple):
 
 
 
-__all__ = ["SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets", "VERSION"]
+__all__ = ["CONTROLLERS", "SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets", "VERSION"]

@@ -1,0 +1,330 @@
+"""Predictive-sampling MPC over the PD's set points: tracking with joint torques and contacts only (issue 19).
+
+The replay's controller when ``SimulateConfig.controller == "mpc"`` (``replayer.ClipReplayer.track_mpc``); the
+library form of ``experiments/research_controllers.py: SamplingMPC`` (predictive sampling, Howell et al. 2022, the
+planner of MuJoCo MPC; the online form of SAMCON, Liu et al. 2010). C MuJoCo, float64 NumPy, seeded
+``np.random.Generator``. Units: SI (m, rad, s, N, N m); the PD's gains kp (1/s^2 x the dof's inertia scale, as the
+package's ``pd.model_gains``) and kd as the package's.
+
+0. The plant. The package PD per ball joint, tau = kp log(q^-1 q*) + kd v* - kd qdot (``controller.Controller``'s
+   law; q* the substep's set point, v* its velocity), with the kp term as MuJoCo's joint stiffness
+   (``spring_model``: a model copy with ``jnt_stiffness`` = kp toward ``qpos_spring`` = q*; MuJoCo's passive
+   -kp log(q*^-1 q) is the same torque), kd in ``dof_damping`` (implicit, as the package's PD) and
+   kd v* + kp u in ``qfrc_applied``. u (D,) on the chosen dofs (``MPCConfig.dofs``: spine, chest, legs, feet
+   and toes, D = 30 on Bandai-2's skeleton; or every ball joint) moves the set point by u in its tangent space, to
+   first order. The root's 6 dofs get exactly 0: no external wrench (``wrench.RootWrench`` reads 0), unless the
+   replay asks for the package's residual root force (``root_bound`` > 0: the PD's bounded root rows,
+   ``pd_batch.batch_torques``, in the rollouts and the character's steps alike). Rollouts and the character
+   run this same model, so a rollout from a copy of the character's ``MjData`` (``mj_copyData``) is what the
+   character will do when given that offset.
+1. The set points (``references``): frame i's substep s (s = 0..K-1, w = (s + 1) / K) holds
+   q*_{i,s} = tq[i-1] (+) w dt v_f[i] (``mj_integratePos``; v_f the forward difference of the targets), the
+   package's interpolated set point, with v*_{i,s} = (1 - w) v_c[i-1] + w v_c[i] (v_c the central velocity).
+2. u(t): a linear spline through ``knots`` knots evenly over the horizon (H frames, H K substeps).
+3. Each update (every ``every`` frames), N = ``samples`` candidates: U_0 = the previous best shifted by
+   ``every`` frames (its last knot held), U_1 = 0 (the plain PD), U_n = U_0 + sigma eps_n (eps_n ~ N(0, I) per
+   knot and dof), each clipped to |u| <= ``limit`` (rad); each rolled out H frames from the character's state.
+4. Cost, what it optimises: J_n = sum over the horizon's frames f of
+   w_body mean_b |x_b - x^_b|^2 + w_root |p - p^|^2 + w_vel |p' - p'^|^2 + w_up sum_{pelvis, chest} |z - z^|^2
+   + w_com |c_xy - c^_xy|^2 + w_fail [failed by f], plus w_effort H mean(U_n^2)
+   (x_b: the tracked bodies' positions against the mocap, m, in the failure rule's frame; p, p': the root position
+   (m) and linear velocity (m/s) against the target's; z: the body's world z axis against the target pose's; c:
+   the centre of mass (m) against the target pose's; failed: a tracked body beyond ``fail_distance`` at some
+   frame up to f).
+5. The best candidate (``temperature`` > 0: the MPPI mean with weights exp(-(J_n - J_min) / (T mean(J - J_min))))
+   becomes the next nominal; its first ``every`` frames are applied to the character.
+
+Cost: N x H x K ``mj_step`` per update (32 x 24 x 4 = 3,072 with the defaults, about 0.1 s on one core here).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from pomp_jax.errors import PompInputError
+from pomp_jax.sim.character import C2M
+from pomp_jax.sim.contacts import c_geom_contact_forces
+from pomp_jax.sim.wrench import RootWrench, Wrench
+
+TORSO_LEGS = ("Spine", "Chest", "UpperLeg", "LowerLeg", "Foot", "Toes")   # joint-name parts of "legs_torso"
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """The sampling MPC's parameters (module doc); the defaults are the research controller's (issue 19)."""
+
+    samples: int = 32              # N candidate offset trajectories per update (0: the shifted best, 1: the PD)
+    horizon: int = 24              # frames (0.4 s at 60 fps)
+    knots: int = 3                 # linear-spline knots over the horizon
+    every: int = 1                 # frames between updates (the best's first ``every`` frames are applied)
+    sigma: float = 0.02            # rad: Gaussian noise on each knot's set-point offset
+    dofs: str = "legs_torso"       # "legs_torso" (spine, chest, legs, feet, toes) or "all" ball-joint dofs
+    limit: float = 0.2             # rad: |offset| clip per dof
+    w_body: float = 30.0           # mean squared tracked-body error (m^2)
+    w_root: float = 10.0           # squared root position error (m^2)
+    w_up: float = 1.0              # squared pelvis and chest z-axis error
+    w_vel: float = 0.1             # squared root linear velocity error ((m/s)^2)
+    w_com: float = 10.0            # squared horizontal centre-of-mass error (m^2)
+    w_fail: float = 100.0          # per frame with a body beyond the failure distance
+    w_effort: float = 0.0          # squared offset (rad^2, mean over dofs and knots)
+    temperature: float = 0.0       # 0: take the best; > 0: MPPI mean
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.samples < 2:
+            raise PompInputError(f"mpc.samples must be >= 2 (the shifted best and the PD), got {self.samples}",
+                                 field="mpc.samples")
+        if self.horizon < 1 or self.knots < 1 or self.every < 1:
+            raise PompInputError("mpc.horizon, mpc.knots and mpc.every must be >= 1", field="mpc")
+        if not 1 <= self.every <= self.horizon:
+            raise PompInputError(f"mpc.every must be in 1..horizon, got {self.every}", field="mpc.every")
+        if self.dofs not in ("legs_torso", "all"):
+            raise PompInputError(f"mpc.dofs must be 'legs_torso' or 'all', got {self.dofs!r}", field="mpc.dofs")
+
+
+def spring_model(model: mujoco.MjModel, kp: np.ndarray) -> mujoco.MjModel:
+    """A copy of ``model`` whose ball joints carry the PD's kp (nv,) as joint stiffness toward ``qpos_spring``:
+    MuJoCo's passive -kp log(q_spring^-1 q) is the PD's kp log(q^-1 q*) with q* = ``qpos_spring``. The free
+    joint gets none (its passive force stays 0)."""
+    m = copy.deepcopy(model)
+    for j in range(1, m.njnt):
+        m.jnt_stiffness[j] = float(kp[m.jnt_dofadr[j]])
+    m.jnt_stiffness[0] = 0.0
+    return m
+
+
+def references(model: mujoco.MjModel, tq: np.ndarray, fps: float, substeps: int):
+    """(sp (F, K, nq), vref (F, K, nv), vc (F, nv)): the substeps' set points and velocities (module doc, 1) and
+    the targets' central velocities; row 0 of sp holds tq[0] (frame 0 is not stepped)."""
+    F, dt, K = len(tq), 1.0 / fps, int(substeps)
+    vf = np.zeros((F, model.nv))
+    for i in range(1, F):
+        mujoco.mj_differentiatePos(model, vf[i], dt, tq[i - 1], tq[i])
+    if F > 1:
+        vf[0] = vf[1]
+    vc = vf.copy()
+    vc[:-1] = 0.5 * (vf[:-1] + vf[1:])
+    sp, vref = np.zeros((F, K, model.nq)), np.zeros((F, K, model.nv))
+    sp[0] = tq[0]
+    for i in range(1, F):
+        for s in range(K):
+            w = (s + 1) / K
+            sp[i, s] = tq[i - 1]
+            mujoco.mj_integratePos(model, sp[i, s], vf[i], w * dt)
+            vref[i, s] = (1 - w) * vc[i - 1] + w * vc[i]
+    return sp, vref, vc
+
+
+def offset_dofs(model: mujoco.MjModel, which: str) -> np.ndarray:
+    """The dofs u acts on: every ball joint's (``all``) or those whose joint name has a ``TORSO_LEGS`` part."""
+    dofs = []
+    for j in range(1, model.njnt):
+        nm = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or ""
+        if which == "all" or any(x in nm for x in TORSO_LEGS):
+            dofs += list(range(model.jnt_dofadr[j], model.jnt_dofadr[j] + 3))
+    if not dofs:
+        raise PompInputError(f"mpc.dofs={which!r} selects no joint of this model", field="mpc.dofs")
+    return np.array(dofs)
+
+
+def _spline(knots: np.ndarray, L: int) -> np.ndarray:
+    """(N, L, D) offsets per substep from (N, knots, D), knots evenly over substeps 0 .. L - 1."""
+    nk = knots.shape[1]
+    if nk == 1:
+        return np.repeat(knots, L, axis=1)
+    x = np.arange(L) * (nk - 1) / max(L - 1, 1)
+    k0 = np.minimum(x.astype(int), nk - 2)
+    w = (x - k0)[None, :, None]
+    return (1 - w) * knots[:, k0] + w * knots[:, k0 + 1]
+
+
+class SamplingMPC:
+    """The planner (module doc) for one clip. ``model``: the clip model with the PD's kd as ``dof_damping``;
+    ``kp`` (nv,) the PD's gains; ``sp`` (F, K, nq), ``vref`` (F, K, nv) from ``references``; ``tq`` (F, nq) the
+    frame targets; ``ref_body`` (F, B, 3) the mocap's tracked-body positions (canonical world, ``C2M`` from
+    MuJoCo's); ``body_ids`` (B,) those bodies; ``root`` optional (qpos (b, nq), qvel (b, nv), q* (nq,), v* (nv,))
+    -> (b, 6) root force of the package's residual (None or a zero bound: none). ``self.model`` is the spring
+    model that the rollouts and the character both run on."""
+
+    def __init__(self, model: mujoco.MjModel, kp: np.ndarray, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray,
+                 ref_body: np.ndarray, body_ids, fail_distance: float, config: MPCConfig = MPCConfig(),
+                 root=None):
+        self.cfg, self.model = config, spring_model(model, kp)
+        m = self.model
+        self.sp, self.vref, self.tq, self.ref_body = sp, vref, tq, ref_body
+        self.ids, self.fail, self.root = np.asarray(body_ids), float(fail_distance), root
+        self.K = sp.shape[1]
+        self.ff = np.zeros_like(vref)
+        self.ff[..., 6:] = m.dof_damping[6:] * vref[..., 6:]       # + kd v* (the -kd qdot is the model's damping)
+        self.dofs = offset_dofs(m, config.dofs)
+        self.kpd = np.asarray(kp, np.float64)[self.dofs]
+        chest = [b for b in range(m.nbody) if "Chest" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "")]
+        self.up_bodies = np.array([1] + chest[:1])
+        d = mujoco.MjData(m)
+        F = len(tq)
+        self.ref_com, self.ref_up = np.zeros((F, 3)), np.zeros((F, len(self.up_bodies), 3))
+        for i in range(F):
+            d.qpos[:] = tq[i]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            self.ref_com[i], self.ref_up[i] = d.subtree_com[1], d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
+        self.pool = [mujoco.MjData(m) for _ in range(config.samples)]
+        self.rng = np.random.default_rng(config.seed)
+        self.best = np.zeros((config.knots, len(self.dofs)))
+        self.last: dict = {}
+
+    def reset(self) -> None:
+        """Forget the nominal (after the character was reset)."""
+        self.best[:] = 0.0
+
+    def _root(self, datas, i: int, s: int) -> np.ndarray | None:
+        if self.root is None:
+            return None
+        return self.root(np.stack([d.qpos for d in datas]), np.stack([d.qvel for d in datas]), self.sp[i, s],
+                         self.vref[i, s])
+
+    def apply(self, data: mujoco.MjData, i: int, s: int, offset: np.ndarray) -> None:
+        """Set up substep s of frame i on ``data`` and the model: set point, kd v*, kp offset (and the root
+        residual when asked for)."""
+        self.model.qpos_spring[:] = self.sp[i, s]
+        data.qfrc_applied[:] = self.ff[i, s]
+        data.qfrc_applied[self.dofs] += self.kpd * offset
+        r = self._root((data,), i, s)
+        if r is not None:
+            data.qfrc_applied[0:6] = r[0]
+
+    def plan(self, data: mujoco.MjData, i: int) -> np.ndarray:
+        """Offsets (every, K, D) for frames i .. i + every - 1 from the character's state ``data`` (before frame
+        i's first substep); ``self.last``: the update's costs."""
+        p, m, K = self.cfg, self.model, self.K
+        F = len(self.tq)
+        H = min(p.horizon, F - i)
+        L = H * K
+        if p.knots > 1:                          # shift the previous best by ``every`` frames, last knot held
+            tk = np.linspace(0, p.horizon * K - 1, p.knots)
+            shifted = np.array([np.interp(tk + p.every * K, tk, self.best[:, j])
+                                for j in range(self.best.shape[1])]).T
+        else:
+            shifted = self.best.copy()
+        N = p.samples
+        cand = np.repeat(shifted[None], N, axis=0)
+        cand[1] = 0.0                                           # the plain PD
+        cand[2:] += p.sigma * self.rng.standard_normal(cand[2:].shape)
+        np.clip(cand, -p.limit, p.limit, out=cand)
+        U = _spline(cand, p.horizon * K)[:, :L]
+        for d in self.pool:
+            mujoco.mj_copyData(d, m, data)
+        cost = p.w_effort * np.mean(cand ** 2, axis=(1, 2)) * H
+        failed = np.zeros(N, bool)
+        X = np.zeros((N, len(self.ids), 3))
+        Q = np.zeros((N, 6))
+        UP = np.zeros((N, len(self.up_bodies), 3))
+        COM = np.zeros((N, 3))
+        for h in range(H):
+            f = i + h
+            for s in range(K):
+                m.qpos_spring[:] = self.sp[f, s]
+                ff = self.ff[f, s]
+                u = U[:, h * K + s] * self.kpd
+                r = self._root(self.pool, f, s)
+                for n, d in enumerate(self.pool):
+                    d.qfrc_applied[:] = ff
+                    d.qfrc_applied[self.dofs] += u[n]
+                    if r is not None:
+                        d.qfrc_applied[0:6] = r[n]
+                    mujoco.mj_step(m, d)
+            for n, d in enumerate(self.pool):
+                X[n] = d.xpos[self.ids]
+                Q[n, 0:3], Q[n, 3:6] = d.qpos[0:3], d.qvel[0:3]
+                UP[n] = d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
+                COM[n] = d.subtree_com[1]
+            with np.errstate(invalid="ignore", over="ignore"):
+                dist = np.linalg.norm(X @ C2M - self.ref_body[f], axis=-1)            # (N, B)
+            bad = ~np.all(dist <= self.fail, axis=1) | ~np.isfinite(dist).all(axis=1)
+            failed |= bad
+            dist = np.where(np.isfinite(dist), dist, 10.0)
+            with np.errstate(invalid="ignore", over="ignore"):
+                c = (p.w_body * np.mean(dist ** 2, axis=1)
+                     + p.w_root * np.sum((Q[:, 0:3] - self.tq[f, 0:3]) ** 2, axis=1)
+                     + p.w_vel * np.sum((Q[:, 3:6] - self.vref[f, -1, 0:3]) ** 2, axis=1)
+                     + p.w_up * np.sum((UP - self.ref_up[f]) ** 2, axis=(1, 2))
+                     + p.w_com * np.sum((COM[:, 0:2] - self.ref_com[f, 0:2]) ** 2, axis=1)
+                     + p.w_fail * failed)
+            cost += np.where(np.isfinite(c), c, 1e9)
+        k = int(np.argmin(cost))
+        if p.temperature > 0:
+            w = np.exp(-(cost - cost.min()) / (p.temperature * max(np.mean(cost - cost.min()), 1e-12)))
+            self.best = np.tensordot(w / w.sum(), cand, axes=1)
+        else:
+            self.best = cand[k].copy()
+        best_u = _spline(self.best[None], p.horizon * K)[0, :p.every * K]
+        self.last = {"cost": float(cost[k]), "cost_pd": float(cost[1]), "cost_nominal": float(cost[0]),
+                     "best": k, "failed": int(failed.sum())}
+        return best_u.reshape(p.every, K, -1)
+
+
+def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, ref_world: np.ndarray, body_ids,
+              collider_geoms, fps: float, substeps: int, fail_distance: float, config: MPCConfig = MPCConfig(),
+              root=None):
+    """The replay's tracking loop with the MPC (``replayer.ClipReplayer.track``'s contract): frame 0 at the
+    target with its central velocity; a frame whose tracked body is beyond ``fail_distance`` (or non-finite) is
+    a failure, reset to that frame's target and velocity (the nominal forgotten). ``ref_world`` (F, B, 3): the
+    mocap positions of ``body_ids`` (canonical world). ``root``: the package's residual root law
+    (``SamplingMPC``), None for none. Returns (qpos (F, nq), world impulses (F, C, 3) canonical N s, failed (F,)
+    bool, the external wrench on the root of frames 1..F-1 (``Wrench``, (F - 1, K) fields), the MPC's seconds
+    of planning)."""
+    import time
+
+    F, K = target_qpos.shape[0], int(substeps)
+    sp, vref, vc = references(model, target_qpos, fps, K)
+    ctl = SamplingMPC(model, kp, sp, vref, target_qpos, ref_world, body_ids, fail_distance, config, root)
+    m = ctl.model
+    data = mujoco.MjData(m)
+    measure = RootWrench.of(m)
+    geoms = np.asarray(collider_geoms)
+    ids = np.asarray(body_ids)
+
+    def reset(i: int) -> None:
+        mujoco.mj_resetData(m, data)
+        data.qpos[:], data.qvel[:] = target_qpos[i], vc[i]
+        mujoco.mj_forward(m, data)
+        ctl.reset()
+
+    qpos, failed = np.zeros((F, m.nq)), np.zeros(F, bool)
+    imp = np.zeros((F, len(geoms), 3))
+    force, torque = np.zeros((max(F - 1, 0), K)), np.zeros((max(F - 1, 0), K))
+    reset(0)
+    qpos[0] = data.qpos
+    plan, at, plan_s = None, 0, 0.0
+    for i in range(1, F):
+        if plan is None or at >= len(plan):
+            t0 = time.perf_counter()
+            plan, at = ctl.plan(data, i), 0
+            plan_s += time.perf_counter() - t0
+        acc = np.zeros((len(geoms), 3))
+        for s in range(K):
+            ctl.apply(data, i, s, plan[at, s])
+            mujoco.mj_step(m, data)
+            force[i - 1, s], torque[i - 1, s] = measure.ratios_np(m, data)
+            if data.ncon:
+                acc += c_geom_contact_forces(m, data)[geoms]
+        at += 1
+        imp[i] = (acc * m.opt.timestep) @ C2M
+        ok = np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))
+        dist = np.linalg.norm(data.xpos[ids] @ C2M - ref_world[i], axis=-1) if ok else np.inf
+        if not np.all(dist <= fail_distance):
+            failed[i] = True
+            reset(i)
+            plan = None
+            imp[i] = 0.0
+        qpos[i] = data.qpos
+    if F > 1:
+        imp[0] = imp[1]
+    return qpos, imp, failed, Wrench(force, torque, np.zeros_like(force, bool)), plan_s
+
+
+__all__ = ["MPCConfig", "SamplingMPC", "spring_model", "references", "offset_dofs", "track_mpc", "TORSO_LEGS"]

@@ -1,0 +1,125 @@
+"""The replay's sampling MPC (``sim/mpc.py``, ``SimulateConfig.controller = "mpc"``) at root bound 0 on a synthetic
+60 fps walk: it keeps the character up where the PD alone falls, with exactly zero external wrench on the root;
+the controller field's validation and the config hash. CPU, no retargeting fit: about 20 s here (the MPC's
+research defaults, 1.5 s of walk)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from pomp_jax.errors import PompInputError
+from pomp_jax.motion.bvh import write_bvh
+from pomp_jax.motion.dataset import PreparedDataset, prepare
+from pomp_jax.motion.synthetic import synthetic_walk
+from pomp_jax.sim.dataset_sim import choose_reference_clip
+from pomp_jax.sim.mpc import MPCConfig, spring_model
+from pomp_jax.sim.replay import add_simulate_arguments
+from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig, config_hash
+
+FRAMES = 90                        # 1.5 s at 60 fps
+BASE = SimulateConfig(retarget_steps=0, root_bound=0.0, fit_feet=True)
+
+
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory):
+    root = tmp_path_factory.mktemp("mpc")
+    (root / "src").mkdir()
+    write_bvh(root / "src" / "walk_normal_000.bvh",
+              synthetic_walk(seconds=2.0, fps=60.0, speed_mps=1.0, name="walk_normal_000"))
+    prepare(root / "src", root / "ds", progress=False)
+    ds = PreparedDataset(root / "ds")
+    ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
+    name = ds.clip_names()[0]
+    a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
+    return ds, ref, name, {k: v[:FRAMES] for k, v in a.items()}
+
+
+def _targets(walk, cfg: SimulateConfig):
+    ds, ref, name, a = walk
+    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, cfg)
+    return rep, rep.targets(name, a["local_rotations"], a["local_translations"], a["contacts"])
+
+
+def test_pd_alone_falls_at_bound_zero(walk):
+    rep, t = _targets(walk, BASE)
+    _, _, failed, wr = rep.track(t.runner, t.body_ids, t.target_qpos, t.ref)
+    assert failed.sum() >= 2, np.flatnonzero(failed)
+    assert np.all(wr.force == 0.0) and np.all(wr.torque == 0.0)
+
+
+def test_mpc_holds_the_character_up_with_zero_root_wrench(walk):
+    rep, t = _targets(walk, replace(BASE, controller="mpc"))
+    qpos, imp, failed, wr = rep.track_mpc(t)
+    assert not failed.any(), np.flatnonzero(failed)
+    assert qpos.shape == t.target_qpos.shape and np.isfinite(qpos).all()
+    assert imp.shape == (FRAMES, len(t.geoms), 3) and np.isfinite(imp).all()
+    # contacts carry the weight: the vertical impulse over the clip is about m g T (y up, canonical)
+    weight_impulse = 9.81 * (FRAMES - 1) / 60.0
+    mass = float(np.sum(t.model.body_mass))
+    assert 0.7 < abs(imp[1:, :, 1].sum()) / (mass * weight_impulse) < 1.3
+    # no external wrench on the root's dofs in any physics step: exactly zero
+    assert wr.force.shape == (FRAMES - 1, rep.cfg.substeps)
+    assert np.all(wr.force == 0.0) and np.all(wr.torque == 0.0) and not wr.pushed.any()
+
+
+def test_spring_model_is_the_pd(walk):
+    """The PD's kp term as MuJoCo's joint stiffness (what the MPC's plant relies on): the same joint torque."""
+    import mujoco
+    _, t = _targets(walk, BASE)
+    ctrl = t.runner.controller
+    m = spring_model(t.model, np.asarray(ctrl.kp, np.float64))
+    d = mujoco.MjData(m)
+    q, q_ref = t.target_qpos[10].copy(), t.target_qpos[20]
+    d.qpos[:] = q
+    m.qpos_spring[:] = q_ref
+    mujoco.mj_forward(m, d)
+    zero = np.zeros(m.nv)
+    tau = ctrl.torques_np(q, zero, q_ref, None)
+    np.testing.assert_allclose(d.qfrc_passive[6:], tau[6:], rtol=1e-9, atol=1e-9)
+    assert np.all(d.qfrc_passive[0:6] == 0.0)
+
+
+def test_bad_controller_is_a_clear_error():
+    with pytest.raises(PompInputError, match="controller") as e:
+        SimulateConfig(controller="lqr")
+    assert e.value.field == "controller"
+    with pytest.raises(PompInputError, match="samples"):
+        MPCConfig(samples=1)
+
+
+def test_controller_enters_the_hash_and_the_pd_hash_is_unchanged():
+    pd, mpc = SimulateConfig(), SimulateConfig(controller="mpc")
+    assert config_hash(pd, 60.0) != config_hash(mpc, 60.0)
+    assert config_hash(mpc, 60.0) != config_hash(replace(mpc, mpc=MPCConfig(samples=16)), 60.0)
+    # the PD's hash does not see the MPC's parameters (datasets replayed before the option resume)
+    assert config_hash(pd, 60.0) == config_hash(replace(pd, mpc=MPCConfig(samples=16)), 60.0)
+
+
+def test_cli_controller_flag():
+    p = argparse.ArgumentParser()
+    add_simulate_arguments(p)
+    assert p.parse_args(["ds"]).controller == "pd"
+    assert p.parse_args(["ds", "--controller", "mpc"]).controller == "mpc"
+    with pytest.raises(SystemExit):
+        p.parse_args(["ds", "--controller", "lqr"])
+
+
+def test_simulate_stage_with_the_mpc_resumes_and_measures_zero_wrench(walk):
+    """The dataset stage end to end with a tiny MPC (plumbing, not balance): slots, the stage's record, resume."""
+    from pomp_jax.sim.dataset_sim import SLOTS, simulate_dataset
+    ds = walk[0]
+    cfg = replace(BASE, controller="mpc", mpc=MPCConfig(samples=2, horizon=2))
+    s = simulate_dataset(ds.path, cfg, progress=False)
+    assert s.written == 1 and not s.failed_clips
+    stage = PreparedDataset(ds.path).manifest["stages"]["simulate"]
+    assert stage["controller"] == "mpc" and stage["config"]["mpc"]["samples"] == 2 and stage["seconds_per_frame"] > 0
+    ew = stage["external_wrench"]["outside_push"]
+    assert ew["force_mean"] == 0.0 and ew["torque_mean"] == 0.0 and ew["share_above"] == 0.0
+    assert set(SLOTS) <= set(PreparedDataset(ds.path).clip(walk[2]))
+    again = simulate_dataset(ds.path, cfg, progress=False)
+    assert again.written == 0 and again.skipped == 1
+    assert simulate_dataset(ds.path, replace(cfg, mpc=MPCConfig(samples=3, horizon=2)), progress=False).written == 1
