@@ -349,13 +349,16 @@ def plan(controllers, fit_feet: bool, also_shipped) -> list[tuple[str, str]]:
 
 def study(ds: PreparedDataset, clips, frames: int, bounds, runs, sim_cfg: SimulateConfig,
           cache_dir: Path | None = None, progress: bool = True,
-          sb_params: SimbiconParams | None = None, mpc_params: MPCParams | None = None) -> tuple[list[dict], dict]:
+          sb_params: SimbiconParams | None = None, mpc_params: MPCParams | None = None,
+          mpc_bounds=None) -> tuple[list[dict], dict]:
     """Every (controller, feet) of ``runs`` at every bound on every clip: (per-clip rows, {(controller, feet,
     bound): [Wrench per clip]}); ``sb_params``, ``mpc_params``: SIMBICON's and the MPC's parameters (None: the
-    defaults)."""
+    defaults); ``mpc_bounds``: the MPC only at those of ``bounds`` (None: all)."""
     ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
     rows, wrenches = [], {}
-    bar = tqdm(total=len(clips) * len(runs) * len(bounds), unit="run", disable=not progress, dynamic_ncols=True)
+    at_b = {c: [x for x in bounds if c != "mpc" or mpc_bounds is None or x in mpc_bounds] for c, _ in runs}
+    per_clip = sum(len(at_b[c]) for c, _ in runs)
+    bar = tqdm(total=len(clips) * per_clip, unit="run", disable=not progress, dynamic_ncols=True)
     for name in clips:
         a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
         cache = _load_cache(cache_dir, name, sim_cfg.retarget_steps)
@@ -365,7 +368,7 @@ def study(ds: PreparedDataset, clips, frames: int, bounds, runs, sim_cfg: Simula
             _save_cache(cache_dir, cache, name, sim_cfg.retarget_steps)
             tq = t.target_qpos[:frames]
             for controller in [c for c, f in runs if f == feet]:
-                for b in bounds:
+                for b in at_b[controller]:
                     bar.set_description(f"{name[-24:]} {controller} {feet} b={b:g}")
                     if controller == "pd":
                         r = run_pd(rep, t, tq, b)
@@ -487,8 +490,8 @@ def doc_section(res: dict) -> list[str]:
         lines += ["", f"At bound 0 (no external wrench) the best row is "
                   f"{LABELS.get((best['controller'], best['feet']), best['controller'])}: "
                   f"{100 * best['clip_success']:.0f} % / {best['mpjpe_mm']:.1f} mm / {best['resets']} reset frames; "
-                  "the replay target is " + ("met." if best["clip_success"] >= 0.95 and best["mpjpe_mm"] <= 40
-                                             else "not met.")]
+                  + ("the replay target's numbers are met on these clips." if best["clip_success"] >= 0.95
+                     and best["mpjpe_mm"] <= 40 else "the replay target is not met.")]
     return lines + ["", DOC_END]
 
 
@@ -540,6 +543,8 @@ def main(argv: list[str] | None = None) -> dict:
                     help="override SimbiconParams fields (research_controllers.py), e.g. cv=0.2 stance_touch=False")
     ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
                     help="override MPCParams fields (research_controllers.py), e.g. samples=64 horizon=12")
+    ap.add_argument("--mpc-bounds", type=float, nargs="+", default=None,
+                    help="run the MPC only at these of --bounds (its assisted rollouts cost about 2x)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.render:
@@ -569,7 +574,8 @@ def main(argv: list[str] | None = None) -> dict:
         mp = replace(mp, samples=4, horizon=4, knots=2)      # a tiny setting: the smoke run stays seconds
     t0 = time.perf_counter()
     rows, wrenches = study(ds, args.clips, args.frames, args.bounds, runs, sim_cfg,
-                           Path(args.retarget_cache) if args.retarget_cache else None, not args.no_progress, sb, mp)
+                           Path(args.retarget_cache) if args.retarget_cache else None, not args.no_progress, sb, mp,
+                           args.mpc_bounds)
     out = Path(args.json) if args.json else None
     res = {"experiment": "controller_study", **run_record(args, argv, "controller_study.py"),
            "random": "none but the MPC's noise, seeded (MPCParams.seed): deterministic", "dataset": str(ds.path), "clips": list(args.clips),

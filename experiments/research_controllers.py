@@ -535,7 +535,7 @@ class MPCParams:
     sigma: float = 0.02            # rad: Gaussian noise on each knot's set-point offset
     dofs: str = "legs_torso"       # "legs_torso" (spine, chest, legs, feet, toes) or "all" ball-joint dofs
     limit: float = 0.2             # rad: |offset| clip per dof
-    w_body: float = 10.0           # mean squared body-origin error (m^2), mocap frame
+    w_body: float = 30.0           # mean squared body-origin error (m^2), mocap frame
     w_root: float = 10.0           # squared root position error (m^2)
     w_up: float = 1.0              # squared pelvis and chest z-axis error
     w_vel: float = 0.1             # squared root linear velocity error ((m/s)^2)
