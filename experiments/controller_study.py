@@ -12,9 +12,10 @@ from the mocap: reset to the reference pose and velocity of that frame; PHC's cl
   (|F| <= b m g, |tau| <= b m g x 1 m) known to their plan. Their set point moves over the substeps like the
   replay's (``mj_integratePos`` of the frame's forward velocity), with reference velocities (central
   differences of the targets) and accelerations (their frame differences) as feed-forward;
-- ``mpc``: predictive sampling over the package PD's set-point offsets (``research_controllers.SamplingMPC``,
-  ``run_mpc``), on the same set points, its rollouts in C MuJoCo from the character's state (the assist, when
-  b > 0, in its rollouts too). Seeded (``MPCParams.seed``), so deterministic too.
+- ``mpc``: predictive sampling over the package PD's set-point offsets, the package's own MPC
+  (``pomp_jax.sim.mpc``: ``SamplingMPC`` on ``references``' set points, ``MPCConfig``; ``run_mpc``), its rollouts
+  in C MuJoCo from the character's state (the assist ``research_controllers.assist_wrench``, when b > 0, in its
+  rollouts too, through ``SamplingMPC``'s ``assist``). Seeded (``MPCConfig.seed``), so deterministic too.
 
 Reported per controller, feet and bound (``summary``; per clip in ``rows``): clip success, MPJPE (mm, the
 replay's definition: simulated skeleton FK against the mocap, world frame, mean over frames and simulated joints,
@@ -43,8 +44,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from common import REPO, run_record, write_json
-from research_controllers import (IDNNLS, MJID, IDNNLSParams, MJIDParams, MPCParams, SamplingMPC, Simbicon,
-                                  SimbiconParams)
+from research_controllers import IDNNLS, MJID, IDNNLSParams, MJIDParams, Simbicon, SimbiconParams, assist_wrench
 from scipy.ndimage import uniform_filter1d
 from tqdm import tqdm
 
@@ -53,6 +53,7 @@ from pomp_jax.motion.features import foot_joints
 from pomp_jax.motion.skeleton import fk_clip
 from pomp_jax.sim.character import C2M, foot_colliders
 from pomp_jax.sim.dataset_sim import choose_reference_clip
+from pomp_jax.sim.mpc import MPCConfig, SamplingMPC, references
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig, Targets
 from pomp_jax.sim.wrench import RootWrench, Wrench, pooled_summary, wrench_summary
 
@@ -246,37 +247,34 @@ def run_research(rep: ClipReplayer, t: Targets, tq: np.ndarray, controller: str,
             "controller_ms": 1000 * ctrl_s / n, "step_ms": 1000 * (time.perf_counter() - t0) / n}
 
 
-def mpc_references(model: mujoco.MjModel, tq: np.ndarray, fps: float, K: int):
-    """(sp (F, K, nq), vref (F, K, nv)): the research loop's substep set points (frame i's substep s:
-    ``mj_integratePos`` of tq[i - 1] by the forward velocity for (s + 1) / K of a frame) and velocities (the
-    central velocities interpolated); row 0 holds tq[0] at rest."""
-    F, dt = len(tq), 1.0 / fps
-    vf, vc, _ = reference_motion(model, tq, fps)
-    sp, vref = np.zeros((F, K, model.nq)), np.zeros((F, K, model.nv))
-    sp[0] = tq[0]
-    for i in range(1, F):
-        for s in range(K):
-            w = (s + 1) / K
-            sp[i, s] = tq[i - 1]
-            mujoco.mj_integratePos(model, sp[i, s], vf[i], w * dt)
-            vref[i, s] = (1 - w) * vc[i - 1] + w * vc[i]
-    return sp, vref, vc
+def mpc_assist(model: mujoco.MjModel, bound: float):
+    """The ablation assist (``assist_wrench``, bound ``bound``) as ``SamplingMPC``'s ``assist``: (model, data, q*,
+    v*) -> (6,), the mass matrix from ``data``'s last ``mj_forward`` / ``mj_step``; None at bound 0."""
+    if bound <= 0:
+        return None
+    mass, M = float(np.sum(model.body_mass)), np.zeros((model.nv, model.nv))
+
+    def assist(m: mujoco.MjModel, data: mujoco.MjData, q_ref: np.ndarray, v_ref: np.ndarray) -> np.ndarray:
+        mujoco.mj_fullM(m, data, M)
+        return assist_wrench(data, M, mass, q_ref, v_ref, bound)
+
+    return assist
 
 
-def run_mpc(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float = 0.0, mpc_params: MPCParams | None = None,
+def run_mpc(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float = 0.0, mpc_params: MPCConfig | None = None,
             trace: list | None = None) -> dict:
-    """Predictive sampling over the package PD's set-point offsets (``research_controllers.SamplingMPC``), with the
-    ablation assist ``bound`` in its rollouts and in the character's steps (none at 0), the replay's failure rule
-    and reset; ``trace``: a list to append per-update diagnostics to."""
-    p = mpc_params or MPCParams()
+    """Predictive sampling over the package PD's set-point offsets (the package's ``pomp_jax.sim.mpc.SamplingMPC``),
+    with the ablation assist ``bound`` in its rollouts and in the character's steps (``mpc_assist``, none at 0),
+    the replay's failure rule and reset; ``trace``: a list to append per-update diagnostics to."""
+    p = mpc_params or MPCConfig()
     model = copy.deepcopy(t.model)
     runner = rep.make_runner(t.ch, model, 0.0)               # writes the PD's kd into the model's damping
     kp = np.asarray(runner.controller.kp, np.float64)
     runner.close()
     F, K, fps = len(tq), rep.cfg.substeps, rep.fps
-    sp, vref, vc = mpc_references(model, tq, fps, K)
-    ctl = SamplingMPC(model, kp, sp, vref, tq, t.ref[:F], t.body_ids, C2M, rep.cfg.fail_distance, p)
-    ctl.bound = bound
+    sp, vref, vc = references(model, tq, fps, K)
+    ctl = SamplingMPC(model, kp, sp, vref, tq, t.ref[:F], t.body_ids, rep.cfg.fail_distance, p,
+                      assist=mpc_assist(model, bound))
     m = ctl.model
     data = mujoco.MjData(m)
     measure = RootWrench.of(m)
@@ -349,7 +347,7 @@ def plan(controllers, fit_feet: bool, also_shipped) -> list[tuple[str, str]]:
 
 def study(ds: PreparedDataset, clips, frames: int, bounds, runs, sim_cfg: SimulateConfig,
           cache_dir: Path | None = None, progress: bool = True,
-          sb_params: SimbiconParams | None = None, mpc_params: MPCParams | None = None,
+          sb_params: SimbiconParams | None = None, mpc_params: MPCConfig | None = None,
           mpc_bounds=None) -> tuple[list[dict], dict]:
     """Every (controller, feet) of ``runs`` at every bound on every clip: (per-clip rows, {(controller, feet,
     bound): [Wrench per clip]}); ``sb_params``, ``mpc_params``: SIMBICON's and the MPC's parameters (None: the
@@ -542,7 +540,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--simbicon", nargs="*", default=[], metavar="KEY=VALUE",
                     help="override SimbiconParams fields (research_controllers.py), e.g. cv=0.2 stance_touch=False")
     ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
-                    help="override MPCParams fields (research_controllers.py), e.g. samples=64 horizon=12")
+                    help="override MPCConfig fields (pomp_jax/sim/mpc.py), e.g. samples=64 horizon=12")
     ap.add_argument("--mpc-bounds", type=float, nargs="+", default=None,
                     help="run the MPC only at these of --bounds (its assisted rollouts cost about 2x)")
     ap.add_argument("--no-progress", action="store_true")
@@ -569,7 +567,7 @@ def main(argv: list[str] | None = None) -> dict:
         ds = PreparedDataset(args.dataset)
     runs = plan(args.controllers, args.fit_feet, args.also_shipped)
     sb = simbicon_params(args.simbicon)
-    mp = simbicon_params(args.mpc, MPCParams(), "--mpc")
+    mp = simbicon_params(args.mpc, MPCConfig(), "--mpc")
     if args.smoke and not args.mpc:
         mp = replace(mp, samples=4, horizon=4, knots=2)      # a tiny setting: the smoke run stays seconds
     t0 = time.perf_counter()
@@ -578,7 +576,7 @@ def main(argv: list[str] | None = None) -> dict:
                            args.mpc_bounds)
     out = Path(args.json) if args.json else None
     res = {"experiment": "controller_study", **run_record(args, argv, "controller_study.py"),
-           "random": "none but the MPC's noise, seeded (MPCParams.seed): deterministic", "dataset": str(ds.path), "clips": list(args.clips),
+           "random": "none but the MPC's noise, seeded (MPCConfig.seed): deterministic", "dataset": str(ds.path), "clips": list(args.clips),
            "frames": args.frames, "bounds": list(args.bounds), "plan": [list(r) for r in runs],
            "substeps": sim_cfg.substeps, "simulate_config": asdict(sim_cfg),
            "id_nnls_params": asdict(IDNNLSParams()), "mjid_params": asdict(MJIDParams()),

@@ -1,8 +1,9 @@
 """Predictive-sampling MPC over the PD's set points: tracking with joint torques and contacts only (issue 19).
 
-The replay's controller when ``SimulateConfig.controller == "mpc"`` (``replayer.ClipReplayer.track_mpc``); the
-library form of ``experiments/research_controllers.py: SamplingMPC`` (predictive sampling, Howell et al. 2022, the
-planner of MuJoCo MPC; the online form of SAMCON, Liu et al. 2010). C MuJoCo, float64 NumPy, seeded
+The replay's controller when ``SimulateConfig.controller == "mpc"`` (``replayer.ClipReplayer.track_mpc``), and the
+one implementation that issue 19's study runs too (``experiments/controller_study.py: run_mpc``, its ablation
+assist through ``SamplingMPC``'s ``assist``): predictive sampling (Howell et al. 2022, the planner of MuJoCo MPC;
+the online form of SAMCON, Liu et al. 2010). C MuJoCo, float64 NumPy, seeded
 ``np.random.Generator``. Units: SI (m, rad, s, N, N m); the PD's gains kp (1/s^2 x the dof's inertia scale, as the
 package's ``pd.model_gains``) and kd as the package's.
 
@@ -14,7 +15,8 @@ package's ``pd.model_gains``) and kd as the package's.
    and toes, D = 30 on Bandai-2's skeleton; or every ball joint) moves the set point by u in its tangent space, to
    first order. The root's 6 dofs get exactly 0: no external wrench (``wrench.RootWrench`` reads 0), unless the
    replay asks for the package's residual root force (``root_bound`` > 0: the PD's bounded root rows,
-   ``pd_batch.batch_torques``, in the rollouts and the character's steps alike). Rollouts and the character
+   ``pd_batch.batch_torques``, in the rollouts and the character's steps alike; or the study's ``assist``, a
+   root wrench per ``MjData``, likewise). Rollouts and the character
    run this same model, so a rollout from a copy of the character's ``MjData`` (``mj_copyData``) is what the
    character will do when given that offset.
 1. The set points (``references``): frame i's substep s (s = 0..K-1, w = (s + 1) / K) holds
@@ -147,13 +149,18 @@ class SamplingMPC:
     ``kp`` (nv,) the PD's gains; ``sp`` (F, K, nq), ``vref`` (F, K, nv) from ``references``; ``tq`` (F, nq) the
     frame targets; ``ref_body`` (F, B, 3) the mocap's tracked-body positions (canonical world, ``C2M`` from
     MuJoCo's); ``body_ids`` (B,) those bodies; ``root`` optional (qpos (b, nq), qvel (b, nv), q* (nq,), v* (nv,))
-    -> (b, 6) root force of the package's residual (None or a zero bound: none). ``self.model`` is the spring
-    model that the rollouts and the character both run on."""
+    -> (b, 6) root force of the package's residual (None or a zero bound: none); ``assist`` optional, instead
+    of ``root``, (model, data, q* (nq,), v* (nv,)) -> (6,) a root wrench per ``MjData`` (the study's ablation
+    assist, ``experiments/research_controllers.py: assist_wrench``; None: none), written into
+    ``qfrc_applied[0:6]`` in the rollouts and the character's steps alike. ``self.model`` is the spring model
+    that the rollouts and the character both run on."""
 
     def __init__(self, model: mujoco.MjModel, kp: np.ndarray, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray,
                  ref_body: np.ndarray, body_ids, fail_distance: float, config: MPCConfig = MPCConfig(),
-                 root=None):
-        self.cfg, self.model = config, spring_model(model, kp)
+                 root=None, assist=None):
+        if root is not None and assist is not None:
+            raise PompInputError("SamplingMPC: give root or assist, not both", field="mpc")
+        self.cfg, self.model, self.assist = config, spring_model(model, kp), assist
         m = self.model
         self.sp, self.vref, self.tq, self.ref_body = sp, vref, tq, ref_body
         self.ids, self.fail, self.root = np.asarray(body_ids), float(fail_distance), root
@@ -189,13 +196,15 @@ class SamplingMPC:
 
     def apply(self, data: mujoco.MjData, i: int, s: int, offset: np.ndarray) -> None:
         """Set up substep s of frame i on ``data`` and the model: set point, kd v*, kp offset (and the root
-        residual when asked for)."""
+        residual or the assist when asked for)."""
         self.model.qpos_spring[:] = self.sp[i, s]
         data.qfrc_applied[:] = self.ff[i, s]
         data.qfrc_applied[self.dofs] += self.kpd * offset
         r = self._root((data,), i, s)
         if r is not None:
             data.qfrc_applied[0:6] = r[0]
+        if self.assist is not None:
+            data.qfrc_applied[0:6] = self.assist(self.model, data, self.sp[i, s], self.vref[i, s])
 
     def plan(self, data: mujoco.MjData, i: int) -> np.ndarray:
         """Offsets (every, K, D) for frames i .. i + every - 1 from the character's state ``data`` (before frame
@@ -236,6 +245,8 @@ class SamplingMPC:
                     d.qfrc_applied[self.dofs] += u[n]
                     if r is not None:
                         d.qfrc_applied[0:6] = r[n]
+                    if self.assist is not None:
+                        d.qfrc_applied[0:6] = self.assist(m, d, self.sp[f, s], self.vref[f, s])
                     mujoco.mj_step(m, d)
             for n, d in enumerate(self.pool):
                 X[n] = d.xpos[self.ids]
