@@ -78,7 +78,9 @@ def test_two_simulate_shards_then_the_merge_equal_one_run(tmp_path):
     sa, sb = a.manifest["stages"]["simulate"], b.manifest["stages"]["simulate"]
     for n in names:                                                           # each clip's record: exactly
         assert {**sa["clips"][n], "seconds": 0} == {**sb["clips"][n], "seconds": 0}
-    _close({k: v for k, v in sa.items() if k != "clips"}, {k: v for k, v in sb.items() if k != "clips"})
+    timing = ("clips", "seconds_per_frame")                                # wall time differs between runs
+    _close({k: v for k, v in sa.items() if k not in timing}, {k: v for k, v in sb.items() if k not in timing})
+    assert sa["seconds_per_frame"] > 0 and sb["seconds_per_frame"] > 0
     for n in names:
         ca, cb = a.clip(n), b.clip(n)
         assert sorted(ca) == sorted(cb) and set(SLOTS) <= set(ca)
