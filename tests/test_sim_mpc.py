@@ -123,3 +123,27 @@ def test_simulate_stage_with_the_mpc_resumes_and_measures_zero_wrench(walk):
     again = simulate_dataset(ds.path, cfg, progress=False)
     assert again.written == 0 and again.skipped == 1
     assert simulate_dataset(ds.path, replace(cfg, mpc=MPCConfig(samples=3, horizon=2)), progress=False).written == 1
+
+
+def test_set_reference_plans_as_the_clip_slice(walk):
+    """``SamplingMPC.set_reference`` (the closed loop's horizon-at-a-time reference, experiments/closed_loop_mpc.py):
+    a horizon of the clip set in and planned from row 0 gives the offsets the whole-clip planner gives at that
+    frame, to the bit (same seed, same state)."""
+    import mujoco
+    from pomp_jax.sim.mpc import SamplingMPC, references
+    _, t = _targets(walk, BASE)
+    ctrl, cfg = t.runner.controller, MPCConfig(samples=6, horizon=5)
+    kp = np.asarray(ctrl.kp, np.float64)
+    sp, vref, vc = references(t.model, t.target_qpos, 60.0, ctrl.substeps)
+    args = (t.body_ids, 0.5, cfg)
+    whole = SamplingMPC(t.model, kp, sp, vref, t.target_qpos, t.ref, *args)
+    part = SamplingMPC(t.model, kp, sp[:3], vref[:3], t.target_qpos[:3], t.ref[:3], *args)
+    i, H = 10, cfg.horizon
+    part.set_reference(sp[i:i + H], vref[i:i + H], t.target_qpos[i:i + H], t.ref[i:i + H])
+    d = mujoco.MjData(whole.model)
+    d.qpos[:], d.qvel[:] = t.target_qpos[i - 1], vc[i - 1]
+    mujoco.mj_forward(whole.model, d)
+    a = whole.plan(d, i)
+    b = part.plan(d, 0)
+    np.testing.assert_array_equal(a, b)
+    assert whole.last == part.last

@@ -153,7 +153,8 @@ class SamplingMPC:
     of ``root``, (model, data, q* (nq,), v* (nv,)) -> (6,) a root wrench per ``MjData`` (the study's ablation
     assist, ``experiments/research_controllers.py: assist_wrench``; None: none), written into
     ``qfrc_applied[0:6]`` in the rollouts and the character's steps alike. ``self.model`` is the spring model
-    that the rollouts and the character both run on."""
+    that the rollouts and the character both run on. ``set_reference`` swaps the reference arrays for a
+    closed loop that knows its reference a horizon at a time (``experiments/closed_loop_mpc.py``)."""
 
     def __init__(self, model: mujoco.MjModel, kp: np.ndarray, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray,
                  ref_body: np.ndarray, body_ids, fail_distance: float, config: MPCConfig = MPCConfig(),
@@ -162,16 +163,28 @@ class SamplingMPC:
             raise PompInputError("SamplingMPC: give root or assist, not both", field="mpc")
         self.cfg, self.model, self.assist = config, spring_model(model, kp), assist
         m = self.model
-        self.sp, self.vref, self.tq, self.ref_body = sp, vref, tq, ref_body
         self.ids, self.fail, self.root = np.asarray(body_ids), float(fail_distance), root
-        self.K = sp.shape[1]
-        self.ff = np.zeros_like(vref)
-        self.ff[..., 6:] = m.dof_damping[6:] * vref[..., 6:]       # + kd v* (the -kd qdot is the model's damping)
         self.dofs = offset_dofs(m, config.dofs)
         self.kpd = np.asarray(kp, np.float64)[self.dofs]
         chest = [b for b in range(m.nbody) if "Chest" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "")]
         self.up_bodies = np.array([1] + chest[:1])
-        d = mujoco.MjData(m)
+        self._ref_data = mujoco.MjData(m)
+        self.set_reference(sp, vref, tq, ref_body)
+        self.pool = [mujoco.MjData(m) for _ in range(config.samples)]
+        self.rng = np.random.default_rng(config.seed)
+        self.best = np.zeros((config.knots, len(self.dofs)))
+        self.last: dict = {}
+
+    def set_reference(self, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray, ref_body: np.ndarray) -> None:
+        """Replace the reference that ``plan`` and ``apply`` read: ``sp`` (F, K, nq), ``vref`` (F, K, nv), ``tq``
+        (F, nq), ``ref_body`` (F, B, 3) as in the constructor (which calls this once with the clip's). A closed
+        loop, whose reference is known one frame at a time, sets a horizon's worth (F = horizon, row 0 the frame
+        about to be stepped) before each ``plan(data, 0)``; the nominal is kept."""
+        m, d = self.model, self._ref_data
+        self.sp, self.vref, self.tq, self.ref_body = sp, vref, tq, ref_body
+        self.K = sp.shape[1]
+        self.ff = np.zeros_like(vref)
+        self.ff[..., 6:] = m.dof_damping[6:] * vref[..., 6:]       # + kd v* (the -kd qdot is the model's damping)
         F = len(tq)
         self.ref_com, self.ref_up = np.zeros((F, 3)), np.zeros((F, len(self.up_bodies), 3))
         for i in range(F):
@@ -179,10 +192,6 @@ class SamplingMPC:
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
             self.ref_com[i], self.ref_up[i] = d.subtree_com[1], d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
-        self.pool = [mujoco.MjData(m) for _ in range(config.samples)]
-        self.rng = np.random.default_rng(config.seed)
-        self.best = np.zeros((config.knots, len(self.dofs)))
-        self.last: dict = {}
 
     def reset(self) -> None:
         """Forget the nominal (after the character was reset)."""

@@ -1,0 +1,420 @@
+"""Can the sampling MPC (``pomp_jax.sim.mpc``) hold the character up in the CLOSED loop at root bound 0 (issue 19)?
+
+The replay's MPC knows the whole reference in advance; the closed loop (``realtime.HostLoop``) knows one target
+pose per frame. This runs the shipped default model (``pomp demo``'s) on flat ground along the demo path, no
+push, with the residual root bound at 0 (``Bundle.root_bound = 0``: the PD's root rows are 0), in arms:
+
+* ``pd``: the package's ``HostLoop`` as ``pomp demo`` runs it (C MuJoCo, the PD; expected to fall);
+  ``pd-bound1`` the same at the default bound 1 (the assist on: a reference for the loop's tracking error only);
+* ``mpc-hold`` / ``mpc-velocity`` / ``mpc-root``: the same ``HostLoop`` (kinematic stage, start ramp, set-point
+  lift, feedback stage), with the runner's frame replaced by the package's ``SamplingMPC`` planning every frame
+  from the character's state against a horizon made of what the loop has: row 0 is the frame about to be stepped
+  (the set points from the previous target to the current one, velocity v = their difference / dt), rows
+  1..H-1 the current target held (``hold``, v* = 0), extrapolated with v (``velocity``: every dof) or with the
+  root's horizontal and angular velocity only (``root``: joints held). The plan's first frame is applied
+  (``SamplingMPC.apply`` on the spring model, the package PD with its kp as joint stiffness); the simulated state
+  is written back into the runner's ``CSim`` so the loop's feedback and ramp read it.
+
+Reported per arm (``--out`` JSON): falls (root below half its standing height, ``outputs.rollout_metrics``) and
+the first fall frame, MPJPE of the simulated joints against the kinematic target (mm), progress along the path
+(``outputs.path_following``), the external wrench on the root (``wrench.RootWrench``, must be exactly 0), ms per
+frame (median / mean), the horizontal gap between the target's root and the simulated root every 0.5 s
+(``root_gap_m_at``), and per-second traces (root height, MPJPE, the MPC's chosen cost vs the plain PD's,
+horizons that fail).
+
+    nice -n 5 .venv/bin/python experiments/closed_loop_mpc.py --frames 180
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from pomp_jax.bundle import load_bundle
+from pomp_jax.demo import DEFAULT_MODEL, DEFAULT_PATH, DemoOptions, demo_controls
+from pomp_jax.outputs import path_following, rollout_metrics, world_positions
+from pomp_jax.realtime import HostLoop
+from pomp_jax.sim.character import C2M
+from pomp_jax.sim.clearance import blend_poses
+from pomp_jax.sim.contacts import c_geom_contact_forces
+from pomp_jax.sim.controller import SetPoint
+from pomp_jax.sim.mpc import MPCConfig, SamplingMPC, references
+from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
+from pomp_jax.sim.runner import CState, SimOutput
+from pomp_jax.sim.wrench import RootWrench, Wrench
+
+REFERENCES = ("hold", "velocity", "root", "lookahead")
+
+
+class LookaheadLoop(HostLoop):
+    """``HostLoop`` whose each ``step`` first predicts the next ``horizon`` targets with the loop's own network
+    stages (``HostLoop.network_step``: kinematic stage, the target fed back as if tracked exactly, on a copy of
+    the state, the demo's controls of those frames) and leaves them, as qpos (H, nq), in ``runner.future``
+    (the ``lookahead`` reference), the start ramp applied to the frames it covers (blended from the current
+    simulated pose)."""
+
+    def __init__(self, models, controls, horizon: int):
+        super().__init__(models, 1)
+        self.controls, self.horizon = jax.device_get(controls), int(horizon)
+
+    def step(self, state, controls_t):
+        t, F = int(np.asarray(state.frame)[0]), self.controls.velocity.shape[1]
+        st, fut = state, []
+        current = self.cstate.poses()
+        for h in range(self.horizon):
+            st, out = self.network_step(st, jax.tree_util.tree_map(lambda a: a[:, min(t + h, F - 1)], self.controls))
+            root, rot = np.asarray(out.target.root_pos, np.float64), np.asarray(out.target.rotations, np.float64)
+            if t + h < self.ramp_frames:            # the start ramp of those frames, as ``_simulate`` will blend
+                w = np.array([[(t + h + 1.0) / (self.ramp_frames + 1)]])
+                b = blend_poses(Pose(current.root_pos, current.rotations), Pose(root, rot), w)
+                root, rot = np.asarray(b.root_pos), np.asarray(b.rotations)
+            fut.append(poses_to_qpos_np(self.models.sim.meta.pose_map, root, rot)[0])
+        self.runner.future = np.stack(fut)
+        return super().step(state, controls_t)
+
+
+class MPCRunner:
+    """Duck-types ``CRunner`` (``reset``, ``step``, ``characters``, ``close``) for ONE character: each ``step``
+    builds the horizon's reference from the target (module doc), plans with ``SamplingMPC`` and steps the MPC's
+    plant; the wrapped runner's ``CSim`` is kept in the simulated state."""
+
+    def __init__(self, runner, kp: np.ndarray, config: MPCConfig, reference: str, fail_distance: float):
+        if runner.characters != 1:
+            raise ValueError("MPCRunner: one character")
+        self.inner, self.csim = runner, runner._sims[0]
+        self.reference, self.cfg = reference, config
+        m0 = self.csim.model
+        self.K = self.csim.controller.substeps
+        self.dt = self.csim.controller.frame_dt
+        self.ids = np.array([b for b in range(1, m0.nbody) if m0.body_rootid[b] == 1])   # the character's bodies
+        H, K = config.horizon, self.K
+        tq = np.tile(m0.qpos0, (H, 1))
+        self.mpc = SamplingMPC(m0, np.asarray(kp, np.float64), np.tile(m0.qpos0, (H, K, 1)),
+                               np.zeros((H, K, m0.nv)), tq, np.zeros((H, len(self.ids), 3)), self.ids,
+                               fail_distance, config)
+        self.m = self.mpc.model
+        self.data = mujoco.MjData(self.m)
+        self._kin = mujoco.MjData(self.m)
+        self.measure = RootWrench.of(self.m)
+        self.geoms = np.asarray(self.csim._geoms)
+        self.prev: np.ndarray | None = None
+        self.prev_before: np.ndarray | None = None
+        self.future: np.ndarray | None = None          # (H, nq) predicted targets (``LookaheadLoop``)
+        self.plan_s: list[float] = []
+        self.log: list[dict] = []
+
+    @property
+    def characters(self) -> int:
+        return 1
+
+    def close(self) -> None:
+        self.inner.close()
+
+    def _sync_in(self) -> None:
+        d = self.csim.data
+        mujoco.mj_resetData(self.m, self.data)
+        self.data.qpos[:], self.data.qvel[:] = d.qpos, d.qvel
+        mujoco.mj_forward(self.m, self.data)
+
+    def reset(self, poses, qvel=None) -> CState:
+        st = self.inner.reset(poses, qvel)
+        self._sync_in()
+        self.prev = None
+        self.mpc.reset()
+        return st
+
+    def horizon(self, tq: np.ndarray, tqs, v: np.ndarray):
+        """(sp (H, K, nq), vref (H, K, nv), tq (H, nq), ref_body (H, B, 3)) from the frame's lifted target
+        ``tq``, its substep set points ``tqs`` (K, nq) and velocity ``v`` (nv,)."""
+        m, H, K, dt = self.m, self.cfg.horizon, self.K, self.dt
+        if self.reference == "lookahead":             # the predicted targets (LookaheadLoop), lifted
+            seq = np.stack([self.prev_before if self.prev_before is not None else tq, tq]
+                           + [self.csim._lift(q.copy()) for q in self.future[1:H]])
+            sp, vref, _ = references(m, seq, 1.0 / dt, K)
+            sp, vref, tqh = sp[1:], vref[1:], seq[1:]
+            sp[0] = np.asarray(tqs)
+            return sp, vref, tqh, self._bodies(tqh)
+        ve = v.copy()
+        if self.reference == "hold":
+            ve[:] = 0.0
+        elif self.reference == "root":
+            ve[2] = 0.0
+            ve[6:] = 0.0
+        sp, vref, tqh = np.zeros((H, K, m.nq)), np.zeros((H, K, m.nv)), np.zeros((H, m.nq))
+        sp[0], vref[0], tqh[0] = np.asarray(tqs), v, tq
+        for h in range(1, H):
+            tqh[h] = tq
+            mujoco.mj_integratePos(m, tqh[h], ve, h * dt)
+            for s in range(K):
+                sp[h, s] = tq
+                mujoco.mj_integratePos(m, sp[h, s], ve, (h - 1 + (s + 1) / K) * dt)
+            vref[h] = ve
+        return sp, vref, tqh, self._bodies(tqh)
+
+    def _bodies(self, tqh: np.ndarray) -> np.ndarray:
+        """(H, B, 3) canonical world positions of the tracked bodies in the poses ``tqh`` (H, nq)."""
+        ref = np.zeros((len(tqh), len(self.ids), 3))
+        for h, q in enumerate(tqh):
+            self._kin.qpos[:] = q
+            mujoco.mj_kinematics(self.m, self._kin)
+            ref[h] = self._kin.xpos[self.ids] @ C2M
+        return ref
+
+    def step(self, state: CState, targets, pushes=None, pull=None, root_scale=None):
+        if pushes is not None or pull is not None:
+            raise ValueError("MPCRunner: no pushes / pulls in this experiment")
+        cs, m, d, K = self.csim, self.m, self.data, self.K
+        tq = poses_to_qpos_np(cs.pm, np.asarray(targets.root_pos, np.float64),
+                              np.asarray(targets.rotations, np.float64))[0]
+        tq, tqs, _ = cs.controller.set_points_np(tq, self.prev, cs._lift, "none")
+        v = np.zeros(m.nv)
+        if self.prev is not None:
+            mujoco.mj_differentiatePos(m, v, self.dt, self.prev, tq)
+        self.prev_before, self.prev = self.prev, tq.copy()
+        self.mpc.set_reference(*self.horizon(tq, tqs, v))
+        t0 = time.perf_counter()
+        plan = self.mpc.plan(d, 0)
+        self.plan_s.append(time.perf_counter() - t0)
+        self.log.append(dict(self.mpc.last))
+        force, torque = np.zeros(K), np.zeros(K)
+        acc = np.zeros((len(self.geoms), 3))
+        for s in range(K):
+            self.mpc.apply(d, 0, s, plan[0, s])
+            mujoco.mj_step(m, d)
+            force[s], torque[s] = self.measure.ratios_np(m, d)
+            if d.ncon:
+                acc += c_geom_contact_forces(m, d)[self.geoms]
+        ok = bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
+        c = cs.data                                     # the loop's CSim: the simulated state, for its readers
+        c.qpos[:], c.qvel[:] = d.qpos, d.qvel
+        mujoco.mj_forward(cs.model, c)
+        cs.frame += 1
+        cs.prev_target = tq
+        cs.wrench = Wrench(force, torque, np.zeros(K, bool))
+        imp = (acc * m.opt.timestep) @ C2M
+        return state, SimOutput(state.poses(), imp[None], np.array([not ok]), Wrench(force[None], torque[None],
+                                                                                  np.zeros((1, K), bool)))
+
+
+def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
+            anchor: str | None = None) -> dict:
+    bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
+    fields = {} if anchor is None else {"anchor": anchor}
+    models = replace(bundle, root_bound=bound).models(None, use_dynamics=True, **fields)
+    cfg = models.config
+    opts = DemoOptions(frames=frames, seed=seed, terrain="flat", video="none")
+    offsets = np.zeros((1, 2))
+    controls = demo_controls(opts, cfg.layout, cfg.fps, bundle, offsets)
+    first = np.asarray(DEFAULT_PATH[1]) - np.asarray(DEFAULT_PATH[0])
+    yaw0 = float(np.arctan2(first[0], first[1]))
+    starts = np.asarray(DEFAULT_PATH[0], np.float64)[None]
+    host = LookaheadLoop(models, controls, mpc_cfg.horizon) if arm == "mpc-lookahead" else HostLoop(models, 1)
+    if arm.startswith("mpc"):
+        host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
+                                fail_distance)
+    keys = jax.random.split(jax.random.PRNGKey(seed), 1)
+    state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((1,), yaw0, jnp.float32))
+    ctrl_t = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, t]), controls)  # noqa: E731
+    host.warmup(state, ctrl_t(0))
+    times = np.zeros(frames)
+    sim_p, tgt_p, failed, wf, wt = [], [], [], [], []
+    recorded = []                                    # the lifted targets the simulator stepped toward (nq,)
+    for t in range(frames):
+        t1 = time.perf_counter()
+        state, out = host.step(state, ctrl_t(t))
+        out = jax.device_get(out)
+        times[t] = time.perf_counter() - t1
+        recorded.append(np.array(host.runner._sims[0].prev_target if not arm.startswith("mpc") else host.runner.prev))
+        sim_p.append(np.asarray(out.sim_positions)[0])
+        tgt_p.append(np.asarray(out.target_positions)[0])
+        failed.append(bool(np.asarray(out.failed)[0]))
+        wf.append(np.asarray(out.wrench.force)[0])
+        wt.append(np.asarray(out.wrench.torque)[0])
+        if (t + 1) % 30 == 0:
+            log(f"[{arm}] frame {t + 1}/{frames}: root height {sim_p[-1][cfg.root, 1]:.3f} m, "
+                f"{np.median(times[:t + 1]) * 1e3:.0f} ms/frame (median)")
+    sim_p, tgt_p = np.stack(sim_p), np.stack(tgt_p)
+    force, torque = np.stack(wf), np.stack(wt)
+    wrench = Wrench(force[None], torque[None], np.zeros(force[None].shape, bool))
+    sk = models.skeleton
+    rest = models.rest_pose
+    standing = world_positions(sk, cfg.root, np.asarray(rest.root_pos)[None], np.asarray(rest.rotations)[None])[0]
+    met = rollout_metrics(sim_p[None], np.array(failed)[None], sk, cfg.root, cfg.fps, standing=standing,
+                          wrench=wrench)
+    err = np.linalg.norm(sim_p - tgt_p, axis=-1).mean(-1)                  # (F,) m
+    gap = np.linalg.norm(sim_p[:, cfg.root][:, [0, 2]] - tgt_p[:, cfg.root][:, [0, 2]], axis=-1)   # target root ahead
+    vel = np.asarray(controls.velocity[0], np.float64)
+    desired = starts[0][None] + np.concatenate([np.zeros((1, 2)), np.cumsum(vel[:-1], 0) / cfg.fps])
+    follow = path_following(sim_p[:, cfg.root][:, [0, 2]], np.asarray(DEFAULT_PATH, np.float64), desired)
+    c = met["per_character"][0]
+    sec = int(round(cfg.fps))
+    res = {
+        "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "frames": frames, "fps": cfg.fps,
+        "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
+        "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
+        "standing_root_height_m": met["definitions"]["standing_root_height_m"],
+        "mpjpe_mm": float(err.mean() * 1e3),
+        "mpjpe_mm_before_fall": float(err[:c["first_fall_frame"]].mean() * 1e3) if c["fell"] and c["first_fall_frame"] else None,
+        "path_following": follow, "distance_travelled_m": c["distance_travelled_m"],
+        "external_wrench": met["external_wrench"],
+        "external_wrench_max_abs": {"force": float(np.abs(force).max()), "torque": float(np.abs(torque).max())},
+        "ms_per_frame": {"median": float(np.median(times) * 1e3), "mean": float(times.mean() * 1e3),
+                         "p95": float(np.percentile(times, 95) * 1e3)},
+        "root_gap_m_at": {f"{(t + 1) / cfg.fps:.1f}s": float(gap[t]) for t in range(sec // 2 - 1, frames, sec // 2)},
+        "progress_m_at_first_fall": (path_following(sim_p[:c["first_fall_frame"] + 1, cfg.root][:, [0, 2]],
+                                                    np.asarray(DEFAULT_PATH, np.float64))["progress_m"]
+                                     if c["fell"] else None),
+        "per_second": {"root_height_m": [float(x) for x in sim_p[sec - 1::sec, cfg.root, 1]],
+                       "mpjpe_mm": [float(err[i:i + sec].mean() * 1e3) for i in range(0, frames, sec)]},
+    }
+    if arm.startswith("mpc"):
+        r = host.runner
+        lg = r.log
+        res["plan_ms"] = {"median": float(np.median(r.plan_s) * 1e3), "mean": float(np.mean(r.plan_s) * 1e3)}
+        res["per_second"].update({
+            "cost_best": [float(np.mean([x["cost"] for x in lg[i:i + sec]])) for i in range(0, frames, sec)],
+            "cost_pd": [float(np.mean([x["cost_pd"] for x in lg[i:i + sec]])) for i in range(0, frames, sec)],
+            "failed_rollouts": [float(np.mean([x["failed"] for x in lg[i:i + sec]])) for i in range(0, frames, sec)],
+        })
+        res["mpc"] = {k: getattr(mpc_cfg, k) for k in mpc_cfg.__dataclass_fields__}
+        res["fail_distance_m"] = fail_distance
+        nf = np.array([x["failed"] for x in lg])
+        res["frames_all_rollouts_failed"] = int((nf == mpc_cfg.samples).sum())
+        res["first_frame_half_rollouts_failed"] = int(np.argmax(nf >= mpc_cfg.samples / 2)) if (nf >= mpc_cfg.samples / 2).any() else None
+        res["first_frame_all_rollouts_failed"] = int(np.argmax(nf == mpc_cfg.samples)) if (nf == mpc_cfg.samples).any() else None
+        res["best_is_pd_share"] = float(np.mean([x["best"] == 1 for x in lg]))
+    host.close()
+    res["_targets"] = np.stack(recorded)
+    return res
+
+
+def replay_recorded(bundle, tq: np.ndarray, mpc_cfg: MPCConfig, fail_distance: float, log=print) -> dict:
+    """Open-loop controls on a recorded target sequence ``tq`` (F, nq) (the ``pd-bound1`` arm's: a walk the loop
+    produced with the assist on, MPJPE about 45 mm) at root bound 0, to separate what the reference knows from
+    the loop's feedback: ``mpc-known``: ``track_mpc`` (the replay's MPC, the whole future known; its failure rule
+    resets the character, counted); ``mpc-hold``: ``MPCRunner`` with the held reference (one frame known), no
+    reset; ``pd``: the package PD (``CSim``), no reset. Fall: root z below half the targets' median root z."""
+    from pomp_jax.sim.mpc import track_mpc
+    from pomp_jax.sim.runner import CRunner
+    models = replace(bundle, root_bound=0.0).models(None, use_dynamics=True)
+    meta, kp = models.sim.meta, np.asarray(models.sim.kp, np.float64)
+    m0 = meta.mj_model
+    ids = np.array([b for b in range(1, m0.nbody) if m0.body_rootid[b] == 1])
+    d = mujoco.MjData(m0)
+    ref = np.zeros((len(tq), len(ids), 3))
+    for i, q in enumerate(tq):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m0, d)
+        ref[i] = d.xpos[ids] @ C2M
+    half = 0.5 * float(np.median(tq[:, 2]))
+    fps, K = meta.config.fps, meta.config.substeps
+
+    def summary(q: np.ndarray, wf: np.ndarray, wt: np.ndarray, seconds: float, resets=None) -> dict:
+        err = np.zeros(len(q))
+        for i, qi in enumerate(q):
+            d.qpos[:] = qi
+            mujoco.mj_kinematics(m0, d)
+            err[i] = np.linalg.norm(d.xpos[ids] @ C2M - ref[i], axis=-1).mean()
+        fallen = np.flatnonzero(q[:, 2] < half)
+        far = np.flatnonzero(err > 0.25)
+        out = {"fell": bool(fallen.size), "first_fall_frame": int(fallen[0]) if fallen.size else None,
+               "mean_body_error_mm": float(err.mean() * 1e3),
+               "first_frame_mean_body_error_above_0.25m": int(far[0]) if far.size else None,
+               "root_gap_m_per_second": [float(np.linalg.norm(q[i, 0:2] - tq[i, 0:2])) for i in range(59, len(q), 60)],
+               "external_wrench_max_abs": {"force": float(np.abs(wf).max()), "torque": float(np.abs(wt).max())},
+               "ms_per_frame": float(seconds / len(q) * 1e3)}
+        if resets is not None:
+            out["resets"] = int(resets.sum())
+            out["first_reset_frame"] = int(np.flatnonzero(resets)[0]) if resets.any() else None
+        return out
+
+    res = {"fall_root_z_m": half}
+    t0 = time.perf_counter()
+    q, _, failed, wr, _ = track_mpc(m0, kp, tq, ref, ids, meta.collider_geoms, fps, K, fail_distance, mpc_cfg)
+    res["mpc-known"] = summary(q, wr.force, wr.torque, time.perf_counter() - t0, failed)
+    log(f"[recorded/mpc-known] {res['mpc-known']}")
+    for name in ("mpc-hold", "pd"):
+        runner = CRunner.from_sim(models.sim, 1, terrain=None, faults=None,
+                                  setpoint=SetPoint(True, "none", True))      # lift, interpolate (the loop's)
+        if name == "mpc-hold":
+            runner = MPCRunner(runner, kp, mpc_cfg, "hold", fail_distance)
+            runner.inner.reset_qpos(tq[:1])
+            runner._sync_in()
+        else:
+            runner.reset_qpos(tq[:1])
+        cs = runner.csim if name == "mpc-hold" else runner._sims[0]
+        q, wf, wt = np.zeros_like(tq), np.zeros((len(tq), K)), np.zeros((len(tq), K))
+        q[0] = tq[0]
+        t0 = time.perf_counter()
+        for i in range(1, len(tq)):
+            if name == "mpc-hold":
+                rp, rr = qpos_to_poses_np(cs.pm, tq[i:i + 1])
+                runner.step(CState((cs,)), Pose(rp, rr))
+            else:
+                runner.step_qpos(CState((cs,)), tq[i:i + 1])
+            q[i] = cs.data.qpos
+            wf[i], wt[i] = cs.wrench.force, cs.wrench.torque
+        res[name] = summary(q, wf, wt, time.perf_counter() - t0)
+        log(f"[recorded/{name}] {res[name]}")
+    return res
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="model folder (default: the shipped one)")
+    ap.add_argument("--frames", type=int, default=180, help="frames per arm (60 fps; default 180 = 3 s)")
+    ap.add_argument("--arms", nargs="+", default=["pd", "mpc-hold", "mpc-velocity"],
+                    choices=["pd", "pd-bound1"] + [f"mpc-{r}" for r in REFERENCES],
+                    help="pd: the package PD at bound 0; pd-bound1: the default demo's PD + assist (reference for "
+                         "the loop's tracking, not a bound-0 result); mpc-*: the MPC with that horizon reference")
+    ap.add_argument("--samples", type=int, default=MPCConfig.samples)
+    ap.add_argument("--horizon", type=int, default=MPCConfig.horizon)
+    ap.add_argument("--sigma", type=float, default=MPCConfig.sigma)
+    ap.add_argument("--dofs", default=MPCConfig.dofs, choices=["legs_torso", "all"])
+    ap.add_argument("--fail-distance", type=float, default=0.5,
+                    help="m: a horizon frame whose body is this far from the extrapolated target fails (0.5: "
+                         "the replay's)")
+    ap.add_argument("--anchor", choices=["kinematic", "simulated", "tracked"], default=None,
+                    help="the loop's root anchor (loop.LoopConfig.anchor; default: the model's, 'kinematic': the "
+                         "target's root frame integrates on its own and can run away from the character)")
+    ap.add_argument("--recorded", action="store_true",
+                    help="with the pd-bound1 arm: also run its recorded targets open loop at bound 0 "
+                         "(replay_recorded: the MPC with the future known, with the held reference, the PD)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
+    a = ap.parse_args(argv)
+    bundle = load_bundle(a.model)
+    mpc_cfg = MPCConfig(samples=a.samples, horizon=a.horizon, sigma=a.sigma, dofs=a.dofs, seed=a.seed)
+    arms = {}
+    for arm in a.arms:
+        t0 = time.perf_counter()
+        arms[arm] = run_arm(bundle, arm, a.frames, mpc_cfg, a.fail_distance, a.seed, anchor=a.anchor)
+        arms[arm]["seconds"] = time.perf_counter() - t0
+        r = arms[arm]
+        targets = r.pop("_targets")
+        if arm == "pd-bound1" and a.recorded:
+            r["recorded_targets_at_bound_0"] = replay_recorded(bundle, targets, mpc_cfg, a.fail_distance)
+        print(f"[{arm}] fell {r['fell']} (first fall frame {r['first_fall_frame']}), MPJPE {r['mpjpe_mm']:.1f} mm, "
+              f"progress {r['path_following']['progress_m']:.2f} m, |F| max {r['external_wrench_max_abs']['force']}, "
+              f"{r['ms_per_frame']['median']:.0f} ms/frame")
+    out = {"what": "closed loop at root bound 0: package PD vs sampling MPC against the held / extrapolated target",
+           "model": str(a.model), "terrain": "flat", "pushes": None, "seed": a.seed,
+           "command": "experiments/closed_loop_mpc.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
+           "arms": arms}
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(out, indent=1))
+    print(f"wrote {a.out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
