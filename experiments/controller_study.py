@@ -13,7 +13,7 @@ from the mocap: reset to the reference pose and velocity of that frame; PHC's cl
   replay's (``mj_integratePos`` of the frame's forward velocity), with reference velocities (central
   differences of the targets) and accelerations (their frame differences) as feed-forward;
 - ``mpc``: predictive sampling over the package PD's set-point offsets, the package's own MPC
-  (``pomp_jax.sim.mpc``: ``SamplingMPC`` on ``references``' set points, ``MPCConfig``; ``run_mpc``), its rollouts
+  (``pomp_jax.sim.mpc``: ``track_mpc``, ``MPCConfig``; ``run_mpc``), its rollouts
   in C MuJoCo from the character's state (the assist ``research_controllers.assist_wrench``, when b > 0, in its
   rollouts too, through ``SamplingMPC``'s ``assist``). Seeded (``MPCConfig.seed``), so deterministic too.
 
@@ -53,7 +53,7 @@ from pomp_jax.motion.features import foot_joints
 from pomp_jax.motion.skeleton import fk_clip
 from pomp_jax.sim.character import C2M, foot_colliders
 from pomp_jax.sim.dataset_sim import choose_reference_clip
-from pomp_jax.sim.mpc import MPCConfig, SamplingMPC, references
+from pomp_jax.sim.mpc import MPCConfig, track_mpc
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig, Targets
 from pomp_jax.sim.wrench import RootWrench, Wrench, pooled_summary, wrench_summary
 
@@ -261,58 +261,22 @@ def mpc_assist(model: mujoco.MjModel, bound: float):
     return assist
 
 
-def run_mpc(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float = 0.0, mpc_params: MPCConfig | None = None,
-            trace: list | None = None) -> dict:
-    """Predictive sampling over the package PD's set-point offsets (the package's ``pomp_jax.sim.mpc.SamplingMPC``),
-    with the ablation assist ``bound`` in its rollouts and in the character's steps (``mpc_assist``, none at 0),
-    the replay's failure rule and reset; ``trace``: a list to append per-update diagnostics to."""
-    p = mpc_params or MPCConfig()
+def run_mpc(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float = 0.0,
+            mpc_params: MPCConfig | None = None) -> dict:
+    """Predictive sampling over the package PD's set-point offsets: the replay's MPC loop
+    (``pomp_jax.sim.mpc.track_mpc``: its failure rule and reset) on the study's targets ``tq``, with the ablation
+    assist ``bound`` in its rollouts and in the character's steps (``mpc_assist``, none at 0)."""
     model = copy.deepcopy(t.model)
     runner = rep.make_runner(t.ch, model, 0.0)               # writes the PD's kd into the model's damping
     kp = np.asarray(runner.controller.kp, np.float64)
     runner.close()
-    F, K, fps = len(tq), rep.cfg.substeps, rep.fps
-    sp, vref, vc = references(model, tq, fps, K)
-    ctl = SamplingMPC(model, kp, sp, vref, tq, t.ref[:F], t.body_ids, rep.cfg.fail_distance, p,
-                      assist=mpc_assist(model, bound))
-    m = ctl.model
-    data = mujoco.MjData(m)
-    measure = RootWrench.of(m)
-
-    def reset(i: int) -> None:
-        mujoco.mj_resetData(m, data)
-        data.qpos[:], data.qvel[:] = tq[i], vc[i]
-        mujoco.mj_forward(m, data)
-        ctl.reset()
-
-    qpos, failed = np.zeros((F, m.nq)), np.zeros(F, bool)
-    force, torque = np.zeros((F - 1, K)), np.zeros((F - 1, K))
-    reset(0)
-    qpos[0] = data.qpos
-    ctrl_s, plan, at = 0.0, None, 0
     t0 = time.perf_counter()
-    for i in range(1, F):
-        if plan is None or at >= len(plan):
-            t1 = time.perf_counter()
-            plan, at = ctl.plan(data, i), 0
-            ctrl_s += time.perf_counter() - t1
-            if trace is not None:
-                trace.append({"frame": i, **ctl.last})
-        for s in range(K):
-            ctl.apply(data, i, s, plan[at, s])
-            mujoco.mj_step(m, data)
-            force[i - 1, s], torque[i - 1, s] = measure.ratios_np(m, data)
-        at += 1
-        ok = np.all(np.isfinite(data.qpos))
-        dist = np.linalg.norm(data.xpos[t.body_ids] @ C2M - t.ref[i], axis=-1) if ok else np.inf
-        if not np.all(dist <= rep.cfg.fail_distance):
-            failed[i] = True
-            reset(i)
-            plan = None
-        qpos[i] = data.qpos
-    n = max(force.size, 1)
-    return {"qpos": qpos, "failed": failed, "wrench": Wrench(force, torque, np.zeros_like(force, bool)),
-            "controller_ms": 1000 * ctrl_s / n, "step_ms": 1000 * (time.perf_counter() - t0) / n}
+    qpos, _, failed, wrench, plan_s = track_mpc(model, kp, tq, t.ref[:len(tq)], t.body_ids, t.geoms, rep.fps,
+                                                rep.cfg.substeps, rep.cfg.fail_distance, mpc_params or MPCConfig(),
+                                                assist=mpc_assist(model, bound))
+    n = max(wrench.force.size, 1)
+    return {"qpos": qpos, "failed": failed, "wrench": wrench,
+            "controller_ms": 1000 * plan_s / n, "step_ms": 1000 * (time.perf_counter() - t0) / n}
 
 
 def mpjpe_mm(rep: ClipReplayer, t: Targets, qpos: np.ndarray, name: str) -> float:

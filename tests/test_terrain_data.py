@@ -278,3 +278,7 @@ def test_evaluation_compares_with_recorded_clips_only(flat_ds, tmp_path):
         assert any("~" in n for n in every), split
         assert recorded_clips(ds, split) == [n for n in every if "~" not in n]
         assert set(select_eval_clips(ds, split, None)) == set(recorded_clips(ds, split))
+    # a variant's root frame stands on its surface: its ground_height is read where present, skipped where not
+    v = next(n for n in ds.clip_names() if "~" in n)
+    assert "ground_height" in ds.clip(v, ["positions"], optional=("ground_height",))
+    assert "ground_height" not in ds.clip(recorded_clips(ds, None)[0], ["positions"], optional=("ground_height",))

@@ -75,13 +75,6 @@ def clip_world_positions(clip: dict) -> np.ndarray:
                                clip.get("ground_height"))
 
 
-def read_root_frame(ds, name: str, keys: list[str]) -> dict:
-    """``ds.clip(name, keys)`` plus the clip's ``ground_height`` when it has one (what
-    ``clip_world_positions`` needs besides ``keys``)."""
-    extra = ["ground_height"] if "ground_height" in ds.array_names(name) else []
-    return ds.clip(name, list(keys) + extra)
-
-
 def replay_world(ds, batch: ClipBatch) -> np.ndarray | None:
     """World joint positions (B, F, J, 3) of ``pomp simulate``'s replay of each clip of ``batch`` (the
     dataset's ``sim_positions`` slot: the simulator tracking the mocap), laid on the mocap's root path and
@@ -91,7 +84,7 @@ def replay_world(ds, batch: ClipBatch) -> np.ndarray | None:
     for i, name in enumerate(batch.names):
         if "sim_positions" not in ds.array_names(name):
             return None
-        c = read_root_frame(ds, name, ["sim_positions", "root_position", "root_yaw"])
+        c = ds.clip(name, ["sim_positions", "root_position", "root_yaw"], optional=("ground_height",))
         w = clip_world_positions({**c, "positions": c["sim_positions"]})
         rp = np.asarray(c["root_position"], np.float64)[0]
         w[..., 0] -= rp[0]
@@ -118,7 +111,8 @@ def clip_rotations(ds, batch: ClipBatch) -> np.ndarray:
 def clip_controls(ds, names: list[str], frames: int | None, cfg: EvalConfig, layout) -> ClipBatch:
     """Controls of each clip (module doc), padded to ``frames`` (None: longest clip, capped at 600)."""
     fps = float(ds.fps)
-    clips = [read_root_frame(ds, n, ["positions", "root_position", "root_yaw", "content", "style"]) for n in names]
+    clips = [ds.clip(n, ["positions", "root_position", "root_yaw", "content", "style"], optional=("ground_height",))
+             for n in names]
     lens = [len(c["root_yaw"]) for c in clips]
     f = min(max(lens), MAX_FRAMES) if frames is None else int(frames)
     hz = max(1, int(round(cfg.horizon_s * fps)))
@@ -170,5 +164,5 @@ def metric_mask(batch: ClipBatch, warmup_s: float) -> np.ndarray:
     return m
 
 
-__all__ = ["ClipBatch", "MADE_ORIGINS", "recorded_clips", "select_eval_clips", "foot_rest_heights", "clip_world_positions", "replay_world",
-           "clip_rotations", "clip_controls", "metric_mask"]
+__all__ = ["ClipBatch", "MADE_ORIGINS", "recorded_clips", "select_eval_clips", "foot_rest_heights",
+           "clip_world_positions", "replay_world", "clip_rotations", "clip_controls", "metric_mask"]

@@ -74,9 +74,10 @@ class PreparedDataset:
         with np.load(self.path / rec["file"], allow_pickle=False) as z:
             return sorted(z.files)
 
-    def clip(self, name: str, keys: list[str] | None = None) -> dict[str, np.ndarray]:
+    def clip(self, name: str, keys: list[str] | None = None, optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
         """The arrays of one clip, plus ``content``/``style`` ids per frame (-1 where unlabelled): from the
-        clip's labels, unless the clip file stores its own per-frame array (perturbed episodes do)."""
+        clip's labels, unless the clip file stores its own per-frame array (perturbed episodes do).
+        ``optional``: more arrays, read when the clip has them (e.g. ``ground_height``)."""
         try:
             rec = self.manifest["clips"][name]
         except KeyError:
@@ -88,7 +89,7 @@ class PreparedDataset:
             if missing:
                 raise DatasetError(f"missing arrays {missing}; has {sorted(z.files)} (run the stage that "
                                    "writes them)", path=path)
-            out = {k: z[k] for k in wanted if k in z.files}
+            out = {k: z[k] for k in [*wanted, *optional] if k in z.files}
         f = rec["frames"]
         for k in ("content", "style"):
             if (keys is None or k in keys) and k not in out:

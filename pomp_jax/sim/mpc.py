@@ -42,6 +42,7 @@ Cost: N x H x K ``mj_step`` per update (32 x 24 x 4 = 3,072 with the defaults, a
 from __future__ import annotations
 
 import copy
+import time
 from dataclasses import dataclass
 
 import mujoco
@@ -289,19 +290,17 @@ class SamplingMPC:
 
 def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, ref_world: np.ndarray, body_ids,
               collider_geoms, fps: float, substeps: int, fail_distance: float, config: MPCConfig = MPCConfig(),
-              root=None):
+              root=None, assist=None):
     """The replay's tracking loop with the MPC (``replayer.ClipReplayer.track``'s contract): frame 0 at the
     target with its central velocity; a frame whose tracked body is beyond ``fail_distance`` (or non-finite) is
     a failure, reset to that frame's target and velocity (the nominal forgotten). ``ref_world`` (F, B, 3): the
-    mocap positions of ``body_ids`` (canonical world). ``root``: the package's residual root law
-    (``SamplingMPC``), None for none. Returns (qpos (F, nq), world impulses (F, C, 3) canonical N s, failed (F,)
-    bool, the external wrench on the root of frames 1..F-1 (``Wrench``, (F - 1, K) fields), the MPC's seconds
-    of planning)."""
-    import time
-
+    mocap positions of ``body_ids`` (canonical world). ``root`` / ``assist``: the package's residual root law or
+    a per-``MjData`` root wrench (``SamplingMPC``), None for none. Returns (qpos (F, nq), world impulses
+    (F, C, 3) canonical N s, failed (F,) bool, the external wrench on the root of frames 1..F-1 (``Wrench``,
+    (F - 1, K) fields), the MPC's seconds of planning)."""
     F, K = target_qpos.shape[0], int(substeps)
     sp, vref, vc = references(model, target_qpos, fps, K)
-    ctl = SamplingMPC(model, kp, sp, vref, target_qpos, ref_world, body_ids, fail_distance, config, root)
+    ctl = SamplingMPC(model, kp, sp, vref, target_qpos, ref_world, body_ids, fail_distance, config, root, assist)
     m = ctl.model
     data = mujoco.MjData(m)
     measure = RootWrench.of(m)

@@ -218,10 +218,9 @@ def fit_dataset_terrain(path, library: list[Patch] | None = None, clips: list[st
         it = tqdm(names, desc="terrain", unit="clip")
     keys = ["positions", "root_position", "root_yaw", "traj_positions", "traj_directions", "contacts"]
     for n in it:
-        a = ds.clip(n, keys)
-        old_ground = ds.clip(n, ["ground_height"])["ground_height"] if "ground_height" in ds.array_names(n) else None
+        a = ds.clip(n, keys, optional=("ground_height",))
         yaw = a["root_yaw"].astype(np.float64)
-        world = root_frame_to_world(a["positions"], a["root_position"], yaw, old_ground)
+        world = root_frame_to_world(a["positions"], a["root_position"], yaw, a.get("ground_height"))
         fit = fit_terrain(world[:, feet], a["contacts"], library)
         th = terrain_heights_features(fit, library, a["root_position"], yaw, a["traj_positions"],
                                       a["traj_directions"])
