@@ -3,6 +3,8 @@ against mj_contactForce, and the stop-gradient boundary. One compiled model shar
 
 from __future__ import annotations
 
+import copy
+
 import sys
 from pathlib import Path
 
@@ -24,7 +26,8 @@ def qangle(q):
 from pomp_jax import nn  # noqa: E402
 from pomp_jax.sim.character import build_character  # noqa: E402
 from pomp_jax.sim.cmujoco import CSim  # noqa: E402
-from pomp_jax.sim.contacts import c_geom_contact_forces, geom_contact_forces  # noqa: E402
+from pomp_jax.sim.contacts import (  # noqa: E402
+    c_geom_contact_forces, c_geom_contact_forces_batch, geom_contact_forces)
 from pomp_jax.sim.faults import guarded_step  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
@@ -116,6 +119,58 @@ def test_mjx_matches_c_mujoco_over_100_frames(setup):
     assert ang.max() < 0.05
 
 
+def _mj_contact_force_reference(m, d):
+    """Per-geom world forces (ngeom, 3) one contact at a time through ``mujoco.mj_contactForce``."""
+    out, f6 = np.zeros((m.ngeom, 3)), np.zeros(6)
+    for i in range(d.ncon):
+        con = d.contact[i]
+        if con.efc_address >= 0:
+            mujoco.mj_contactForce(m, d, i, f6)
+            fw = f6[:3] @ con.frame.reshape(3, 3)
+            out[con.geom2] += fw
+            out[con.geom1] -= fw
+    return out
+
+
+def test_c_contact_forces_match_mj_contactForce_in_both_cones(setup):
+    """The vectorised C MuJoCo decode equals ``mj_contactForce`` contact by contact, pyramidal and elliptic
+    cones, with the character sliding on the floor (friction rows non-zero)."""
+    sim, pose = setup["sim"], setup["pose"]
+    for cone in (mujoco.mjtCone.mjCONE_PYRAMIDAL, mujoco.mjtCone.mjCONE_ELLIPTIC):
+        m = copy.deepcopy(sim.meta.mj_model)
+        m.opt.cone = cone
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(sim_init(sim, pose._replace(root_pos=pose.root_pos - jnp.array([0.0, 0.006, 0.0])),
+                                        jnp.zeros(sim.meta.pose_map.nv)).data.qpos)
+        d.qvel[0] = 0.3
+        for _ in range(3):
+            mujoco.mj_step(m, d)
+        assert d.ncon > 0
+        ref = _mj_contact_force_reference(m, d)
+        assert np.abs(ref[:, :2]).max() > 1.0                       # friction acts
+        np.testing.assert_allclose(c_geom_contact_forces(m, d), ref, rtol=1e-9, atol=1e-9)
+
+
+def test_batched_c_contact_forces_equal_each_engine(setup):
+    """``c_geom_contact_forces_batch`` over engines in different states (one in the air, no contact) equals
+    each engine's own forces bitwise, and the reference to 1e-9."""
+    sim, pose = setup["sim"], setup["pose"]
+    m = sim.meta.mj_model
+    datas = []
+    for drop, vx in ((0.006, 0.3), (-0.5, 0.0), (0.004, -0.2)):
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(sim_init(sim, pose._replace(root_pos=pose.root_pos - jnp.array([0.0, drop, 0.0])),
+                                        jnp.zeros(sim.meta.pose_map.nv)).data.qpos)
+        d.qvel[0] = vx
+        mujoco.mj_step(m, d)
+        datas.append(d)
+    assert [d.ncon > 0 for d in datas] == [True, False, True]
+    batch = c_geom_contact_forces_batch(m, datas)
+    for d, f in zip(datas, batch):
+        np.testing.assert_array_equal(f, c_geom_contact_forces(m, d))
+        np.testing.assert_allclose(f, _mj_contact_force_reference(m, d), rtol=1e-9, atol=1e-9)
+
+
 def test_contact_forces_match_mj_contactForce(setup):
     """Same state in MJX and C MuJoCo (feet pressed 5 mm into the ground, sliding at 0.3 m/s so friction
     acts): per-geom world contact forces agree."""
@@ -128,8 +183,9 @@ def test_contact_forces_match_mj_contactForce(setup):
     cd = mujoco.MjData(m)
     cd.qpos[:], cd.qvel[:] = np.asarray(st.data.qpos), np.asarray(st.data.qvel)
     mujoco.mj_forward(m, cd)
-    ref = c_geom_contact_forces(m, cd)
+    ref = _mj_contact_force_reference(m, cd)
     weight = float(m.body_subtreemass[1]) * G
+    np.testing.assert_allclose(c_geom_contact_forces(m, cd), ref, rtol=1e-9, atol=1e-9 * weight)
     assert ref[1:, 2].sum() > 0.5 * weight                # the ground pushes up on the character
     assert ref[1:, 0].sum() < -0.1 * weight               # friction opposes the sliding (+x MuJoCo)
     np.testing.assert_allclose(ours, ref, atol=0.01 * weight)

@@ -21,7 +21,7 @@ from mujoco import rollout
 
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.clearance import clearance
-from pomp_jax.sim.contacts import c_geom_contact_forces
+from pomp_jax.sim.contacts import c_geom_contact_forces, c_geom_contact_forces_batch
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.faults import FaultConfig
 from pomp_jax.sim.pd_batch import batch_torques
@@ -117,10 +117,10 @@ class CSim:
         self._ext_sum = np.zeros((self.model.nbody, 3))
         return tqs, tv, ctrl.dof_scale_np(pull)
 
-    def substep(self, k: int, qfrc: np.ndarray) -> None:
+    def substep(self, k: int, qfrc: np.ndarray, contacts: bool = True) -> None:
         """Physics substep ``k`` of the frame with generalised forces ``qfrc`` (nv,) in ``qfrc_applied``: the
-        frame's pushes / pulls in ``xfrc_applied``, ``mj_step``, the contact forces (the wrench measure is
-        ``step_frame``'s, for all engines at once)."""
+        frame's pushes / pulls in ``xfrc_applied``, ``mj_step``, the contact forces (``contacts`` False: left to
+        the caller, ``step_frame``, which decodes them and measures the wrench for all engines at once)."""
         d = self.data
         d.qfrc_applied[:] = qfrc
         if self._pushes is not None or self._pull is not None:
@@ -128,7 +128,7 @@ class CSim:
             d.xfrc_applied[:] = ext
             self._ext_sum += ext[:, :3]
         mujoco.mj_step(self.model, d)
-        if d.ncon:
+        if contacts and d.ncon:
             self._acc += c_geom_contact_forces(self.model, d)[self._geoms]
 
     def end_frame(self, force: np.ndarray, torque: np.ndarray) -> np.ndarray:
@@ -220,12 +220,16 @@ def step_frame(sims, target_qpos: np.ndarray, pushes=None, pull=None, root_scale
     rs = np.ones(b) if root_scale is None else np.asarray(root_scale, np.float64)
     datas = [s.data for s in sims]
     force, torque = np.zeros((b, ctrl.substeps)), np.zeros((b, ctrl.substeps))
+    acc = np.zeros((b, len(first._geoms), 3))
     for k in range(ctrl.substeps):
         tau = batch_torques(ctrl, np.stack([d.qpos for d in datas]), np.stack([d.qvel for d in datas]), tqs[k],
                             tv, rs, dof)
         for s, t in zip(sims, tau):
-            s.substep(k, t)
+            s.substep(k, t, contacts=False)
+        acc += c_geom_contact_forces_batch(model, datas)[:, first._geoms]
         force[:, k], torque[:, k] = first._measure.ratios_batch(model, datas, tau)
+    for s, a in zip(sims, acc):
+        s._acc = a
     return np.stack([s.end_frame(force[j], torque[j]) for j, s in enumerate(sims)])
 
 
