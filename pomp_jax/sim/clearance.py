@@ -52,22 +52,20 @@ def lowest_points(model: mujoco.MjModel, qpos: np.ndarray, geoms, data: mujoco.M
     g = np.asarray(geoms)
     size = model.geom_size[g]
     typ = model.geom_type[g]
-    out = np.empty(len(qpos))
-    xz = np.empty((len(qpos), 2))
-    box = typ == mujoco.mjtGeom.mjGEOM_BOX
-    cap = typ == mujoco.mjtGeom.mjGEOM_CAPSULE
-    sph = typ == mujoco.mjtGeom.mjGEOM_SPHERE
+    pos = np.empty((len(qpos), len(g), 3))
+    rot = np.empty((len(qpos), len(g), 3, 3))
     for i, q in enumerate(qpos):
         d.qpos[:] = q
         mujoco.mj_kinematics(model, d)
-        R = d.geom_xmat[g].reshape(-1, 3, 3)
-        z = d.geom_xpos[g, 2].copy()
-        z[box] -= np.einsum("gk,gk->g", np.abs(R[box, 2, :]), size[box])
-        z[cap] -= size[cap, 0] + np.abs(R[cap, 2, 2]) * size[cap, 1]
-        z[sph] -= size[sph, 0]
-        k = int(np.argmin(z))
-        out[i] = z[k]
-        xz[i] = d.geom_xpos[g[k], [1, 0]]          # MuJoCo (x, y, z) = canonical (z, x, y)
+        pos[i] = d.geom_xpos[g]
+        rot[i] = d.geom_xmat[g].reshape(-1, 3, 3)
+    z = pos[..., 2].copy()                                           # (F, G) MuJoCo z = canonical height
+    z -= np.where(typ == mujoco.mjtGeom.mjGEOM_BOX, np.einsum("fgk,gk->fg", np.abs(rot[:, :, 2, :]), size), 0.0)
+    z -= np.where(typ == mujoco.mjtGeom.mjGEOM_CAPSULE, size[:, 0] + np.abs(rot[:, :, 2, 2]) * size[:, 1], 0.0)
+    z -= np.where(typ == mujoco.mjtGeom.mjGEOM_SPHERE, size[:, 0], 0.0)
+    k = np.argmin(z, axis=1)
+    f = np.arange(len(qpos))
+    out, xz = z[f, k], pos[f, k][:, [1, 0]]          # MuJoCo (x, y, z) = canonical (z, x, y)
     return out, xz
 
 
