@@ -68,10 +68,14 @@ def skeleton_m():
                       end_sites=tuple((p, tuple(v * 0.01 for v in o)) for p, o in sk.end_sites))
 
 
-def build(config: str, terrain: str, kinematic_only: bool, tmp: Path):
+def build(config: str, terrain: str, kinematic_only: bool, tmp: Path, bundle: Path | None = None):
+    """The loop's models: a random-weight bundle of ``config`` in ``tmp``, or the trained model folder
+    ``bundle`` (``pomp demo``'s default: ``pomp_jax/assets/default_model``) on its own character."""
+    ter = None if terrain == "flat" else make_terrain(0, TerrainConfig(kind=terrain))
+    if bundle is not None:
+        return load_bundle(bundle).models(ter, use_dynamics=not kinematic_only)
     folder = write_random_bundle(tmp / config, skeleton_m(), fps=FPS, preset=config, n_gait=3, substeps=4,
                                  vocab={"content": ["run", "walk", "walk-turn-left"]})
-    ter = None if terrain == "flat" else make_terrain(0, TerrainConfig(kind=terrain))
     return load_bundle(folder).models(ter, use_dynamics=not kinematic_only)
 
 
@@ -79,7 +83,7 @@ def controls(models, b: int, frames: int):
     lay = models.config.layout
     gait = np.zeros((frames, lay.n_gait), np.float32)
     gait[:, 1] = 1.0
-    c = path_controls(((0.0, 0.0), (0.0, 20.0)), np.full(frames, 1.3), FPS, gait,
+    c = path_controls(((0.0, 0.0), (0.0, 20.0)), np.full(frames, 1.3), float(models.config.fps), gait,
                       np.zeros((frames, lay.n_style), np.float32))
     return jax.tree_util.tree_map(jnp.asarray, stack_controls([c] * b))
 
@@ -250,6 +254,9 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=10, help="untimed frames before the --characters timing")
     p.add_argument("--threads", type=int, default=1, help="C runner threads for --characters (HostLoop threads)")
     p.add_argument("--json", type=Path, default=None, help="JSON of the --characters measurement")
+    p.add_argument("--bundle", type=Path, default=None,
+                   help="--characters: a trained model folder (e.g. pomp_jax/assets/default_model, the shipped "
+                        "model on its Bandai character) instead of random weights of --config")
     p.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=True,
                    help="--characters: the loop as HostLoop(pipeline=True).rollout, the plain loop timed too")
     args = p.parse_args(argv)
@@ -260,8 +267,9 @@ def main(argv=None) -> int:
         print(f"[{args.config}] {args.characters} characters, {args.frames} frames; load average {load[0]:.2f}",
               flush=True)
         with tempfile.TemporaryDirectory() as tmp:
-            models = build(args.config, args.terrain, False, Path(tmp))
-            res = {"config": args.config, "terrain": args.terrain, "fps": FPS,
+            models = build(args.config, args.terrain, False, Path(tmp), args.bundle)
+            res = {"config": args.config, "bundle": None if args.bundle is None else str(args.bundle),
+                   "terrain": args.terrain, "fps": float(models.config.fps),
                    **three_way(models, args.characters, args.frames, args.warmup, args.threads, args.pipeline)}
         res["load_average"] = {"before": list(load), "after": list(os.getloadavg())}
         res["run"] = run_record(args, argv, "bench_rollout.py")
