@@ -86,7 +86,9 @@ class MPCRunner:
     builds the horizon's reference from the target (module doc), plans with ``SamplingMPC`` and steps the MPC's
     plant; the wrapped runner's ``CSim`` is kept in the simulated state."""
 
-    def __init__(self, runner, kp: np.ndarray, config: MPCConfig, reference: str, fail_distance: float):
+    def __init__(self, runner, kp: np.ndarray, config: MPCConfig, reference: str, fail_distance: float,
+                 reanchor: bool = False, relative: bool = False, fail_core: bool = False):
+        self.reanchor = bool(reanchor)
         if runner.characters != 1:
             raise ValueError("MPCRunner: one character")
         self.inner, self.csim = runner, runner._sims[0]
@@ -96,10 +98,13 @@ class MPCRunner:
         self.dt = self.csim.controller.frame_dt
         self.ids = np.array([b for b in range(1, m0.nbody) if m0.body_rootid[b] == 1])   # the character's bodies
         H, K = config.horizon, self.K
+        names = [mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "" for b in self.ids]
+        core = np.array([not any(k in n for k in ("Leg", "Foot", "Toes", "Arm", "Hand", "Shoulder")) for n in names])
+        fail_mask = core if fail_core else None
         tq = np.tile(m0.qpos0, (H, 1))
         self.mpc = SamplingMPC(m0, np.asarray(kp, np.float64), np.tile(m0.qpos0, (H, K, 1)),
                                np.zeros((H, K, m0.nv)), tq, np.zeros((H, len(self.ids), 3)), self.ids,
-                               fail_distance, config)
+                               fail_distance, config, relative=relative, fail_mask=fail_mask)
         self.m = self.mpc.model
         self.data = mujoco.MjData(self.m)
         self._kin = mujoco.MjData(self.m)
@@ -159,6 +164,19 @@ class MPCRunner:
             vref[h] = ve
         return sp, vref, tqh, self._bodies(tqh)
 
+    def _reanchored(self, sp, vref, tqh, ref_body):
+        """The horizon's reference moved horizontally so that its first frame's root is over the character's
+        root (MuJoCo x, y; canonical z, x): the cost and the failure rule then score the motion relative to where
+        the character is, and a fall (vertical) still fails. The joints' set points are rotations: unchanged; at
+        root bound 0 the root's set point acts on nothing but the cost."""
+        delta = self.data.qpos[0:2] - tqh[0, 0:2]
+        sp, tqh, ref_body = sp.copy(), tqh.copy(), ref_body.copy()
+        sp[..., 0:2] += delta
+        tqh[:, 0:2] += delta
+        ref_body[..., 2] += delta[0]
+        ref_body[..., 0] += delta[1]
+        return sp, vref, tqh, ref_body
+
     def _bodies(self, tqh: np.ndarray) -> np.ndarray:
         """(H, B, 3) canonical world positions of the tracked bodies in the poses ``tqh`` (H, nq)."""
         ref = np.zeros((len(tqh), len(self.ids), 3))
@@ -179,7 +197,10 @@ class MPCRunner:
         if self.prev is not None:
             mujoco.mj_differentiatePos(m, v, self.dt, self.prev, tq)
         self.prev_before, self.prev = self.prev, tq.copy()
-        self.mpc.set_reference(*self.horizon(tq, tqs, v))
+        ref = self.horizon(tq, tqs, v)
+        if self.reanchor:
+            ref = self._reanchored(*ref)
+        self.mpc.set_reference(*ref)
         t0 = time.perf_counter()
         plan = self.mpc.plan(d, 0)
         self.plan_s.append(time.perf_counter() - t0)
@@ -205,7 +226,8 @@ class MPCRunner:
 
 
 def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
-            anchor: str | None = None) -> dict:
+            anchor: str | None = None, reanchor: bool = False, relative: bool = False,
+            fail_core: bool = False) -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
     models = replace(bundle, root_bound=bound).models(None, use_dynamics=True, **fields)
@@ -219,7 +241,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     host = LookaheadLoop(models, controls, mpc_cfg.horizon) if arm == "mpc-lookahead" else HostLoop(models, 1)
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
-                                fail_distance)
+                                fail_distance, reanchor, relative, fail_core)
     keys = jax.random.split(jax.random.PRNGKey(seed), 1)
     state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((1,), yaw0, jnp.float32))
     ctrl_t = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, t]), controls)  # noqa: E731
@@ -257,7 +279,8 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     c = met["per_character"][0]
     sec = int(round(cfg.fps))
     res = {
-        "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "frames": frames, "fps": cfg.fps,
+        "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "reanchor": reanchor, "relative": relative, "fail_core": fail_core,
+        "frames": frames, "fps": cfg.fps,
         "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
         "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
         "standing_root_height_m": met["definitions"]["standing_root_height_m"],
@@ -386,6 +409,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--anchor", choices=["kinematic", "simulated", "tracked"], default=None,
                     help="the loop's root anchor (loop.LoopConfig.anchor; default: the model's, 'kinematic': the "
                          "target's root frame integrates on its own and can run away from the character)")
+    ap.add_argument("--reanchor", action="store_true",
+                    help="MPC arms: move the horizon's reference horizontally onto the character before each plan "
+                         "(MPCRunner._reanchored): track the motion relative to where the character is")
+    ap.add_argument("--relative", action="store_true",
+                    help="MPC arms: the body term and the failure rule on bodies about their root's horizontal "
+                         "position (SamplingMPC(relative=True)): a lagging character is not failed, a falling one is")
+    ap.add_argument("--fail-core", action="store_true",
+                    help="MPC arms: the failure rule on the pelvis, spine, chest, neck and head only (a swing foot out "
+                         "of phase with the predicted reference does not fail a rollout; a fall does)")
     ap.add_argument("--recorded", action="store_true",
                     help="with the pd-bound1 arm: also run its recorded targets open loop at bound 0 "
                          "(replay_recorded: the MPC with the future known, with the held reference, the PD)")
@@ -397,7 +429,9 @@ def main(argv=None) -> dict:
     arms = {}
     for arm in a.arms:
         t0 = time.perf_counter()
-        arms[arm] = run_arm(bundle, arm, a.frames, mpc_cfg, a.fail_distance, a.seed, anchor=a.anchor)
+        arms[arm] = run_arm(bundle, arm, a.frames, mpc_cfg, a.fail_distance, a.seed, anchor=a.anchor,
+                             reanchor=a.reanchor, relative=a.relative,
+                             fail_core=a.fail_core)
         arms[arm]["seconds"] = time.perf_counter() - t0
         r = arms[arm]
         targets = r.pop("_targets")

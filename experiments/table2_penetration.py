@@ -7,9 +7,11 @@ penetration is the share of frames with one of the simulated character's foot co
 (``sim.clearance.foot_collider_clearance``), more than 1 cm below the terrain: the same measure for the kinematic and
 the simulated rows (the joint measure compares the simulated body with the mocap's foot joints). The POMP row
 (``--dynamics``) runs the closed loop with C MuJoCo (``pomp_jax.realtime``) on the same terrain; without it, or with
-``--smoke``, that row is left out. The kinematic models see the terrain only through x's terrain heights.
+``--smoke``, that row is left out. The kinematic models see the terrain only through x's terrain heights. The POMP
+w/o DM row runs ``pomp-kin`` when given (a model trained with ``pomp train --impulses zeros``, as a kinematic-only
+rollout has no impulses), else ``pomp`` with its impulse inputs masked; each row's ``rollout_setting`` says which.
 
-    .venv/bin/python experiments/table2_penetration.py DATASET [--checkpoints pomp=P pfnn=P] [--dynamics]
+    .venv/bin/python experiments/table2_penetration.py DATASET [--checkpoints pomp=P pfnn=P [pomp-kin=P]] [--dynamics]
         [--terrains bumps boxes] [--characters 16] [--frames 300] [--out JSON]
     .venv/bin/python experiments/table2_penetration.py --smoke
 """
@@ -75,10 +77,12 @@ def main(argv: list[str] | None = None) -> dict:
         args.terrains = args.terrains[:1]
         args.dynamics = False
     else:
-        ds, paths, _ = dataset_and_checkpoints(args, ("pomp", "pfnn"))
+        given = dict(kv.split("=", 1) for kv in (args.checkpoints or []))
+        ds, paths, _ = dataset_and_checkpoints(args, ("pomp", "pfnn") + (("pomp-kin",) if "pomp-kin" in given else ()))
     out, fig = output_paths(args, NAME)
-    runs = [("PFNN", "pfnn", False), ("POMP w/o DM", "pomp", False)] + ([("POMP", "pomp", True)] if args.dynamics else [])
-    runs = [r for r in runs if r[1] in args.models.split(",") or r[2]]
+    kin = "pomp-kin" if "pomp-kin" in paths else "pomp"      # the kinematic-only row: a model trained without impulses
+    runs = [("PFNN", "pfnn", False), ("POMP w/o DM", kin, False)] + ([("POMP", "pomp", True)] if args.dynamics else [])
+    runs = [r for r in runs if r[1].split("-")[0] in args.models.split(",") or r[2]]
     per_terrain, details = {}, {}
     for kind in args.terrains:
         per_terrain[kind] = {}

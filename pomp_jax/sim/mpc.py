@@ -159,12 +159,13 @@ class SamplingMPC:
 
     def __init__(self, model: mujoco.MjModel, kp: np.ndarray, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray,
                  ref_body: np.ndarray, body_ids, fail_distance: float, config: MPCConfig = MPCConfig(),
-                 root=None, assist=None):
+                 root=None, assist=None, relative: bool = False, fail_mask: np.ndarray | None = None):
         if root is not None and assist is not None:
             raise PompInputError("SamplingMPC: give root or assist, not both", field="mpc")
-        self.cfg, self.model, self.assist = config, spring_model(model, kp), assist
+        self.cfg, self.model, self.assist, self.relative = config, spring_model(model, kp), assist, bool(relative)
         m = self.model
         self.ids, self.fail, self.root = np.asarray(body_ids), float(fail_distance), root
+        self.fail_mask = np.ones(len(self.ids), bool) if fail_mask is None else np.asarray(fail_mask, bool)
         self.dofs = offset_dofs(m, config.dofs)
         self.kpd = np.asarray(kp, np.float64)[self.dofs]
         chest = [b for b in range(m.nbody) if "Chest" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "")]
@@ -239,6 +240,7 @@ class SamplingMPC:
             mujoco.mj_copyData(d, m, data)
         cost = p.w_effort * np.mean(cand ** 2, axis=(1, 2)) * H
         failed = np.zeros(N, bool)
+        first_fail, fail_body = np.full(N, -1), np.full(N, -1)      # diagnostics: horizon frame, tracked body
         X = np.zeros((N, len(self.ids), 3))
         Q = np.zeros((N, 6))
         UP = np.zeros((N, len(self.up_bodies), 3))
@@ -264,8 +266,19 @@ class SamplingMPC:
                 UP[n] = d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
                 COM[n] = d.subtree_com[1]
             with np.errstate(invalid="ignore", over="ignore"):
-                dist = np.linalg.norm(X @ C2M - self.ref_body[f], axis=-1)            # (N, B)
-            bad = ~np.all(dist <= self.fail, axis=1) | ~np.isfinite(dist).all(axis=1)
+                if self.relative:        # bodies about their root's horizontal position, rollout and reference
+                    Xr = X.copy()
+                    Xr[..., 0:2] -= Q[:, None, 0:2]
+                    ref = self.ref_body[f] @ C2M.T
+                    ref[..., 0:2] -= self.tq[f, 0:2]
+                    dist = np.linalg.norm(Xr - ref, axis=-1)                           # (N, B)
+                else:
+                    dist = np.linalg.norm(X @ C2M - self.ref_body[f], axis=-1)            # (N, B)
+            bad = ~np.all(dist[:, self.fail_mask] <= self.fail, axis=1) | ~np.isfinite(dist).all(axis=1)
+            newly = bad & ~failed
+            first_fail[newly] = h
+            fail_body[newly] = np.argmax(np.where(np.isfinite(dist[newly]) & self.fail_mask, dist[newly],
+                                                  np.where(self.fail_mask, np.inf, -np.inf)), axis=1)
             failed |= bad
             dist = np.where(np.isfinite(dist), dist, 10.0)
             with np.errstate(invalid="ignore", over="ignore"):
@@ -284,7 +297,8 @@ class SamplingMPC:
             self.best = cand[k].copy()
         best_u = _spline(self.best[None], p.horizon * K)[0, :p.every * K]
         self.last = {"cost": float(cost[k]), "cost_pd": float(cost[1]), "cost_nominal": float(cost[0]),
-                     "best": k, "failed": int(failed.sum())}
+                     "best": k, "failed": int(failed.sum()), "best_first_failed_frame": int(first_fail[k]),
+                     "best_failed_body": int(self.ids[fail_body[k]]) if fail_body[k] >= 0 else None}
         return best_u.reshape(p.every, K, -1)
 
 
