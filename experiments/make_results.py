@@ -158,6 +158,15 @@ def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
 
     if table1 is None or not seed_runs:
         return []
+    same = lambda r: (r.get("dataset"), r.get("split")) == (table1.get("dataset"), table1.get("split"))  # noqa: E731
+    other = [r for r in seed_runs if not same(r)]
+    seed_runs = [r for r in seed_runs if same(r)]
+    if not seed_runs:
+        return ["### Table 1 over training seeds", "",
+                f"Not rerun for this Table 1 (dataset {table1.get('dataset')}, split {table1.get('split')}): the seed "
+                "runs in experiments/results/seeds/ are on " + ", ".join(sorted({f"{r.get('dataset')} ({r.get('split')})"
+                                                                                for r in other}))
+                + ", so their rows are not compared with it.", ""]
     rows = {}
     for r in [table1] + seed_runs:
         for model, d in r.get("details", {}).items():
