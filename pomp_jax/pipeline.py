@@ -34,7 +34,9 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--perturb", metavar="CONFIG", default=None,
                    help="also record perturbed episodes (pomp simulate OUT --perturb CONFIG, e.g. "
                         "examples/perturb.json)")
-    p.add_argument("--config", choices=("small", "paper"), default="small", help="model sizes (default small)")
+    p.add_argument("--config", choices=("small", "medium", "paper"), default="small",
+                   help="model sizes (default small; medium: the kinematic module at 3/8 of the paper's widths, the "
+                        "PAE at the paper's sizes)")
     p.add_argument("--pae-epochs", type=int, default=30, help="epochs of each PAE stage")
     p.add_argument("--pae-lr", type=float, default=1e-4, help="AdamW learning rate of the PAE stages (1e-4)")
     p.add_argument("--epochs", type=int, default=10, help="epochs of the kinematic module")
@@ -63,7 +65,7 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         prep += ["--fps-override", str(args.fps_override)]
     if args.scale is not None:
         prep += ["--scale", str(args.scale)]
-    pae = ["--config", args.config, "--epochs", str(args.pae_epochs), "--batch-size", str(args.batch_size),
+    pae = ["--config", "paper" if args.config == "medium" else args.config, "--epochs", str(args.pae_epochs), "--batch-size", str(args.batch_size),
            "--stride", str(args.pae_stride), "--lr", str(args.pae_lr), "--seed", str(args.seed), *quiet]
     sim = ["simulate", args.out, "--workers", str(args.workers), *quiet]
     train = ["train", args.out, "--config", args.config, "--epochs", str(args.epochs),

@@ -49,6 +49,25 @@ def test_paper_preset_parameter_count(kind):
         kinematic_init(jax.random.PRNGKey(0), cfg, 545, 388, 130)
 
 
+def test_medium_preset_keeps_the_paper_structure_at_3_to_5_million_parameters():
+    """``medium`` (issue 22): the paper's structure, widths x 3/8; at least 3 M parameters on the paper's layout
+    and on a 22-joint layout (Bandai-2's), and its PFNN the published width x 3/8."""
+    from pomp_jax.kinematic.config import PFNNConfig
+    from pomp_jax.motion.layout import MotionLayout
+    paper, medium = KinematicConfig.paper(), KinematicConfig.medium(544, 388, 130)
+    assert (medium.n_experts, medium.den_blocks, medium.gate_hidden) == (paper.n_experts, paper.den_blocks,
+                                                                         paper.gate_hidden)
+    assert medium.expert_hidden * 8 == paper.expert_hidden * 3 and medium.d_w * 8 == paper.d_w * 3
+    for lay in (None, MotionLayout(num_joints=22, num_colliders=18, phase_channels=5, trajectory_samples=13)):
+        cfg = medium if lay is None else KinematicConfig.from_layout(lay, "medium")
+        shapes = jax.eval_shape(lambda k, c=cfg: kinematic_init(k, c), jax.random.PRNGKey(0))
+        assert 3e6 <= count_params(shapes) <= 5e6
+    assert PFNNConfig.medium(544, 388).hidden * 8 == PFNNConfig.paper().hidden * 3
+    with pytest.raises(PompInputError):
+        KinematicConfig.from_layout(MotionLayout(num_joints=22, num_colliders=18, phase_channels=5,
+                                                 trajectory_samples=13), "large")
+
+
 def test_inference_shape_determinism_and_steps(params):
     b = _batch()
     y1 = apply_jit(params, TINY, b["x"], b["gate_in"], key=jax.random.PRNGKey(3))

@@ -97,22 +97,32 @@ class KinematicConfig:
     @classmethod
     def from_layout(cls, layout, preset: str = "paper", **changes) -> "KinematicConfig":
         """Sizes and gating slice from a ``pomp_jax.motion.layout.MotionLayout`` (anything with d_x, d_y and a
-        gate_slice ``slice``); ``preset`` "paper" or "small"."""
+        gate_slice ``slice``); ``preset`` "paper", "medium" or "small"."""
         sl = layout.gate_slice
         kw = dict(d_x=int(layout.d_x), d_y=int(layout.d_y), d_gate=int(sl.stop - sl.start),
                   gate_slice=(int(sl.start), int(sl.stop)))
         kw.update(changes)
         if preset == "paper":
             return cls.paper(**kw)
+        if preset == "medium":
+            return cls.medium(**kw)
         if preset == "small":
             return cls.small(**kw)
-        raise PompInputError(f"preset={preset!r}; expected 'paper' or 'small'", field="preset")
+        raise PompInputError(f"preset={preset!r}; expected 'paper', 'medium' or 'small'", field="preset")
 
     @classmethod
     def paper(cls, d_x: int = PAPER_D_X, d_y: int = PAPER_D_Y, d_gate: int = PAPER_D_GATE,
               **changes) -> "KinematicConfig":
         """Paper sizes: 8 experts x 3 layers x 1024, N = 1000, 5 DDIM steps; ~22.45M params for the CMU layout."""
         return cls(d_x=d_x, d_y=d_y, d_gate=d_gate, **changes)
+
+    @classmethod
+    def medium(cls, d_x: int, d_y: int, d_gate: int, **changes) -> "KinematicConfig":
+        """The paper's structure with its widths x 3/8 (experts and motion codes 384, denoiser 96, time 48):
+        about 3.9 M parameters on the Bandai-2 layout (22 joints), trainable on a CPU (issue 22)."""
+        base = dict(expert_hidden=384, d_w=384, den_hidden=96, time_dim=48)
+        base.update(changes)
+        return cls(d_x=d_x, d_y=d_y, d_gate=d_gate, **base)
 
     @classmethod
     def small(cls, d_x: int, d_y: int, d_gate: int, **changes) -> "KinematicConfig":
@@ -148,6 +158,13 @@ class PFNNConfig:
     @classmethod
     def paper(cls, d_x: int = PAPER_D_X, d_y: int = PAPER_D_Y, **changes) -> "PFNNConfig":
         return cls(d_x=d_x, d_y=d_y, **changes)
+
+    @classmethod
+    def medium(cls, d_x: int, d_y: int, **changes) -> "PFNNConfig":
+        """The published width x 3/8 (192), as the kinematic module's ``medium``."""
+        base = dict(hidden=192)
+        base.update(changes)
+        return cls(d_x=d_x, d_y=d_y, **base)
 
     @classmethod
     def small(cls, d_x: int, d_y: int, **changes) -> "PFNNConfig":

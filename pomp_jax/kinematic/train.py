@@ -41,7 +41,7 @@ from pomp_jax.optim import OptimConfig
 from pomp_jax.training import TrainConfig, fit
 
 MODELS = ("pomp", "pomp-moe", "pfnn")
-PRESETS = ("small", "paper")
+PRESETS = ("small", "medium", "paper")
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def model_config(model: str, preset: str, layout: MotionLayout, dropout: float =
     """The model config for a layout: POMP (Ortho-MoE), POMP-MoE (standard MoE) or PFNN, small or paper;
     ``changes`` override config fields."""
     if model == "pfnn":
-        ctor = PFNNConfig.small if preset == "small" else PFNNConfig.paper
+        ctor = {"small": PFNNConfig.small, "medium": PFNNConfig.medium}.get(preset, PFNNConfig.paper)
         return ctor(d_x=layout.d_x, d_y=layout.d_y, dropout=dropout, **changes)
     kind = "ortho" if model == "pomp" else "moe"
     return KinematicConfig.from_layout(layout, preset, encoder_kind=kind, dropout=dropout, **changes)
