@@ -30,6 +30,7 @@ from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.dataset_sim import choose_reference_clip, prepare_config  # noqa: E402
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
 from pomp_jax.sim.wrench import pooled_summary  # noqa: E402
+from pomp_jax.eval.clips import recorded_clips  # noqa: E402
 from pomp_jax.eval.release import release_record  # noqa: E402
 
 
@@ -67,7 +68,7 @@ def main(argv=None) -> dict:
     sim_cfg = simulate_overrides(args.set)
     clips = ds.manifest["clips"]
     by: dict[str, list[str]] = {}
-    for n in ds.clip_names(args.split):
+    for n in recorded_clips(ds, args.split):      # recorded motion: not the perturbed episodes or terrain variants
         by.setdefault(clips[n]["labels"].get("content", "?"), []).append(n)
     names = []
     for c, ns in sorted(by.items()):
