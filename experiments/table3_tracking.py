@@ -45,6 +45,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--bounds", type=float, nargs="+", default=[SimulateConfig.root_bound, 0.0])
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="SimulateConfig overrides, e.g. interpolate_targets=false substeps=6")
+    ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="the MPC's parameters with --set controller=mpc (sim.mpc.MPCConfig fields, as pomp simulate "
+                         "--mpc)")
     ap.add_argument("--smoke", action="store_true", help="the tiny synthetic dataset of the other smoke modes, "
                     "no retargeting fit (retarget_steps=0): checks the script in seconds; numbers mean nothing")
     ap.add_argument("--work", default=None, help="smoke dataset folder (default: a temp dir)")
@@ -66,6 +69,9 @@ def main(argv=None) -> dict:
     else:
         ds = PreparedDataset(args.dataset)
     sim_cfg = simulate_overrides(args.set)
+    if args.mpc:
+        from pomp_jax.sim.replay import mpc_config
+        sim_cfg = replace(sim_cfg, mpc=mpc_config(args.mpc))
     clips = ds.manifest["clips"]
     by: dict[str, list[str]] = {}
     for n in recorded_clips(ds, args.split):      # recorded motion: not the perturbed episodes or terrain variants
@@ -102,7 +108,8 @@ def main(argv=None) -> dict:
               for g in summary]
     print("\n" + "\n".join(table))
     res = {"experiment": "table3", **record, "dataset": str(ds.path),
-           "split": args.split, "release": release, "every": args.every, "set": list(args.set), "summary": summary,
+           "split": args.split, "release": release, "every": args.every, "set": list(args.set),
+           "mpc": list(args.mpc), "summary": summary,
            "table": "\n".join(table), "rows": rows}
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))
