@@ -147,3 +147,37 @@ def test_set_reference_plans_as_the_clip_slice(walk):
     b = part.plan(d, 0)
     np.testing.assert_array_equal(a, b)
     assert whole.last == part.last
+
+
+def test_relative_scoring_and_failure_mask(walk):
+    """``SamplingMPC(relative=True)`` scores the bodies about their root's horizontal position: a reference (its
+    bodies and its root) moved 5 m sideways fails every rollout in world scoring but none in relative scoring; ``fail_mask`` all False fails
+    none either; ``last`` names the best candidate's first failing frame and body."""
+    import mujoco
+    from pomp_jax.sim.mpc import SamplingMPC, references
+    rep, t = _targets(walk, replace(BASE, controller="mpc"))
+    kp = np.asarray(t.runner.controller.kp, np.float64)
+    fps, K = float(walk[0].fps), rep.cfg.substeps
+    sp, vref, vc = references(t.model, t.target_qpos, fps, K)
+    ids = np.asarray(t.body_ids)
+    cfg = MPCConfig(samples=4, horizon=6)
+    moved = t.ref + np.array([5.0, 0.0, 0.0])                  # canonical x: sideways, not vertical
+    tq = t.target_qpos.copy()
+    tq[:, 1] += 5.0                                            # the targets' root with it (MuJoCo y = canonical x)
+
+    def plan(**kw):
+        ctl = SamplingMPC(t.model, kp, sp, vref, tq, moved, ids, rep.cfg.fail_distance, cfg, **kw)
+        d = mujoco.MjData(ctl.model)
+        d.qpos[:], d.qvel[:] = t.target_qpos[10], vc[10]
+        mujoco.mj_forward(ctl.model, d)
+        u = ctl.plan(d, 10)
+        assert u.shape[0] == cfg.every and np.isfinite(u).all()
+        return ctl.last
+
+    world = plan()
+    assert world["failed"] == cfg.samples and world["best_first_failed_frame"] == 0
+    assert world["best_failed_body"] in set(ids.tolist())
+    rel = plan(relative=True)
+    assert rel["failed"] == 0 and rel["best_first_failed_frame"] == -1 and rel["best_failed_body"] is None
+    masked = plan(fail_mask=np.zeros(len(ids), bool))
+    assert masked["failed"] == 0

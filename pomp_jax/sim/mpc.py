@@ -155,7 +155,12 @@ class SamplingMPC:
     assist, ``experiments/research_controllers.py: assist_wrench``; None: none), written into
     ``qfrc_applied[0:6]`` in the rollouts and the character's steps alike. ``self.model`` is the spring model
     that the rollouts and the character both run on. ``set_reference`` swaps the reference arrays for a
-    closed loop that knows its reference a horizon at a time (``experiments/closed_loop_mpc.py``)."""
+    closed loop that knows its reference a horizon at a time (``experiments/closed_loop_mpc.py``). ``relative``:
+    the body term and the failure rule on positions about each one's root, horizontally (the rollout's root
+    ``qpos[0:2]``, the reference's ``tq[:, 0:2]``; the closed-loop experiment); ``fail_mask`` (B,) bool: the
+    tracked bodies the failure rule reads (default all). ``last`` after a plan: the best candidate's cost, the
+    PD's and the nominal's, how many candidates failed, and the best one's first failing horizon frame (-1: none)
+    and body id (None)."""
 
     def __init__(self, model: mujoco.MjModel, kp: np.ndarray, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray,
                  ref_body: np.ndarray, body_ids, fail_distance: float, config: MPCConfig = MPCConfig(),
