@@ -65,7 +65,8 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         prep += ["--fps-override", str(args.fps_override)]
     if args.scale is not None:
         prep += ["--scale", str(args.scale)]
-    pae = ["--config", "paper" if args.config == "medium" else args.config, "--epochs", str(args.pae_epochs), "--batch-size", str(args.batch_size),
+    pae_config = "paper" if args.config == "medium" else args.config          # the PAE has no medium size
+    pae = ["--config", pae_config, "--epochs", str(args.pae_epochs), "--batch-size", str(args.batch_size),
            "--stride", str(args.pae_stride), "--lr", str(args.pae_lr), "--seed", str(args.seed), *quiet]
     sim = ["simulate", args.out, "--workers", str(args.workers), *quiet]
     train = ["train", args.out, "--config", args.config, "--epochs", str(args.epochs),

@@ -23,7 +23,8 @@ def _positive(text: str) -> int:
 def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="prepared dataset folder (pomp prepare; pomp phase for the phase slots)")
     p.add_argument("--config", choices=PRESETS, default="small",
-                   help="model size preset (default small; medium = the paper's structure at 3/8 of its widths, about 3.9M parameters; paper = 22.45M-parameter POMP)")
+                   help="model size preset (default small; medium = the paper's structure at 3/8 of its widths, "
+                        "about 3.9M parameters; paper = 22.45M-parameter POMP)")
     p.add_argument("--model", choices=("pomp", "pomp-moe", "pfnn"), default="pomp",
                    help="POMP (Ortho-MoE), POMP-MoE (standard MoE encoder) or the PFNN baseline")
     p.add_argument("--epochs", type=_positive, default=10)

@@ -21,7 +21,7 @@ from mujoco import rollout
 
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.clearance import clearance
-from pomp_jax.sim.contacts import c_geom_contact_forces, c_geom_contact_forces_batch
+from pomp_jax.sim.contacts import c_geom_contact_forces_batch
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.faults import FaultConfig
 from pomp_jax.sim.pd_batch import batch_torques
@@ -106,21 +106,20 @@ class CSim:
     def begin_frame(self, target_qpos: np.ndarray, pushes=None, pull=None, track_velocity: str | None = None,
                     lift=None):
         """Start a frame toward target qpos (nq,): its set points (substeps, nq), target velocity (nv,) or None
-        and dof scale (nv,) or None (the controller's NumPy path); resets the frame's accumulators. ``lift``:
+        and dof scale (nv,) or None (the controller's NumPy path); resets the frame's push accumulator. ``lift``:
         the set point's lift (qpos -> qpos; None: this engine's own, ``clearance`` of that one qpos)."""
         ctrl = self.controller
         tq, tqs, tv = ctrl.set_points_np(target_qpos, self.prev_target, self._lift if lift is None else lift,
                                          track_velocity)
         self.prev_target = tq.copy()
         self._pushes, self._pull = pushes, pull
-        self._acc = np.zeros((len(self._geoms), 3))
         self._ext_sum = np.zeros((self.model.nbody, 3))
         return tqs, tv, ctrl.dof_scale_np(pull)
 
-    def substep(self, k: int, qfrc: np.ndarray, contacts: bool = True) -> None:
+    def substep(self, k: int, qfrc: np.ndarray) -> None:
         """Physics substep ``k`` of the frame with generalised forces ``qfrc`` (nv,) in ``qfrc_applied``: the
-        frame's pushes / pulls in ``xfrc_applied``, ``mj_step``, the contact forces (``contacts`` False: left to
-        the caller, ``step_frame``, which decodes them and measures the wrench for all engines at once)."""
+        frame's pushes / pulls in ``xfrc_applied``, ``mj_step`` (the contact forces and the wrench measure are
+        ``step_frame``'s, for all engines at once)."""
         d = self.data
         d.qfrc_applied[:] = qfrc
         if self._pushes is not None or self._pull is not None:
@@ -128,15 +127,13 @@ class CSim:
             d.xfrc_applied[:] = ext
             self._ext_sum += ext[:, :3]
         mujoco.mj_step(self.model, d)
-        if contacts and d.ncon:
-            self._acc += c_geom_contact_forces(self.model, d)[self._geoms]
 
-    def end_frame(self, force: np.ndarray, torque: np.ndarray) -> np.ndarray:
-        """Close the frame whose substeps' external-wrench ratios were ``force``, ``torque`` (K,): its wrench
-        into ``self.wrench``, frame + 1; returns the impulses (C, 3) N s in canonical world axes."""
+    def end_frame(self, force: np.ndarray, torque: np.ndarray, acc: np.ndarray) -> np.ndarray:
+        """Close the frame whose substeps' external-wrench ratios were ``force``, ``torque`` (K,) and whose
+        colliders' contact forces summed over the substeps ``acc`` (C, 3) N, MuJoCo world axes: its wrench into
+        ``self.wrench``, frame + 1; returns the impulses (C, 3) N s in canonical world axes."""
         pushes, pull = self._pushes, self._pull
         perturbed = pushes is not None or pull is not None
-        acc = self._acc
         if perturbed:
             self.data.xfrc_applied[:] = 0.0
             acc = acc + self._onto @ self._ext_sum
@@ -225,12 +222,10 @@ def step_frame(sims, target_qpos: np.ndarray, pushes=None, pull=None, root_scale
         tau = batch_torques(ctrl, np.stack([d.qpos for d in datas]), np.stack([d.qvel for d in datas]), tqs[k],
                             tv, rs, dof)
         for s, t in zip(sims, tau):
-            s.substep(k, t, contacts=False)
+            s.substep(k, t)
         acc += c_geom_contact_forces_batch(model, datas)[:, first._geoms]
         force[:, k], torque[:, k] = first._measure.ratios_batch(model, datas, tau)
-    for s, a in zip(sims, acc):
-        s._acc = a
-    return np.stack([s.end_frame(force[j], torque[j]) for j, s in enumerate(sims)])
+    return np.stack([s.end_frame(force[j], torque[j], acc[j]) for j, s in enumerate(sims)])
 
 
 def check_states(sims, saved, imps: np.ndarray, config: FaultConfig | None = FaultConfig()

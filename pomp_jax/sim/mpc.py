@@ -282,8 +282,8 @@ class SamplingMPC:
             bad = ~np.all(dist[:, self.fail_mask] <= self.fail, axis=1) | ~np.isfinite(dist).all(axis=1)
             newly = bad & ~failed
             first_fail[newly] = h
-            fail_body[newly] = np.argmax(np.where(np.isfinite(dist[newly]) & self.fail_mask, dist[newly],
-                                                  np.where(self.fail_mask, np.inf, -np.inf)), axis=1)
+            worst = np.where(self.fail_mask, np.where(np.isfinite(dist), dist, np.inf), -np.inf)   # (N, B)
+            fail_body[newly] = np.argmax(worst[newly], axis=1)
             failed |= bad
             dist = np.where(np.isfinite(dist), dist, 10.0)
             with np.errstate(invalid="ignore", over="ignore"):
