@@ -7,9 +7,9 @@ Departures measured at inference (``eval.config.EvalConfig``):
 - the artificial frames' residual faded out instead of held (inference window mode "fade" -> "hold");
 - the normalised inputs clipped to +-2 standard deviations (``input_clip`` -> None).
 
-Departures of the training (the self-distillation term of the kinematic loss, the cos^2 orthogonality penalty)
-need a retrained model: ``--trained ROW=CHECKPOINT`` gives one (``pomp train ... --diffusion-weight 0`` or
-``--ortho-form raw``, otherwise the defaults' recipe: its config must differ from the defaults' checkpoint in the
+Training-time rows (the self-distillation term of the kinematic loss off; the orthogonality penalty on cosines
+instead of the paper's raw dot products) need a retrained model: ``--trained ROW=CHECKPOINT`` gives one (``pomp
+train ... --diffusion-weight 0`` or ``--ortho-form cosine``, otherwise the defaults' recipe: its config must differ from the defaults' checkpoint in the
 row's field alone, and its training record match), evaluated with the loop's defaults; without one a row is listed
 as not measured. ``--kinematic`` / ``--pae`` evaluate checkpoints other than ``--model``'s folder. Per row and seed: FMD, foot skating, jerk, tracking
 success, the external wrench's share of physics steps above 5 % outside pushes (and MPJPE, resets); per row
@@ -58,13 +58,15 @@ ROWS = {
 NOT_MEASURED = {
     "self-distillation term off": "training: the kinematic loss's denoising term on the model's own codes "
                                   "(KinematicConfig.diffusion_weight) needs a retrained model",
-    "raw <w_i, w_j> penalty for cos^2": "training: the Ortho-MoE penalty on normalised cosines "
-                                        "(kinematic.moe.ortho_penalty) needs a retrained model",
+    "cos^2 penalty for raw <w_i, w_j>": "training: the Ortho-MoE penalty on normalised cosines instead of the "
+                                        "paper's raw dot products (kinematic.moe.ortho_penalty) needs a retrained "
+                                        "model",
 }
-# training-time rows -> KinematicConfig fields of the retrained checkpoint (--trained ROW=CHECKPOINT)
+# training-time rows -> KinematicConfig fields of the retrained checkpoint (--trained ROW=CHECKPOINT); the
+# defaults follow the paper's raw penalty, so its cos^2 form is a row switched on
 TRAINED = {
     "self-distillation term off": {"diffusion_weight": 0.0},
-    "raw <w_i, w_j> penalty for cos^2": {"ortho_form": "raw"},
+    "cos^2 penalty for raw <w_i, w_j>": {"ortho_form": "cosine"},
 }
 METRICS = ("fmd", "foot_skating", "jerk", "success_rate", "ext_share_above", "mpjpe_mm", "resets")
 
@@ -170,6 +172,7 @@ def trained_rows(specs: list[str], defaults_checkpoint: Path) -> dict[str, Path]
     seed, pairs) is the same, so the row measures the one switch."""
     from pomp_jax import checkpoint
     from pomp_jax.errors import PompInputError
+    from pomp_jax.kinematic.io import LEGACY_ORTHO_FORM
 
     out = {}
     ref = checkpoint.load_meta(defaults_checkpoint) if specs else None
@@ -179,9 +182,9 @@ def trained_rows(specs: list[str], defaults_checkpoint: Path) -> dict[str, Path]
             raise PompInputError(f"--trained {spec!r}: expected ROW=CHECKPOINT with ROW one of {list(TRAINED)}",
                                  field="trained")
         meta = checkpoint.load_meta(path)
-        defaults_cfg = {"ortho_form": "cosine", **ref["model_config"]}
+        defaults_cfg = {"ortho_form": LEGACY_ORTHO_FORM, **ref["model_config"]}
         want = {**defaults_cfg, **TRAINED[row]}
-        got = {"ortho_form": "cosine", **meta["model_config"]}
+        got = {"ortho_form": LEGACY_ORTHO_FORM, **meta["model_config"]}
         diff = {k: (want[k], got.get(k)) for k in want if got.get(k) != want[k]}
         if diff or meta.get("model") != ref.get("model"):
             raise PompInputError(f"--trained {row!r}: {path}'s model ({meta.get('model')}) config differs from the "

@@ -321,6 +321,37 @@ def ablation_margins(r: dict, defaults: str = "defaults") -> list[str]:
     return out
 
 
+def ablation_verdicts(r: dict, defaults: str = "defaults") -> list[str]:
+    """Per row against the defaults on the motion measures (FMD, skating, jerk, success): where it is better and
+    where worse with the two rows' seed ranges apart; a row beats the defaults when it is better on more of them
+    than worse. Ends with whether the defaults are the measured best."""
+    rows = {k: v for k, v in r["rows"].items() if k != defaults}
+    d = r["rows"].get(defaults)
+    if d is None or not rows:
+        return []
+    measures = ABLATION_COLUMNS[:4]
+    out, beaten = [], []
+    for name, row in rows.items():
+        better, worse = [], []
+        for key, label, _, higher in measures:
+            a, b = row["mean"].get(key), d["mean"].get(key)
+            if a is None or b is None:
+                continue
+            apart = row["range"][key][0] > d["range"][key][1] or row["range"][key][1] < d["range"][key][0]
+            if apart:
+                (better if (a > b) == higher else worse).append(label)
+        beats = len(better) > len(worse)
+        beaten += [name] if beats else []
+        out.append(f"- {name}: better on {', '.join(better) or 'none'}; worse on {', '.join(worse) or 'none'}"
+                   + (": it beats the defaults." if beats else "."))
+    head = ["Each row against the defaults on the motion measures (FMD, foot skating, jerk, tracking success), "
+            "counting only margins with the two rows' seed ranges apart:", ""]
+    tail = ["", "The defaults are the measured best: no row is better than them on more of these measures than it is "
+                "worse." if not beaten else f"The defaults are not the measured best: {', '.join(beaten)} "
+                                            "beat them on more measures than they lose."]
+    return head + out + tail + [""]
+
+
 def _repo_path(path: str) -> str:
     """A file path as the same string on every checkout: the part from the package folder on when it lies in one
     (``/any/clone/pomp_jax/assets/x.npz`` and ``pomp_jax/assets/x.npz`` agree), else the resolved path."""
@@ -380,15 +411,17 @@ def ablation_section(r: dict, spread: dict | None = None) -> list[str]:
     if margins:
         out += ["The defaults' margin over each row (the row's mean minus the defaults'; lower is better but for "
                 "tracking success):", ""] + margins + [""]
+    out += ablation_verdicts(r)
     out += defaults_spread(r, spread)
     out += ["What is switched (docs/phase.md, docs/usage.md): `phase_smoothing` the phase-locked filter on the phase "
             "encoding module's output (0: the module's output as it is); `window_mode` the artificial frames of the "
             "inference window (\"hold\": the residual applied unchanged, the paper's reading; \"fade\": ramped "
             "out); `input_clip` the bound on the normalised inputs (None: unclipped). The training-time "
-            "departures (`diffusion_weight` the self-distillation term of the kinematic loss, 0: the paper's eq. 5 "
-            "alone; `ortho_form` the orthogonality penalty, \"raw\": <w_i, w_j>^2 as the paper writes it) are "
-            "measured on a model retrained with the defaults' recipe and that one switch (rows marked retrained; "
-            "a row without one is listed as not measured)."] + retrained_files(r) + [""]
+            "rows (`diffusion_weight` the self-distillation term of the kinematic loss, 0: the paper's eq. 5 "
+            "alone; `ortho_form` the orthogonality penalty, \"cosine\": mean cos^2(w_i, w_j) instead of the "
+            "default \"raw\" <w_i, w_j>^2 as the paper writes it) are measured on a model retrained with the "
+            "defaults' recipe and that one switch (rows marked retrained; a row without one is listed as not "
+            "measured)."] + retrained_files(r) + [""]
     return out + _provenance(r) + [""]
 
 

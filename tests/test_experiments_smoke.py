@@ -242,9 +242,9 @@ def test_ablation_smoke_and_its_section(work):
         m = row["mean"]
         assert m["foot_skating"] >= 0 and m["jerk"] > 0 and 0 <= m["success_rate"] <= 1
         assert 0 <= m["ext_share_above"] <= 1 and row["range"]["jerk"][0] == row["range"]["jerk"][1] == m["jerk"]
-    assert list(saved["not_measured"]) == ["raw <w_i, w_j> penalty for cos^2"] and saved["model_files"]["pae"]["sha256"]
+    assert list(saved["not_measured"]) == ["cos^2 penalty for raw <w_i, w_j>"] and saved["model_files"]["pae"]["sha256"]
     assert res["mocap"]["jerk"] > 0
     text = _script("make_results").main([str(work / "abl" / "ablation.json"), "--out", str(work / "abl.md")])
     assert "## The loop's departures from the paper, on and off" in text and "| defaults | (the loop's defaults) |" in text
-    assert "| raw <w_i, w_j> penalty for cos^2 | not measured: training" in text and "- jerk (m/s^3): defaults" in text
+    assert "| cos^2 penalty for raw <w_i, w_j> | not measured: training" in text and "- jerk (m/s^3): defaults" in text
     assert "| self-distillation term off | diffusion_weight -> 0.0 (retrained) |" in text

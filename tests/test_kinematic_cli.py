@@ -144,7 +144,7 @@ def test_tiny_pomp_overfits_a_few_real_frames(data_root, tmp_path):
     ev = jax.jit(make_eval_fn(cfg))
     before = float(ev(params, data))
     res = fit(make_loss_fn(cfg), params, data,
-              TrainConfig(epochs=150, batch_size=64, progress=False,
+              TrainConfig(epochs=300, batch_size=64, progress=False,
                           optim=OptimConfig(lr=1e-2, weight_decay=0.0, first_period_epochs=1000)))
     after = float(ev(res.params, data))
     print(f"real-frame overfit: MSE {before:.3f} -> {after:.4f} (normalised units, 64 frames)")

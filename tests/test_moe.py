@@ -69,15 +69,17 @@ def test_pairwise_cosine_values():
 
 
 def test_raw_ortho_form_penalises_dot_products_not_cosines():
-    """The ablation's raw <w_i, w_j>^2: scaling the codes scales it by the 4th power, the cosine form not at all."""
+    """The default (the paper's raw <w_i, w_j>^2): scaling the codes scales it by the 4th power, the cosine
+    form (the ablation) not at all."""
     from pomp_jax.kinematic.moe import pairwise_dot_sq
 
     w = jax.random.normal(jax.random.PRNGKey(3), (2, 4, 6))
     gram = jnp.einsum("bid,bjd->bij", w, w)
     iu, ju = jnp.triu_indices(4, 1)
-    assert float(ortho_penalty(w, "raw")) == pytest.approx(float(jnp.mean(gram[:, iu, ju] ** 2)), rel=1e-5)
+    assert float(ortho_penalty(w)) == pytest.approx(float(jnp.mean(gram[:, iu, ju] ** 2)), rel=1e-5)
+    assert CFG.ortho_form == "raw"
     assert float(pairwise_dot_sq(0.5 * w)) == pytest.approx(float(pairwise_dot_sq(w)) / 16, rel=1e-5)
-    assert float(ortho_penalty(0.5 * w)) == pytest.approx(float(ortho_penalty(w)), rel=1e-4)
+    assert float(ortho_penalty(0.5 * w, "cosine")) == pytest.approx(float(ortho_penalty(w, "cosine")), rel=1e-4)
     assert float(pairwise_dot_sq(jnp.eye(4)[None])) == 0.0
     with pytest.raises(PompInputError, match="ortho_form"):
         replace(CFG, ortho_form="dot")
@@ -94,8 +96,10 @@ def test_shape_errors_are_clear():
         encoder_apply(params, CFG, x[:, :3], g)
 
 
-def test_penalty_makes_expert_outputs_more_orthogonal():
-    """Same random regression task trained with and without the penalty: the pairwise cos^2 is lower with it."""
+@pytest.mark.parametrize("form", ["raw", "cosine"])
+def test_penalty_makes_expert_outputs_more_orthogonal(form):
+    """Same random regression task trained with and without the penalty (either form): the pairwise cos^2 is
+    lower with it."""
     cfg = CFG
     key = jax.random.PRNGKey(3)
     x = jax.random.normal(key, (64, cfg.d_x))
@@ -106,7 +110,7 @@ def test_penalty_makes_expert_outputs_more_orthogonal():
 
     def loss(p, weight):
         w, _, w_k = encoder_apply(p["enc"], cfg, x, g)
-        return jnp.mean((nn.dense(p["head"], w) - y) ** 2) + weight * ortho_penalty(w_k)
+        return jnp.mean((nn.dense(p["head"], w) - y) ** 2) + weight * ortho_penalty(w_k, form)
 
     @jax.jit
     def train(p, weight):

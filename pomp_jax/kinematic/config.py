@@ -41,9 +41,9 @@ class KinematicConfig:
     expert_hidden: int = 1024            # hidden width of each expert branch (3 dense layers in all)
     d_w: int = 1024                      # principal component / phase motion embedding size
     dropout: float = 0.3
-    ortho_weight: float = 0.1            # weight of the mean squared pairwise cosine of the w_k
-    ortho_form: str = "cosine"           # "cosine": mean cos^2(w_i, w_j); "raw": mean <w_i, w_j>^2 (the paper's
-                                         # <w_i, w_j> = 0 as written; an ablation, docs/kinematic.md)
+    ortho_weight: float = 0.1            # weight of the orthogonality penalty on the w_k
+    ortho_form: str = "raw"              # "raw": mean <w_i, w_j>^2 (the paper's <w_i, w_j> = 0 as written);
+                                         # "cosine": mean cos^2(w_i, w_j) (an ablation, docs/kinematic.md)
     # diffusion
     n_diffusion: int = 1000              # N forward steps
     beta_start: float = 1e-4             # linear beta schedule (DDPM / DDIM / Analytic-DPM "LS")

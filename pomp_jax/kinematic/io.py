@@ -43,6 +43,10 @@ def default_out(dataset: str | Path, model: str, preset: str) -> Path:
     return Path(dataset) / "models" / f"{model}-{preset}.npz"
 
 
+# checkpoints written before KinematicConfig.ortho_form existed were trained with the cos^2 penalty
+LEGACY_ORTHO_FORM = "cosine"
+
+
 def _config_from_meta(meta: dict):
     mc = dict(meta["model_config"])
     if meta["model"] == "pfnn":
@@ -50,6 +54,7 @@ def _config_from_meta(meta: dict):
     for k in ("gate_slice", "gate_hidden"):
         if mc.get(k) is not None:
             mc[k] = tuple(mc[k])
+    mc.setdefault("ortho_form", LEGACY_ORTHO_FORM)
     return KinematicConfig(**mc)
 
 

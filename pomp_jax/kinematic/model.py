@@ -14,7 +14,7 @@ Training loss (``kinematic_loss``), see docs/kinematic.md:
     denoise = MSE(D_theta(z_n, n, w), sg(z0)),  n ~ U{1..N}, z_n ~ q(z_n | sg(z0))  (denoising score matching
                                             on the codes the model itself produces; makes eps_theta a noise
                                             predictor of the forward process at every n, as Gamma needs)
-    ortho   = mean_{b, i<j} cos^2(w_i, w_j)   (Ortho-MoE only; cfg.ortho_form "raw": <w_i, w_j>^2)
+    ortho   = mean_{b, i<j} <w_i, w_j>^2      (Ortho-MoE only; cfg.ortho_form "cosine": cos^2(w_i, w_j))
     loss    = rec + diffusion_weight * denoise + ortho_weight * ortho
 """
 

@@ -122,12 +122,12 @@ def pairwise_dot_sq(w_k: jax.Array) -> jax.Array:
     return jnp.mean(gram[:, iu, ju] ** 2)
 
 
-def ortho_penalty(w_k: jax.Array | None, form: str = "cosine") -> jax.Array:
-    """Orthogonality penalty of the paper's <w_i, w_j> = 0 (i != j): mean squared pairwise cosine
-    (``form`` "cosine", the default) or mean squared raw dot product ("raw", the paper's form as written).
+def ortho_penalty(w_k: jax.Array | None, form: str = "raw") -> jax.Array:
+    """Orthogonality penalty of the paper's <w_i, w_j> = 0 (i != j): mean squared raw dot product (``form``
+    "raw", the paper's form as written, the default) or mean squared pairwise cosine ("cosine").
 
-    Normalised (cosine) by default: the raw form can be driven to zero by shrinking all w_k (the next layers
-    rescale freely), which says nothing about their directions. Zero for "moe".
+    The cosine form ignores the w_k's scale (the raw one can also be lowered by shrinking every w_k); it measured
+    worse on real data (docs/results.md, the ablation), so it is an option. Zero for "moe".
     """
     if w_k is None:
         return jnp.zeros(())
