@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -116,7 +117,7 @@ def fmd_scale_section(r: dict) -> list[str]:
                 f"mocap row ({'same windows' if chk['matches'] else 'MISMATCH'}).", ""]
     out += [fmd_scale_note(r), ""]
     if r.get("figure"):
-        out += [f"Figure: `{r['figure']}`", ""]
+        out += [figure_line(r), ""]
     return out + _provenance(r) + [""]
 
 
@@ -541,6 +542,8 @@ def section(r: dict, spread: dict | None = None) -> list[str]:
                  "styles": "#styles"}
         out += ["Paper:", "", markdown_table(paper, columns=cols, headers=heads, row_header="Paper").rstrip(), ""]
         out += _ordering(r)
+        if r.get("figure"):
+            out += [figure_line(r), ""]
     else:
         rows = {}
         for run in r.get("runs", []):
@@ -561,7 +564,7 @@ def section(r: dict, spread: dict | None = None) -> list[str]:
             out += [f"Over seeds {', '.join(str(x) for x in r['seeds'])} (the table above is seed {r['seeds'][0]}):",
                     "", markdown_table(per, row_header="Seed").rstrip(), ""]
         if r.get("figure"):
-            out += [f"Figure: `{r['figure']}`", ""]
+            out += [figure_line(r), ""]
     note = NOTES.get(name)
     out += ([note(r), ""] if note else []) + _provenance(r) + [""]
     return out
@@ -645,6 +648,23 @@ def summary(runs: dict) -> list[str]:
             "(CPU-sized models on Bandai-Namco 2, not the paper's setting):", ""] + out + ["", why_note(real), ""]
 
 
+def figure_line(r: dict) -> str:
+    """The result's figure as a Markdown image (``figure`` the path ``place_figure`` set)."""
+    return f"![{Path(r['figure']).stem}]({r['figure']})"
+
+
+def place_figure(r: dict, json_file: Path) -> None:
+    """Point a result's ``figure`` at the PNG of the same name beside its JSON file when there is one (a release's
+    figures are written outside the checkout, then copied into experiments/results/ with the JSON): relative to
+    docs/ when it lies in the checkout (the page is docs/results.md), else absolute."""
+    if not isinstance(r, dict) or not r.get("figure"):
+        return
+    beside = Path(json_file).resolve().parent / Path(r["figure"]).name
+    where = beside if beside.exists() else Path(r["figure"]).resolve()
+    inside = where.is_relative_to(REPO.resolve())
+    r["figure"] = Path(os.path.relpath(where, REPO.resolve() / "docs")).as_posix() if inside else str(where)
+
+
 def main(argv: list[str] | None = None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("results", nargs="*", help=f"JSON files (default {RESULTS}/*.json)")
@@ -654,6 +674,7 @@ def main(argv: list[str] | None = None) -> str:
     runs = {}
     for f in files:
         r = json.loads(Path(f).read_text())
+        place_figure(r, f)
         if isinstance(r, dict) and r.get("experiment") == "table3":      # one file per split
             runs.setdefault("table3", {"experiment": "table3", "runs": []})["runs"].append(r)
         elif isinstance(r, dict) and r.get("experiment") in ELSEWHERE:
