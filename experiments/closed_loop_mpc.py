@@ -13,7 +13,13 @@ push, with the residual root bound at 0 (``Bundle.root_bound = 0``: the PD's roo
   1..H-1 the current target held (``hold``, v* = 0), extrapolated with v (``velocity``: every dof) or with the
   root's horizontal and angular velocity only (``root``: joints held). The plan's first frame is applied
   (``SamplingMPC.apply`` on the spring model, the package PD with its kp as joint stiffness); the simulated state
-  is written back into the runner's ``CSim`` so the loop's feedback and ramp read it.
+  is written back into the runner's ``CSim`` so the loop's feedback and ramp read it;
+* ``mpc-lookahead``: rows 1..H-1 the loop's own network stages run H frames ahead on a copy of the state each
+  frame (``LookaheadLoop``), then discarded; ``mpc-buffer``: the network stages commit to their targets H frames
+  ahead (``BufferedLoop``), so the horizon is the future that will come, at the price of no feedback from the
+  simulator into the network; ``mpc-predicted``: the same, with the network's feedback for the frame it
+  commits to last taken from the MPC's best rollout at the horizon's end (``SamplingMPC.predicted``: the
+  simulated pose and contact impulses H frames ahead, a physical state as in the loop).
 
 Reported per arm (``--out`` JSON): falls (root below half its standing height, ``outputs.rollout_metrics``) and
 the first fall frame, MPJPE of the simulated joints against the kinematic target (mm), progress along the path
@@ -40,8 +46,9 @@ import numpy as np
 
 from pomp_jax.bundle import load_bundle
 from pomp_jax.demo import DEFAULT_MODEL, DEFAULT_PATH, DemoOptions, demo_controls
+from pomp_jax.provenance import code_state
 from pomp_jax.outputs import path_following, rollout_metrics, world_positions
-from pomp_jax.realtime import HostLoop
+from pomp_jax.realtime import HostLoop, _feedback_batch, _kinematic_batch
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.clearance import blend_poses
 from pomp_jax.sim.contacts import c_geom_contact_forces
@@ -51,7 +58,7 @@ from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.runner import CState, SimOutput
 from pomp_jax.sim.wrench import RootWrench, Wrench
 
-REFERENCES = ("hold", "velocity", "root", "lookahead")
+REFERENCES = ("hold", "velocity", "root", "lookahead", "buffer", "predicted")
 
 
 class LookaheadLoop(HostLoop):
@@ -79,6 +86,93 @@ class LookaheadLoop(HostLoop):
             fut.append(poses_to_qpos_np(self.models.sim.meta.pose_map, root, rot)[0])
         self.runner.future = np.stack(fut)
         return super().step(state, controls_t)
+
+
+class BufferedLoop(HostLoop):
+    """``HostLoop`` that commits to its targets ``horizon`` frames ahead (the ``buffer`` reference): the network
+    stages run as a chain of their own (``HostLoop.network_step``: the target fed back as if tracked, zero
+    impulses), ``horizon`` frames ahead of the simulator; frame t's simulator target is the one the chain made
+    ``horizon`` frames earlier, and ``runner.future`` holds the next ``horizon`` committed targets, so the MPC's
+    horizon is the future that will come, as in the replay. The simulator reaches the network only through this
+    loop's outputs (no feedback): what it measures is whether the MPC carries the loop's own motion, given a
+    latency of ``horizon`` frames. The start ramp blends the committed targets from the simulated pose as
+    ``_simulate`` does."""
+
+    def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0):
+        super().__init__(models, 1)
+        self.controls, self.horizon = jax.device_get(controls), int(horizon)
+        self.predicted, self.prewarm = bool(predicted), int(prewarm)
+        self.queue: list | None = None              # [(chain state before, kinematic stage output)] per frame
+        self.chain = None
+
+    def _kinematic(self, t: int):
+        F = self.controls.velocity.shape[1]
+        ct = jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, min(t, F - 1)]), self.controls)
+        self.queue.append((self.chain, _kinematic_batch(self._stage_models, self.chain, ct)))
+
+    def _feed(self, pose: Pose | None = None, imps=None):
+        """The feedback stage of the queue's last frame: its own target as if tracked (``pose`` None, zero
+        impulses) or the given simulated pose and impulses (the MPC's predicted rollout)."""
+        before, ks = self.queue[-1]
+        pose = ks.target if pose is None else Pose(jnp.asarray(pose.root_pos, jnp.float32),
+                                                   jnp.asarray(pose.rotations, jnp.float32))
+        imps = jnp.zeros((1, self.models.config.layout.num_colliders, 3)) if imps is None else jnp.asarray(
+            imps, jnp.float32)
+        self.chain, _ = _feedback_batch(self._stage_models, before, ks, pose, imps, jnp.zeros((1,), bool), None)
+
+    def _advance(self, t: int):
+        self._kinematic(t)
+        self._feed()
+
+    def step(self, state, controls_t):
+        t = int(np.asarray(state.frame)[0])
+        if self.queue is None:
+            self.queue, self.chain = [], state
+            if self.prewarm:                 # the chain first runs standing (zero speed), the character put in its pose
+                still = self.controls._replace(velocity=np.zeros_like(self.controls.velocity))
+                keep, self.controls = self.controls, still
+                for h in range(self.prewarm):
+                    self._advance(0)
+                self.controls = keep
+                (a, ka), (b, kb) = self.queue[-2], self.queue[-1]
+                self.queue = []
+                pm = self.models.sim.meta.pose_map
+                qa, qb = (poses_to_qpos_np(pm, np.asarray(k.target.root_pos, np.float64),
+                                           np.asarray(k.target.rotations, np.float64))[0] for k in (ka, kb))
+                m = self.runner.m
+                qb = self.runner.csim._lift(qb.copy())
+                v = np.zeros(m.nv)
+                mujoco.mj_differentiatePos(m, v, 1.0 / self.models.config.fps, self.runner.csim._lift(qa.copy()), qb)
+                root, rot = qpos_to_poses_np(pm, qb[None])
+                self.cstate = self.runner.reset(Pose(root, rot), v[None])
+            for h in range(self.horizon - 1):
+                self._advance(h)
+            self._kinematic(self.horizon - 1)          # fed back after the first plan
+        current = self.cstate.poses()
+        fut = []
+        for h, (_, ks) in enumerate(self.queue):
+            root, rot = np.asarray(ks.target.root_pos, np.float64), np.asarray(ks.target.rotations, np.float64)
+            if t + h < self.ramp_frames:
+                w = np.array([[(t + h + 1.0) / (self.ramp_frames + 1)]])
+                b = blend_poses(Pose(current.root_pos, current.rotations), Pose(root, rot), w)
+                root, rot = np.asarray(b.root_pos), np.asarray(b.rotations)
+            fut.append(poses_to_qpos_np(self.models.sim.meta.pose_map, root, rot)[0])
+        self.runner.future = np.stack(fut)
+        before, ks = self.queue.pop(0)
+        roots, rots = np.asarray(ks.target.root_pos, np.float64), np.asarray(ks.target.rotations, np.float64)
+        o = self._simulate(self.runner, self.cstate, state, np.asarray(state.frame), roots, rots)
+        self._record(self.last_targets)
+        _, out = self._feedback(before, ks, o)       # this frame's outputs
+        if self.predicted:                           # the last queued frame fed back with the MPC's prediction
+            d = self.runner.mpc.predicted
+            pose = Pose(*qpos_to_poses_np(self.models.sim.meta.pose_map, np.array(d.qpos)[None]))
+            imps = (c_geom_contact_forces(self.runner.m, d)[self.runner.geoms] * self.runner.m.opt.timestep
+                    * self.runner.K) @ C2M
+            self._feed(pose, imps[None])
+        else:
+            self._feed()
+        self._kinematic(t + self.horizon)
+        return state._replace(frame=state.frame + 1), out
 
 
 class MPCRunner:
@@ -115,6 +209,7 @@ class MPCRunner:
         self.future: np.ndarray | None = None          # (H, nq) predicted targets (``LookaheadLoop``)
         self.plan_s: list[float] = []
         self.log: list[dict] = []
+        self.lift: list[float] = []                    # m: the set-point lift of each frame's target (MuJoCo z)
 
     @property
     def characters(self) -> int:
@@ -140,7 +235,7 @@ class MPCRunner:
         """(sp (H, K, nq), vref (H, K, nv), tq (H, nq), ref_body (H, B, 3)) from the frame's lifted target
         ``tq``, its substep set points ``tqs`` (K, nq) and velocity ``v`` (nv,)."""
         m, H, K, dt = self.m, self.cfg.horizon, self.K, self.dt
-        if self.reference == "lookahead":             # the predicted targets (LookaheadLoop), lifted
+        if self.reference in ("lookahead", "buffer", "predicted"):  # the predicted / committed targets, lifted
             seq = np.stack([self.prev_before if self.prev_before is not None else tq, tq]
                            + [self.csim._lift(q.copy()) for q in self.future[1:H]])
             sp, vref, _ = references(m, seq, 1.0 / dt, K)
@@ -192,7 +287,9 @@ class MPCRunner:
         cs, m, d, K = self.csim, self.m, self.data, self.K
         tq = poses_to_qpos_np(cs.pm, np.asarray(targets.root_pos, np.float64),
                               np.asarray(targets.rotations, np.float64))[0]
+        raw_z = float(tq[2])
         tq, tqs, _ = cs.controller.set_points_np(tq, self.prev, cs._lift, "none")
+        self.lift.append(float(tq[2]) - raw_z)
         v = np.zeros(m.nv)
         if self.prev is not None:
             mujoco.mj_differentiatePos(m, v, self.dt, self.prev, tq)
@@ -227,7 +324,7 @@ class MPCRunner:
 
 def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
             anchor: str | None = None, reanchor: bool = False, relative: bool = False,
-            fail_core: bool = False) -> dict:
+            fail_core: bool = False, speed_ramp: float = 0.0, stand: float = 0.0, prewarm: float = 0.0) -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
     models = replace(bundle, root_bound=bound).models(None, use_dynamics=True, **fields)
@@ -235,10 +332,17 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     opts = DemoOptions(frames=frames, seed=seed, terrain="flat", video="none")
     offsets = np.zeros((1, 2))
     controls = demo_controls(opts, cfg.layout, cfg.fps, bundle, offsets)
+    if speed_ramp > 0 or stand > 0:          # a gentler start: standing for ``stand`` s, the speed ramped in from 0
+        t_s = np.arange(frames) / cfg.fps - stand
+        ramp = np.clip(t_s / speed_ramp if speed_ramp > 0 else (t_s >= 0).astype(float), 0.0, 1.0)
+        controls = controls._replace(velocity=controls.velocity * ramp.astype(np.float32)[None, :, None])
     first = np.asarray(DEFAULT_PATH[1]) - np.asarray(DEFAULT_PATH[0])
     yaw0 = float(np.arctan2(first[0], first[1]))
     starts = np.asarray(DEFAULT_PATH[0], np.float64)[None]
-    host = LookaheadLoop(models, controls, mpc_cfg.horizon) if arm == "mpc-lookahead" else HostLoop(models, 1)
+    host = (LookaheadLoop(models, controls, mpc_cfg.horizon) if arm == "mpc-lookahead" else
+            BufferedLoop(models, controls, mpc_cfg.horizon, predicted=arm == "mpc-predicted",
+                         prewarm=int(round(prewarm * cfg.fps)))
+            if arm in ("mpc-buffer", "mpc-predicted") else HostLoop(models, 1))
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
                                 fail_distance, reanchor, relative, fail_core)
@@ -279,7 +383,8 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     c = met["per_character"][0]
     sec = int(round(cfg.fps))
     res = {
-        "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "reanchor": reanchor, "relative": relative, "fail_core": fail_core,
+        "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "reanchor": reanchor, "relative": relative,
+        "fail_core": fail_core, "speed_ramp_s": speed_ramp, "stand_s": stand, "prewarm_s": prewarm,
         "frames": frames, "fps": cfg.fps,
         "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
         "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
@@ -295,6 +400,10 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
         "progress_m_at_first_fall": (path_following(sim_p[:c["first_fall_frame"] + 1, cfg.root][:, [0, 2]],
                                                     np.asarray(DEFAULT_PATH, np.float64))["progress_m"]
                                      if c["fell"] else None),
+        "per_frame": {"root_height_m": [round(float(x), 4) for x in sim_p[:, cfg.root, 1]],
+                      "target_root_height_m": [round(float(x), 4) for x in tgt_p[:, cfg.root, 1]],
+                      "mpjpe_mm": [round(float(x) * 1e3, 1) for x in err],
+                      "root_gap_m": [round(float(x), 4) for x in gap]},
         "per_second": {"root_height_m": [float(x) for x in sim_p[sec - 1::sec, cfg.root, 1]],
                        "mpjpe_mm": [float(err[i:i + sec].mean() * 1e3) for i in range(0, frames, sec)]},
     }
@@ -302,6 +411,10 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
         r = host.runner
         lg = r.log
         res["plan_ms"] = {"median": float(np.median(r.plan_s) * 1e3), "mean": float(np.mean(r.plan_s) * 1e3)}
+        res["per_frame"].update({"failed_rollouts": [int(x["failed"]) for x in lg],
+                                 "target_lift_m": [round(x, 4) for x in r.lift],
+                                 "best_first_failed_frame": [int(x["best_first_failed_frame"]) for x in lg],
+                                 "best_failed_body": [x["best_failed_body"] for x in lg]})
         res["per_second"].update({
             "cost_best": [float(np.mean([x["cost"] for x in lg[i:i + sec]])) for i in range(0, frames, sec)],
             "cost_pd": [float(np.mean([x["cost_pd"] for x in lg[i:i + sec]])) for i in range(0, frames, sec)],
@@ -421,6 +534,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--recorded", action="store_true",
                     help="with the pd-bound1 arm: also run its recorded targets open loop at bound 0 "
                          "(replay_recorded: the MPC with the future known, with the held reference, the PD)")
+    ap.add_argument("--speed-ramp", type=float, default=0.0, metavar="SECONDS",
+                    help="the commanded speed ramped in from 0 over this many seconds (default 0: the demo's)")
+    ap.add_argument("--stand", type=float, default=0.0, metavar="SECONDS",
+                    help="zero commanded speed for this many seconds before the (ramped) walk starts")
+    ap.add_argument("--prewarm", type=float, default=0.0, metavar="SECONDS",
+                    help="mpc-buffer / mpc-predicted: the network chain runs this long standing before frame 0 and "
+                         "the character starts in its last pose and velocity (not from the rest pose)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
@@ -431,7 +551,8 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         arms[arm] = run_arm(bundle, arm, a.frames, mpc_cfg, a.fail_distance, a.seed, anchor=a.anchor,
                              reanchor=a.reanchor, relative=a.relative,
-                             fail_core=a.fail_core)
+                             fail_core=a.fail_core, speed_ramp=a.speed_ramp, stand=a.stand,
+                             prewarm=a.prewarm)
         arms[arm]["seconds"] = time.perf_counter() - t0
         r = arms[arm]
         targets = r.pop("_targets")
@@ -441,7 +562,7 @@ def main(argv=None) -> dict:
               f"progress {r['path_following']['progress_m']:.2f} m, |F| max {r['external_wrench_max_abs']['force']}, "
               f"{r['ms_per_frame']['median']:.0f} ms/frame")
     out = {"what": "closed loop at root bound 0: package PD vs sampling MPC against the held / extrapolated target",
-           "model": str(a.model), "terrain": "flat", "pushes": None, "seed": a.seed,
+           "model": str(a.model), "terrain": "flat", "pushes": None, "seed": a.seed, "code": code_state(),
            "command": "experiments/closed_loop_mpc.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
            "arms": arms}
     a.out.parent.mkdir(parents=True, exist_ok=True)

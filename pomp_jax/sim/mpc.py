@@ -160,7 +160,8 @@ class SamplingMPC:
     ``qpos[0:2]``, the reference's ``tq[:, 0:2]``; the closed-loop experiment); ``fail_mask`` (B,) bool: the
     tracked bodies the failure rule reads (default all). ``last`` after a plan: the best candidate's cost, the
     PD's and the nominal's, how many candidates failed, and the best one's first failing horizon frame (-1: none)
-    and body id (None)."""
+    and body id (None); ``predicted`` the ``MjData`` of the best candidate's rollout at the horizon's end (the
+    character's state H frames ahead if the plan were kept: valid until the next ``plan``)."""
 
     def __init__(self, model: mujoco.MjModel, kp: np.ndarray, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray,
                  ref_body: np.ndarray, body_ids, fail_distance: float, config: MPCConfig = MPCConfig(),
@@ -181,6 +182,7 @@ class SamplingMPC:
         self.rng = np.random.default_rng(config.seed)
         self.best = np.zeros((config.knots, len(self.dofs)))
         self.last: dict = {}
+        self.predicted: mujoco.MjData | None = None
 
     def set_reference(self, sp: np.ndarray, vref: np.ndarray, tq: np.ndarray, ref_body: np.ndarray) -> None:
         """Replace the reference that ``plan`` and ``apply`` read: ``sp`` (F, K, nq), ``vref`` (F, K, nv), ``tq``
@@ -301,6 +303,7 @@ class SamplingMPC:
         else:
             self.best = cand[k].copy()
         best_u = _spline(self.best[None], p.horizon * K)[0, :p.every * K]
+        self.predicted = self.pool[k]           # the best rollout's state at the horizon's end
         self.last = {"cost": float(cost[k]), "cost_pd": float(cost[1]), "cost_nominal": float(cost[0]),
                      "best": k, "failed": int(failed.sum()), "best_first_failed_frame": int(first_fail[k]),
                      "best_failed_body": int(self.ids[fail_body[k]]) if fail_body[k] >= 0 else None}
