@@ -322,35 +322,53 @@ def ablation_margins(r: dict, defaults: str = "defaults") -> list[str]:
     return out
 
 
-def ablation_verdicts(r: dict, defaults: str = "defaults") -> list[str]:
-    """Per row against the defaults on the motion measures (FMD, skating, jerk, success): where it is better and
-    where worse with the two rows' seed ranges apart; a row beats the defaults when it is better on more of them
-    than worse. Ends with whether the defaults are the measured best."""
-    rows = {k: v for k, v in r["rows"].items() if k != defaults}
-    d = r["rows"].get(defaults)
-    if d is None or not rows:
+def _apart_margins(row: dict, d: dict) -> tuple[list[str], list[str]]:
+    """(measures where ``row`` is better than the defaults ``d``, where worse), on the motion measures (FMD,
+    skating, jerk, success), counting only margins with the two rows' seed ranges apart."""
+    better, worse = [], []
+    for key, label, _, higher in ABLATION_COLUMNS[:4]:
+        a, b = row["mean"].get(key), d["mean"].get(key)
+        if a is None or b is None:
+            continue
+        if row["range"][key][0] > d["range"][key][1] or row["range"][key][1] < d["range"][key][0]:
+            (better if (a > b) == higher else worse).append(label)
+    return better, worse
+
+
+def ablation_verdicts(r: dict, repeats: list[dict] | None = None, defaults: str = "defaults") -> list[str]:
+    """Per row against the defaults in each training seed's run that has it (``r`` and its ``repeats``): where it
+    is better and where worse with the seed ranges apart; a row beats the defaults when it is better on more of
+    the motion measures than worse in every run that has it. Ends with whether the defaults are the measured
+    best."""
+    runs = [r] + list(repeats or [])
+    if defaults not in r["rows"] or len(r["rows"]) < 2:
         return []
-    measures = ABLATION_COLUMNS[:4]
     out, beaten = [], []
-    for name, row in rows.items():
-        better, worse = [], []
-        for key, label, _, higher in measures:
-            a, b = row["mean"].get(key), d["mean"].get(key)
-            if a is None or b is None:
+    for name in (k for k in r["rows"] if k != defaults):
+        parts, beats = [], True
+        for run in runs:
+            if name not in run["rows"] or defaults not in run["rows"]:
                 continue
-            apart = row["range"][key][0] > d["range"][key][1] or row["range"][key][1] < d["range"][key][0]
-            if apart:
-                (better if (a > b) == higher else worse).append(label)
-        beats = len(better) > len(worse)
+            better, worse = _apart_margins(run["rows"][name], run["rows"][defaults])
+            beats &= len(better) > len(worse)
+            seed = run["rows"][defaults].get("training_seed")
+            parts.append((f"training seed {seed}: " if len(runs) > 1 else "")
+                         + f"better on {', '.join(better) or 'none'}, worse on {', '.join(worse) or 'none'}")
         beaten += [name] if beats else []
-        out.append(f"- {name}: better on {', '.join(better) or 'none'}; worse on {', '.join(worse) or 'none'}"
-                   + (": it beats the defaults." if beats else "."))
+        out.append(f"- {name}: " + "; ".join(parts) + (": it beats the defaults." if beats else "."))
     head = ["Each row against the defaults on the motion measures (FMD, foot skating, jerk, tracking success), "
-            "counting only margins with the two rows' seed ranges apart:", ""]
-    tail = ["", "The defaults are the measured best: no row is better than them on more of these measures than it is "
-                "worse." if not beaten else f"The defaults are not the measured best: {', '.join(beaten)} "
-                                            "beat them on more measures than they lose."]
+            "counting only margins with the two rows' seed ranges apart" + (", in each training seed's run that "
+                                                                         "has the row" if len(runs) > 1 else "")
+            + "; a row beats the defaults when it is better on more of them than worse, in every such run:", ""]
+    tail = ["", "The defaults are the measured best: no row beats them." if not beaten else
+            f"The defaults are not the measured best: {', '.join(beaten)} beat them."]
     return head + out + tail + [""]
+
+
+def same_setting_repeats(main: dict, repeats: list[dict]) -> list[dict]:
+    """The ablation repeats (other training seeds) on the main run's dataset, split, clips and frames."""
+    return [r for r in repeats if r.get("dataset") == main.get("dataset") and r.get("split") == main.get("split")
+            and r.get("clips") == main.get("clips") and r.get("frames") == main.get("frames")]
 
 
 def _repo_path(path: str) -> str:
@@ -381,7 +399,7 @@ def defaults_spread(r: dict, spread: dict | None) -> list[str]:
             "by this measurement.", ""]
 
 
-def ablation_section(r: dict, spread: dict | None = None) -> list[str]:
+def ablation_section(r: dict, spread: dict | None = None, repeats: list[dict] | None = None) -> list[str]:
     """The ``experiments/ablation.py`` table: each departure from the paper off alone, all off, the ones not
     measured, the mocap of the same clips, and the defaults' margins."""
     from pomp_jax.eval.report import markdown_table
@@ -392,27 +410,29 @@ def ablation_section(r: dict, spread: dict | None = None) -> list[str]:
     kin = (files.get("kinematic") or {})
     out += [f"{len(r.get('clips', []))} clips of the {r.get('split')} split x {r.get('frames')} frames, closed loop "
             f"with C MuJoCo, model `{kin.get('path')}` (sha256 {str(kin.get('sha256'))[:12]}), sampler seeds "
-            f"{', '.join(str(x) for x in seeds)}: each departure switched off alone, and all of them off (the "
-            "paper's loop as written). Cells: mean over the seeds [min, max].", ""]
+            f"{', '.join(str(x) for x in seeds)}: each of the loop's choices switched alone from its default (a departure "
+            "from the paper off; the orthogonality penalty, which follows the paper by default, on cosines "
+            "instead), and the inference-time departures all off (the paper's loop as written). Cells: mean over "
+            "the seeds [min, max].", ""]
     table = {}
     for name, row in r["rows"].items():
         row = _with_force(row)
         sw = row.get("switched") or {}
         label = ", ".join(f"{k} -> {v}" for k, v in sw.items()) or "(the loop's defaults)"
-        table[name] = {"switched off": label + (" (retrained)" if row.get("retrained") else ""),
+        table[name] = {"switched": label + (" (retrained)" if row.get("retrained") else ""),
                        **{label: _mean_range(row, key, fmt) for key, label, fmt, _ in ABLATION_COLUMNS}}
     for name, why in (r.get("not_measured") or {}).items():
-        table[name] = {"switched off": "not measured: " + why,
+        table[name] = {"switched": "not measured: " + why,
                        **{label: "not measured" for _, label, _, _ in ABLATION_COLUMNS}}
     m = r.get("mocap") or {}
-    table["mocap (same clips)"] = {"switched off": "-", **{label: _cell(m.get(key), fmt) if key in m else "-"
+    table["mocap (same clips)"] = {"switched": "-", **{label: _cell(m.get(key), fmt) if key in m else "-"
                                                             for key, label, fmt, _ in ABLATION_COLUMNS}}
     out += [markdown_table(table, row_header="row").rstrip(), ""]
     margins = ablation_margins(r)
     if margins:
         out += ["The defaults' margin over each row (the row's mean minus the defaults'; lower is better but for "
                 "tracking success):", ""] + margins + [""]
-    out += ablation_verdicts(r)
+    out += ablation_verdicts(r, same_setting_repeats(r, repeats or []))
     out += defaults_spread(r, spread)
     out += ["What is switched (docs/phase.md, docs/usage.md): `phase_smoothing` the phase-locked filter on the phase "
             "encoding module's output (0: the module's output as it is); `window_mode` the artificial frames of the "
@@ -442,8 +462,7 @@ def training_seeds_section(main: dict, repeats: list[dict]) -> list[str]:
     mean over the sampler seeds, and whether the row's difference to the defaults keeps its sign in every run."""
     from pomp_jax.eval.report import markdown_table
 
-    runs = [main] + [r for r in repeats if r.get("dataset") == main.get("dataset") and r.get("split") == main.get("split")
-                     and r.get("clips") == main.get("clips") and r.get("frames") == main.get("frames")]
+    runs = [main] + same_setting_repeats(main, repeats)
     if len(runs) < 2:
         return []
     rows = [k for k in main["rows"] if all(k in r["rows"] for r in runs)]
@@ -521,14 +540,14 @@ def impulse_section(r: dict) -> list[str]:
     return out + [""] + _provenance(r) + [""]
 
 
-def section(r: dict, spread: dict | None = None) -> list[str]:
+def section(r: dict, spread: dict | None = None, repeats: list[dict] | None = None) -> list[str]:
     from pomp_jax.eval.report import markdown_table
 
     name = r["experiment"]
     if name == "fmd_scale":
         return fmd_scale_section(r)
     if name == "ablation":
-        return ablation_section(r, spread)
+        return ablation_section(r, spread, repeats)
     if name == "impulse_inputs":
         return impulse_section(r)
     if name == "table3":
@@ -692,14 +711,15 @@ def main(argv: list[str] | None = None) -> str:
                                          for f in sorted((RESULTS / "seeds").glob("table1_seed*.json"))]
     spread_file = RESULTS / "spread" / "after.json"
     spread = json.loads(spread_file.read_text()) if spread_file.exists() else None
+    ablation_repeats = [] if args.results else [json.loads(f.read_text()) for f in sorted(
+        (RESULTS / "seeds").glob("ablation_training_seed*.json"))]
     for name in ORDER + tuple(sorted(set(runs) - set(ORDER))):
         if name in runs:
-            lines += section(runs[name], spread)
+            lines += section(runs[name], spread, ablation_repeats)
             if name == "table1":
                 lines += seeds_section(runs[name], seed_runs)
             if name == "ablation" and not args.results:
-                lines += training_seeds_section(runs[name], [json.loads(f.read_text()) for f in sorted(
-                    (RESULTS / "seeds").glob("ablation_training_seed*.json"))])
+                lines += training_seeds_section(runs[name], ablation_repeats)
     if not args.results and spread is not None:
         lines += spread_section(spread)
     missing = [TITLES[n] for n in REQUIRED if n not in runs]
