@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,21 +33,12 @@ MODELS = ("pfnn", "pomp-moe", "pomp")
 
 def style_count(ckpt, ds, cfg, scorer, gen, log=print) -> dict:
     """Styles reproduced (see module doc): {"styles": "k/n", "reproduced", "per_style_accuracy"}."""
-    from pomp_jax.eval.scoring import evaluate
+    from pomp_jax.eval.recognition import label_recognition
 
-    names = ds.vocab.get("style", [])
-    per, ok = {}, []
-    for s, label in enumerate(names):
-        r = evaluate(ckpt, ds, replace(cfg, style=s), scorer=scorer, generator=gen, log=lambda *_: None)
-        win = r.get("_windows")
-        if win is None or len(win) == 0:
-            continue
-        pred = scorer.predict_style(win)[:, 1]
-        per[label] = float(np.mean(pred == s))
-        if Counter(pred.tolist()).most_common(1)[0][0] == s:
-            ok.append(label)
-    log(f"  styles reproduced: {len(ok)}/{len(names)} {ok}")
-    return {"styles": f"{len(ok)}/{len(names)}", "reproduced": ok, "per_style_accuracy": per}
+    r = label_recognition(ckpt, ds, cfg, scorer, gen, "style", log=lambda *_: None)
+    log(f"  styles reproduced: {r['reproduced']} {r['labels']}")
+    return {"styles": f"{len(r['labels'])}/{len(ds.vocab.get('style', []))}", "reproduced": r["labels"],
+            "per_style_accuracy": r["per_label_accuracy"]}
 
 
 def figure(rows: dict, path: Path) -> None:

@@ -4,7 +4,8 @@ over generated terrain and are bumped part way.
 One run: read a model folder (``pomp_jax.bundle``: kinematic checkpoint, aligned-PAE, skeleton with its
 reference pose; default ``pomp_jax/assets/default_model/``), generate the terrain (``sim.terrain``), build
 per-character controls (walk at ``walk_speed`` along the path, from ``run_from`` of the frames on run at
-``run_speed``, with the dataset's "walk" / "run" content labels where it has them), place B characters side
+``run_speed``, with the dataset's "walk" / "run" content labels where it has them; ``action``: another content
+label, e.g. a kick, for ``action_seconds`` from ``action_frame`` at ``action_speed``), place B characters side
 by side, give each a lateral push of ``bump_impulse`` N s on the simulated root body over 0.1 s from
 ``bump_frame``, compile one jitted ``loop.batch_rollout`` for a chunk of frames (ahead of time, so the
 compile is timed apart) and run it chunk after chunk, continuing from the returned state. Writes into
@@ -65,6 +66,10 @@ class DemoOptions:
     run_speed: float = 3.0
     run_from: float = 0.5
     style: str | None = "normal"
+    action: str | None = None            # a content label triggered for action_seconds from action_frame
+    action_frame: int | None = None      # default 20 % of the frames
+    action_seconds: float = 2.0
+    action_speed: float = 0.0            # m/s along the path during the action (0: in place)
     bump_frame: int | None = None
     bump_impulse: float = 60.0
     bump_seconds: float = 0.1
@@ -91,6 +96,20 @@ class DemoOptions:
             raise PompInputError(f"video={self.video!r}; expected one of {VIDEO_KINDS}", field="video")
         if not (self.walk_speed >= 0 and self.run_speed >= 0 and 0.0 <= self.run_from <= 1.0):
             raise PompInputError("speeds must be >= 0 and run_from in [0, 1]", field="run_from")
+        if self.action is not None:
+            if not (self.action_seconds > 0 and self.action_speed >= 0):
+                raise PompInputError(f"action_seconds={self.action_seconds} must be > 0 and action_speed="
+                                     f"{self.action_speed} >= 0", field="action_seconds")
+            if self.action_frame is not None and not 0 <= self.action_frame < self.frames:
+                raise PompInputError(f"action_frame={self.action_frame}; expected 0 <= frame < frames={self.frames}",
+                                     field="action_frame")
+
+    def action_window(self, fps: float) -> tuple[int, int] | None:
+        """[start, stop) frames of the action (None without one)."""
+        if self.action is None:
+            return None
+        start = int(self.action_frame if self.action_frame is not None else round(0.2 * self.frames))
+        return start, min(self.frames, start + max(1, int(round(self.action_seconds * fps))))
 
 
 @dataclass
@@ -140,6 +159,16 @@ def demo_controls(opts: DemoOptions, layout, fps: float, bundle, offsets: np.nda
         i = bundle.label_index("content", word)
         if i is not None and i < layout.n_gait:
             gait[sl, i] = 1.0
+    window = opts.action_window(fps)
+    if window is not None:                           # the action's content label replaces the gait, at its speed
+        i = bundle.label_index("content", opts.action)
+        if i is None or i >= layout.n_gait:
+            raise PompInputError(f"action {opts.action!r} is not a content of the model's vocabulary "
+                                 f"{bundle.vocab.get('content', [])[:layout.n_gait]}", field="action")
+        gait[window[0]:window[1]] = 0.0
+        gait[window[0]:window[1], i] = 1.0
+        speeds = speeds.astype(np.float64)
+        speeds[window[0]:window[1]] = opts.action_speed
     style = np.zeros((f, layout.n_style), np.float32)
     if opts.style is not None and layout.n_style:    # training never saw an all-zero style one-hot
         j = bundle.label_index("style", opts.style)
@@ -322,6 +351,8 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         "terrain": opts.terrain, "seed": opts.seed, "path": [list(p) for p in opts.path],
         "bump": {"frame": bump_frame, "impulse_ns": opts.bump_impulse, "seconds": opts.bump_seconds,
                  "applied": pushes is not None},
+        "action": None if opts.action is None else dict(zip(("start_frame", "stop_frame"), opts.action_window(fps)),
+                                                         name=opts.action, speed=opts.action_speed),
         "video": None if video is None else {"file": video.name, "backend": backend, "fps": opts.video_fps},
         "timing_s": {"build_models": t_build, "compile": t_compile, "rollout": t_run, "render": t_render,
                      "total": time.perf_counter() - t_start},

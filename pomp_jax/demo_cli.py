@@ -40,6 +40,14 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--style", default=d.style,
                    help=f"style label (a word of the model's style vocabulary; default {d.style!r}, ignored by a "
                         "model without styles)")
+    p.add_argument("--action", default=None,
+                   help="trigger a content of the model's vocabulary (e.g. a kick in a model trained on martial "
+                        "arts) for --action-seconds from --action-frame, in place of the walk or run")
+    p.add_argument("--action-frame", type=int, default=None, help="first frame of the action (default 20%% of the "
+                                                                  "frames)")
+    p.add_argument("--action-seconds", type=float, default=d.action_seconds)
+    p.add_argument("--action-speed", type=float, default=d.action_speed,
+                   help="m/s along the path during the action (default 0: in place)")
     p.add_argument("--bump-frame", type=int, default=None, help="frame of the push (default 35%% of the frames)")
     p.add_argument("--bump-impulse", type=float, default=d.bump_impulse,
                    help=f"lateral push on the root body, N s over 0.1 s (default {d.bump_impulse:g})")
@@ -70,6 +78,8 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
     return DemoOptions(model=args.model, out=args.out, frames=args.frames, seed=args.seed, path=tuple(args.path),
                        terrain=args.terrain, characters=args.characters, walk_speed=args.walk_speed,
                        run_speed=args.run_speed, run_from=args.run_from, style=args.style, bump_frame=args.bump_frame,
+                       action=args.action, action_frame=args.action_frame, action_seconds=args.action_seconds,
+                       action_speed=args.action_speed,
                        bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
                        physics=args.physics,
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,

@@ -135,6 +135,28 @@ def test_demo_controls_carry_a_style_label():
         demo_controls(DemoOptions(frames=20, style="sleepy"), lay, b.fps(), b, offsets)
 
 
+def test_demo_action_sets_its_content_label_and_speed_for_its_window():
+    """``--action NAME``: NAME's content one-hot (and ``action_speed``) replace the walk for ``action_seconds``
+    from ``action_frame``; a content the model does not know, or a window outside the run, is refused by name."""
+    b = load_bundle(DEFAULT_MODEL)
+    lay = b.models(None, use_dynamics=False).config.layout
+    fps, offsets = b.fps(), np.zeros((1, 2))
+    opts = DemoOptions(frames=120, action="walk-turn-left", action_frame=30, action_seconds=0.5)
+    assert opts.action_window(fps) == (30, 30 + int(round(0.5 * fps)))
+    c = demo_controls(opts, lay, fps, b, offsets)
+    a0, a1 = opts.action_window(fps)
+    turn, walk = b.label_index("content", "walk-turn-left"), b.label_index("content", "walk")
+    assert (c.gait[0, a0:a1, turn] == 1).all() and c.gait[0, a0:a1].sum() == a1 - a0
+    assert (c.gait[0, :a0, walk] == 1).all() and (c.gait[0, a1:60, walk] == 1).all()
+    np.testing.assert_allclose(np.linalg.norm(c.velocity[0, a0:a1], axis=-1), 0.0)     # in place by default
+    np.testing.assert_allclose(np.linalg.norm(c.velocity[0, a1:60], axis=-1), opts.walk_speed, atol=1e-5)
+    with pytest.raises(PompInputError, match="action 'moonwalk'"):
+        demo_controls(DemoOptions(frames=20, action="moonwalk"), lay, fps, b, offsets)
+    with pytest.raises(PompInputError, match="action_frame"):
+        DemoOptions(frames=20, action="walk", action_frame=20)
+    assert DemoOptions(frames=20).action_window(fps) is None
+
+
 def test_demo_cli_passes_the_phase_filter_and_style():
     import argparse
 
@@ -142,7 +164,9 @@ def test_demo_cli_passes_the_phase_filter_and_style():
 
     p = argparse.ArgumentParser()
     add_demo_arguments(p)
-    opts = options_from_args(p.parse_args(["--phase-smoothing", "0", "--style", "active", "--no-compile-cache"]))
+    opts = options_from_args(p.parse_args(["--phase-smoothing", "0", "--style", "active", "--no-compile-cache",
+                                           "--action", "run", "--action-frame", "10", "--action-speed", "2"]))
+    assert (opts.action, opts.action_frame, opts.action_speed) == ("run", 10, 2.0)
     assert opts.loop_fields == {"phase_smoothing": 0.0} and opts.style == "active"
     opts = options_from_args(p.parse_args(["--no-compile-cache"]))
     assert opts.loop_fields == {} and opts.style == "normal"

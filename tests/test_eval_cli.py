@@ -107,6 +107,14 @@ def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(sm
     inside = batch.mask[:, hz:]
     np.testing.assert_allclose(pred[inside], batch.root[:, hz:][inside], atol=1e-4)
     assert batch.controls.gait.sum(-1).min() == 1.0 and batch.controls.style.sum(-1).min() == 1.0
+    from dataclasses import replace
+
+    forced = C.clip_controls(ds, names, None, replace(cfg, content=lay.n_gait - 1, style=0), lay)
+    assert (forced.controls.gait[..., -1] == 1).all() and forced.controls.gait.sum() == forced.controls.gait[..., 0].size
+    assert (forced.controls.style[..., 0] == 1).all() and forced.controls.style.sum() == forced.controls.style[..., 0].size
+    np.testing.assert_array_equal(forced.controls.velocity, batch.controls.velocity)
+    with pytest.raises(PompInputError, match=f"content={lay.n_gait}"):
+        C.clip_controls(ds, names, None, replace(cfg, content=lay.n_gait), lay)
     hips = ds.skeleton().index("Hips")
     np.testing.assert_allclose(batch.world[:, 0, hips, [0, 2]], 0.0, atol=1e-5)   # moved to the origin
 

@@ -248,3 +248,22 @@ def test_ablation_smoke_and_its_section(work):
     assert "## The loop's departures from the paper, on and off" in text and "| defaults | (the loop's defaults) |" in text
     assert "| cos^2 penalty for raw <w_i, w_j> | not measured: training" in text and "- jerk (m/s^3): defaults" in text
     assert "| self-distillation term off | diffusion_weight -> 0.0 (retrained) |" in text
+
+
+def test_recognition_smoke_forces_each_label_and_reads_the_encoder_heads(tmp_path):
+    """experiments/recognition.py --smoke: every style and content label of the (synthetic) vocabulary is asked
+    for in turn; each accuracy is a share of the generated windows, the mocap row the encoder on the clips' own
+    windows; a label outside the model's is refused by name."""
+    from pomp_jax.errors import PompInputError
+
+    res = _script("recognition").main(["--smoke", "--work", str(tmp_path)])
+    saved = json.loads((tmp_path / "recognition.json").read_text())
+    assert saved["smoke"] is True and set(saved["tables"]) == {"content", "style"}
+    r = saved["results"]["POMP"]
+    for what in ("content", "style"):
+        acc = r[what]["per_label_accuracy"]
+        assert set(acc) and all(0.0 <= v <= 1.0 for v in acc.values())
+        assert all(r[what]["windows"][k] >= 1 for k in acc)
+        k, n = r[what]["reproduced"].split("/")
+        assert int(n) == len(acc) and int(k) == len(r[what]["labels"]) and set(r[what]["labels"]) <= set(acc)
+        assert res["target_met"]["POMP"][what] == all(v >= 0.7 for v in acc.values())

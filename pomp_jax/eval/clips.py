@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pomp_jax.controls import Controls
-from pomp_jax.errors import DatasetError
+from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.eval.config import EvalConfig
 from pomp_jax.kinematic.data import select_clips
 from pomp_jax.motion.features import foot_joints, root_frame_to_world
@@ -117,6 +117,9 @@ def clip_controls(ds, names: list[str], frames: int | None, cfg: EvalConfig, lay
     f = min(max(lens), MAX_FRAMES) if frames is None else int(frames)
     hz = max(1, int(round(cfg.horizon_s * fps)))
     b = len(names)
+    for what, forced, n in (("content", cfg.content, layout.n_gait), ("style", cfg.style, layout.n_style)):
+        if forced is not None and not 0 <= forced < n:
+            raise PompInputError(f"{what}={forced}: the model has {n} {what} labels", field=what)
     vel = np.zeros((b, f, 2), np.float32)
     fac = np.zeros((b, f, 2), np.float32)
     gait = np.zeros((b, f, layout.n_gait), np.float32)
@@ -139,8 +142,11 @@ def clip_controls(ds, names: list[str], frames: int | None, cfg: EvalConfig, lay
         fac[i] = np.stack([np.sin(yaw[ahead]), np.cos(yaw[ahead])], axis=-1)
         content, sty = np.asarray(c["content"])[a], np.asarray(c["style"])[a]
         if layout.n_gait:
-            ok = content >= 0
-            gait[i, np.flatnonzero(ok), content[ok]] = 1.0
+            if cfg.content is not None:
+                gait[i, :, cfg.content] = 1.0
+            else:
+                ok = content >= 0
+                gait[i, np.flatnonzero(ok), content[ok]] = 1.0
         if layout.n_style:
             if cfg.style is not None:
                 style[i, :, cfg.style] = 1.0
