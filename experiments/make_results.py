@@ -34,7 +34,7 @@ TITLES = {"table1": "Table 1: motion quality and cost", "table2": "Table 2: foot
           "table3": "Table 3: tracking success and MPJPE of the replay",
           "fig3": "Fig. 3: obstacle at frame 40 (DM / PEM ablation)",
           "fig4": "Fig. 4: simulated vs target velocity with and without PEM"}
-ORDER = ("table1", "fmd_scale", "table2", "table3", "fig3", "fig4", "ablation", "impulse_inputs")
+ORDER = ("table1", "fmd_scale", "table2", "table3", "fig3", "fig4", "ablation", "impulse_inputs", "recognition")
 REQUIRED = ("table1", "table2", "table3", "fig3", "fig4")      # listed under "Not run yet" when missing
 ELSEWHERE = {"controller_study": "docs/physics.md (experiments/controller_study.py --render)"}   # not on this page
 
@@ -540,6 +540,23 @@ def impulse_section(r: dict) -> list[str]:
     return out + [""] + _provenance(r) + [""]
 
 
+def recognition_section(r: dict) -> list[str]:
+    """The ``experiments/recognition.py`` section: per label set, the share of generated windows recognised as the
+    label asked for, per model beside the mocap, and whether every label reaches the target."""
+    out = ["## Styles and contents recognised in the generated motion", ""] + _banner(r)
+    out += [f"{len(r.get('clips', []))} clips of the {r.get('split')} split x {r.get('frames')} frames"
+            + (", closed loop with C MuJoCo" if r.get("dynamics") else ", kinematic rollouts")
+            + ": each label asked for on every frame in turn, the generated windows classified by the FMD "
+              "encoder's head for that label set (docs/metrics.md); cells: the share of windows recognised as "
+              "the label asked for.", ""]
+    for what, table in r["tables"].items():
+        met = [m for m, ok in r["target_met"].items() if ok.get(what)]
+        out += [f"{what.capitalize()}:", "", table.rstrip(), "",
+                f"Every {what} recognised in at least {100 * r['target']:.0f} % of the windows: "
+                + (", ".join(met) if met else "no model") + ".", ""]
+    return out + _provenance(r) + [""]
+
+
 def section(r: dict, spread: dict | None = None, repeats: list[dict] | None = None) -> list[str]:
     from pomp_jax.eval.report import markdown_table
 
@@ -550,6 +567,8 @@ def section(r: dict, spread: dict | None = None, repeats: list[dict] | None = No
         return ablation_section(r, spread, repeats)
     if name == "impulse_inputs":
         return impulse_section(r)
+    if name == "recognition":
+        return recognition_section(r)
     if name == "table3":
         return table3_section(r["runs"])
     out = [f"## {TITLES.get(name, name)}", ""] + _banner(r)

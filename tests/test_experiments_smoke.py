@@ -267,3 +267,5 @@ def test_recognition_smoke_forces_each_label_and_reads_the_encoder_heads(tmp_pat
         k, n = r[what]["reproduced"].split("/")
         assert int(n) == len(acc) and int(k) == len(r[what]["labels"]) and set(r[what]["labels"]) <= set(acc)
         assert res["target_met"]["POMP"][what] == all(v >= 0.7 for v in acc.values())
+    text = _script("make_results").main([str(tmp_path / "recognition.json"), "--out", str(tmp_path / "r.md")])
+    assert "## Styles and contents recognised in the generated motion" in text and "| style asked for |" in text
