@@ -343,19 +343,17 @@ def ablation_verdicts(r: dict, repeats: list[dict] | None = None, defaults: str 
     runs = [r] + list(repeats or [])
     if defaults not in r["rows"] or len(r["rows"]) < 2:
         return []
-    out, beaten = [], []
+    out, beaten = [], rows_beating_defaults(r, repeats, defaults)
     for name in (k for k in r["rows"] if k != defaults):
-        parts, beats = [], True
+        parts = []
         for run in runs:
             if name not in run["rows"] or defaults not in run["rows"]:
                 continue
             better, worse = _apart_margins(run["rows"][name], run["rows"][defaults])
-            beats &= len(better) > len(worse)
             seed = run["rows"][defaults].get("training_seed")
             parts.append((f"training seed {seed}: " if len(runs) > 1 else "")
                          + f"better on {', '.join(better) or 'none'}, worse on {', '.join(worse) or 'none'}")
-        beaten += [name] if beats else []
-        out.append(f"- {name}: " + "; ".join(parts) + (": it beats the defaults." if beats else "."))
+        out.append(f"- {name}: " + "; ".join(parts) + (": it beats the defaults." if name in beaten else "."))
     head = ["Each row against the defaults on the motion measures (FMD, foot skating, jerk, tracking success), "
             "counting only margins with the two rows' seed ranges apart" + (", in each training seed's run that "
                                                                          "has the row" if len(runs) > 1 else "")
@@ -363,6 +361,17 @@ def ablation_verdicts(r: dict, repeats: list[dict] | None = None, defaults: str 
     tail = ["", "The defaults are the measured best: no row beats them." if not beaten else
             f"The defaults are not the measured best: {', '.join(beaten)} beat them."]
     return head + out + tail + [""]
+
+
+def rows_beating_defaults(r: dict, repeats: list[dict] | None = None, defaults: str = "defaults") -> list[str]:
+    """The rows of the ablation ``r`` that beat the defaults (``ablation_verdicts``' rule) in every run of ``r``
+    and its ``repeats`` that has them."""
+    out = []
+    for name in (k for k in r["rows"] if k != defaults):
+        runs = [x for x in [r] + list(repeats or []) if name in x["rows"] and defaults in x["rows"]]
+        if all(len(b) > len(w) for b, w in (_apart_margins(x["rows"][name], x["rows"][defaults]) for x in runs)):
+            out.append(name)
+    return out
 
 
 def same_setting_repeats(main: dict, repeats: list[dict]) -> list[dict]:
@@ -608,7 +617,7 @@ def section(r: dict, spread: dict | None = None, repeats: list[dict] | None = No
     return out
 
 
-def summary(runs: dict) -> list[str]:
+def summary(runs: dict, ablation_repeats: list[dict] | None = None) -> list[str]:
     """'Where this implementation stands': the paper's aims read off the results (real runs only)."""
     real = {k: v for k, v in runs.items() if not v.get("smoke") and not any(
         r.get("smoke") for r in v.get("runs", []) if isinstance(r, dict))}
@@ -670,16 +679,20 @@ def summary(runs: dict) -> list[str]:
                        f"**{'yes' if same else 'no'}**.")
     ab = real.get("ablation")
     if ab and "defaults" in ab.get("rows", {}):
+        reps = same_setting_repeats(ab, ablation_repeats or [])
+        beaten = rows_beating_defaults(ab, reps)
         rows = {k: _with_force(v) for k, v in ab["rows"].items()}
         best = []
         for key, label, fmt, higher in ABLATION_COLUMNS[:4]:
             vals = {k: v["mean"].get(key) for k, v in rows.items() if v["mean"].get(key) is not None}
             if len(vals) > 1:
-                top = (max if higher else min)(vals.values())
-                best.append(f"{label} {'yes' if vals['defaults'] == top else 'no'}")
-        out.append(f"- The loop's defaults are the measured best of its departures from the paper on and off "
-                   f"({len(ab.get('seeds', []))} sampler seeds, {ab.get('split')} split; the section below gives the "
-                   "margins and seed ranges): " + ", ".join(best) + ".")
+                best.append(f"{label} {(max if higher else min)(vals, key=vals.get)}")
+        out.append(f"- The loop's defaults are the measured best of its choices switched on and off "
+                   f"({len(ab.get('seeds', []))} sampler seeds, {1 + len(reps)} training seed(s), {ab.get('split')} "
+                   "split): no row beats them, i.e. is better on more of FMD, foot skating, jerk and tracking "
+                   "success than it is worse, with the seed ranges apart, in every training seed: "
+                   f"**{'yes' if not beaten else 'no, ' + ', '.join(beaten) + ' beat them'}**. The best mean per "
+                   "measure (one training seed, margins in the section below): " + "; ".join(best) + ".")
     if not out:
         return []
     return ["## Where this implementation stands", "", "The paper's claims, read off the runs below "
@@ -725,13 +738,13 @@ def main(argv: list[str] | None = None) -> str:
              ATTRIBUTION, ""]
     if not runs:
         lines += ["No results yet: run the experiments (see experiments/*.py --help).", ""]
-    lines += summary(runs)
+    ablation_repeats = [] if args.results else [json.loads(f.read_text()) for f in sorted(
+        (RESULTS / "seeds").glob("ablation_training_seed*.json"))]
+    lines += summary(runs, ablation_repeats)
     seed_runs = [] if args.results else [json.loads(f.read_text())            # only with the default results
                                          for f in sorted((RESULTS / "seeds").glob("table1_seed*.json"))]
     spread_file = RESULTS / "spread" / "after.json"
     spread = json.loads(spread_file.read_text()) if spread_file.exists() else None
-    ablation_repeats = [] if args.results else [json.loads(f.read_text()) for f in sorted(
-        (RESULTS / "seeds").glob("ablation_training_seed*.json"))]
     for name in ORDER + tuple(sorted(set(runs) - set(ORDER))):
         if name in runs:
             lines += section(runs[name], spread, ablation_repeats)
