@@ -46,6 +46,7 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
                    help="share of training frames from perturbed episodes (default: all of them)")
     p.add_argument("--pae-stride", type=int, default=4, help="PAE windows centred on every N-th frame")
     p.add_argument("--workers", type=int, default=1, help="processes replaying clips in the simulate stages")
+    p.add_argument("--mirror", action="store_true", help="also prepare left/right mirrored copies of the clips")
     p.add_argument("--limit", type=int, default=None, help="only the first N source clips")
     p.add_argument("--fps-override", type=float, default=None, help="source frame rate, if the files are wrong")
     p.add_argument("--scale", default=None, help="metres per source unit, or 'auto'")
@@ -59,6 +60,8 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     quiet = ["--no-progress"] if args.no_progress else []
     src = list(args.src) if isinstance(args.src, (list, tuple)) else [args.src]
     prep = ["prepare", *src, args.out, *quiet]
+    if getattr(args, "mirror", False):
+        prep += ["--mirror"]
     if args.limit is not None:
         prep += ["--limit", str(args.limit)]
     if args.fps_override is not None:
