@@ -78,7 +78,8 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         train += ["--perturbed-share", str(args.perturbed_share)]
     cmds = [("prepare", prep)]
     if args.onto_sources:
-        cmds.append(("prepare-onto", ["prepare", *args.onto_sources, args.out, "--onto", args.out, *quiet]))
+        cmds.append(("prepare-onto", ["prepare", *args.onto_sources, args.out, "--onto", args.out, *quiet]
+                     + (["--mirror"] if getattr(args, "mirror", False) else [])))   # the prepare stage's config
     if args.fit_terrain:
         cmds.append(("fit-terrain", ["terrain", args.out, "--fit", *quiet]))
     if args.terrain_data:

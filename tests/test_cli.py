@@ -45,7 +45,8 @@ def test_pipeline_runs_the_stages_in_order_with_shared_flags():
     assert [s for s, _ in cmds] == [s for s in STAGES if s not in ("prepare-onto", "fit-terrain", "terrain-data",
                                                                    "perturb")]
     assert cmds[0][1][:3] == ["prepare", "src", "out"] and "--limit" in cmds[0][1] and "--mirror" not in cmds[0][1]
-    assert "--mirror" in stage_commands(p.parse_args(["src", "out", "--mirror"]))[0][1]
+    mirrored = dict(stage_commands(p.parse_args(["src", "out", "--mirror", "--onto-sources", "g.txt"])))
+    assert "--mirror" in mirrored["prepare"] and "--mirror" in mirrored["prepare-onto"]
     assert cmds[3][1][:3] == ["train-pae", "out", "--align"]
     assert cmds[-1][1][:4] == ["train", "out", "--config", "small"]
     assert all(argv[0] in COMMANDS for _, argv in cmds)
