@@ -1,10 +1,12 @@
 """Styles and contents recognised in the generated motion (issue 22: every style >= 70 %, every action >= 70 %).
 
-For each model, every evaluated character is rerun with one style, then one content label forced on every frame
-(the content one-hot is what ``pomp demo --action NAME`` sets), and the FMD encoder's style / content head, trained
-on the mocap (``pomp fmd-encoder``: 1 s windows of root-frame joint positions and velocities), labels the
-generated windows (``pomp_jax.eval.recognition``). The mocap row is the encoder on the same clips' own windows,
-per label: the ceiling. Per label and model: the share of windows recognised as the label asked for.
+For each model, every evaluated character is rerun with one style forced on every frame, and the clips are run with
+their own contents (path, speed and the content one-hot that ``pomp demo --action NAME`` sets); the FMD encoder's
+style / content head, trained on the mocap (``pomp fmd-encoder``: 1 s windows of root-frame joint positions and
+velocities), labels the generated windows (``pomp_jax.eval.recognition``). The mocap row is the encoder on the
+same clips' own windows, per label: the ceiling. Per label and model: the share of windows recognised as the
+label asked for. ``--characters`` spreads the clips over the split; contents no evaluated clip has are not
+measured (a val split needs clips of every action).
 
     .venv/bin/python experiments/recognition.py DATASET --checkpoints pomp=P [pomp-moe=P pfnn=P]
         [--what style content] [--split val] [--characters 8] [--frames 300] [--dynamics] [--out JSON]

@@ -142,14 +142,14 @@ def model_files(gen: Generator, fmd_path=None) -> dict:
 
 # ---------------------------------------------------------------------------------------------------- FMD
 def motion_windows(world: np.ndarray, mask: np.ndarray, fps: float, root: int, pairs, window: int,
-                   stride: int, smoothing_s: float, joints: tuple[int, ...] | list[int] | None = None
-                   ) -> np.ndarray:
+                   stride: int, smoothing_s: float, joints: tuple[int, ...] | list[int] | None = None,
+                   index: bool = False):
     """FMD encoder windows (N, window, 6 J') of generated world positions (B, F, J, 3): the dataset's
     root-frame positions / velocities (facing smoothed as in ``features.motion_features``) of the ``joints``
     (all when None or empty; the encoder's ``cfg.joints``), windows every ``stride`` frames lying wholly
-    inside ``mask``."""
-    out = []
-    for w, m in zip(np.asarray(world, np.float64), np.asarray(mask, bool)):
+    inside ``mask``. ``index``: also (N, 2) int, each window's character and first frame."""
+    out, where = [], []
+    for i, (w, m) in enumerate(zip(np.asarray(world, np.float64), np.asarray(mask, bool))):
         idx = np.flatnonzero(m)
         if len(idx) < window:
             continue
@@ -163,9 +163,12 @@ def motion_windows(world: np.ndarray, mask: np.ndarray, fps: float, root: int, p
             feats = feats[:, np.concatenate([cols, 3 * n_j + cols])]
         starts = np.arange(0, len(gp) - window + 1, stride)
         out.append(feats[starts[:, None] + np.arange(window)[None]])
+        where.append(np.stack([np.full(len(starts), i), a + starts], axis=1))
     if not out:
-        return np.zeros((0, window, (len(joints) if joints else world.shape[2]) * 6), np.float32)
-    return np.concatenate(out).astype(np.float32)
+        empty = np.zeros((0, window, (len(joints) if joints else world.shape[2]) * 6), np.float32)
+        return (empty, np.zeros((0, 2), int)) if index else empty
+    win = np.concatenate(out).astype(np.float32)
+    return (win, np.concatenate(where)) if index else win
 
 
 @dataclass
@@ -224,7 +227,11 @@ def _fmd_entries(res: dict, scorer: FMDScorer, ds, out, batch: ClipBatch, mask: 
     def windows(world):
         return motion_windows(world, mask, batch.fps, root_joint(sk), pairs, scorer.window, scorer.stride, smooth,
                               scorer.joints)
-    win = windows(out.positions)
+    win, where = motion_windows(out.positions, mask, batch.fps, root_joint(sk), pairs, scorer.window, scorer.stride,
+                                smooth, scorer.joints, index=True)
+    gait = np.asarray(batch.controls.gait)[where[:, 0], where[:, 1]]              # (N, n_gait) asked for
+    res["_window_content"] = np.where(gait.sum(-1) > 0, gait.argmax(-1), -1) if gait.shape[-1] else \
+        np.full(len(win), -1)
     res["fmd"] = scorer.score(win)
     res["fmd_windows"] = int(len(win))
     res["fmd_encoder"] = scorer.path
