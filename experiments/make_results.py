@@ -560,9 +560,18 @@ def recognition_section(r: dict) -> list[str]:
               "the label asked for.", ""]
     for what, table in r["tables"].items():
         met = [m for m, ok in r["target_met"].items() if ok.get(what)]
+        wrong = []
+        for model, res in (r.get("results") or {}).items():
+            for asked, acc in (res.get(what) or {}).get("per_label_accuracy", {}).items():
+                conf = {k: v for k, v in ((res[what].get("confusion") or {}).get(asked) or {}).items() if k != asked}
+                if acc < r["target"] and conf:
+                    top = max(conf, key=conf.get)
+                    wrong.append(f"{model} {asked} as {top} ({conf[top]} of {res[what]['windows'][asked]})")
         out += [f"{what.capitalize()}:", "", table.rstrip(), "",
                 f"Every {what} recognised in at least {100 * r['target']:.0f} % of the windows: "
-                + (", ".join(met) if met else "no model") + ".", ""]
+                + (", ".join(met) if met else "no model") + "."
+                + (" Most frequent wrong label where a label falls short: " + "; ".join(wrong) + "." if wrong else ""),
+                ""]
     return out + _provenance(r) + [""]
 
 
