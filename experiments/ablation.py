@@ -15,6 +15,9 @@ as not measured. ``--kinematic`` / ``--pae`` evaluate checkpoints other than ``-
 success, the external wrench's share of physics steps above 5 % outside pushes (and MPJPE, resets); per row
 the mean and range over the seeds, beside the mocap of the same clips.
 
+With the self-distillation row's checkpoint and the all-off row, one more row: every inference-time departure
+off on that checkpoint, "everything off (the paper as written)": the paper's loop and loss.
+
 ``--impulses``: the kinematic-only rows instead (no simulator, so no contact impulses): the model without
 its dynamic module, and PFNN checkpoints (``--pfnn LABEL=PATH``, e.g. one trained on the replay's impulses
 and one trained without), fed masked impulses (normalised to 0, the training mean: the default) or zero
@@ -68,6 +71,10 @@ TRAINED = {
     "self-distillation term off": {"diffusion_weight": 0.0},
     "cos^2 penalty for raw <w_i, w_j>": {"ortho_form": "cosine"},
 }
+# the paper as written: every inference-time departure off, on the checkpoint trained without the
+# self-distillation term (run when --trained gives that row's checkpoint)
+PAPER_AS_WRITTEN = "everything off (the paper as written)"
+PAPER_FROM = "self-distillation term off"
 METRICS = ("fmd", "foot_skating", "jerk", "success_rate", "ext_share_above", "mpjpe_mm", "resets")
 
 
@@ -286,9 +293,11 @@ def main(argv: list[str] | None = None) -> dict:
         return res
     trained = trained_rows(args.trained, kin)
     rows, settings, mocap, files = {}, {}, None, None
-    for row in list(args.rows) + list(trained):
-        cfg = replace(base, **ROWS.get(row, {}))
-        ckpt = trained[row] if row in trained else kin
+    extra = [PAPER_AS_WRITTEN] if PAPER_FROM in trained and "all off (the paper's loop)" in args.rows else []
+    for row in list(args.rows) + list(trained) + extra:
+        loop_off = ROWS["all off (the paper's loop)"] if row == PAPER_AS_WRITTEN else ROWS.get(row, {})
+        cfg = replace(base, **loop_off)
+        ckpt = trained[PAPER_FROM] if row == PAPER_AS_WRITTEN else trained[row] if row in trained else kin
         gen = load_generator(ckpt, ds, cfg, pae_path=pae, terrain=make_terrain_for(cfg), foot_rest=rest)
         per_seed, wrench = {}, {}
         for seed in args.seeds:
@@ -303,10 +312,11 @@ def main(argv: list[str] | None = None) -> dict:
                 files = model_files(gen, scorer.path)
         mean, rng = over_seeds(per_seed)
         settings[row] = {k: v for k, v in rollout_setting(gen, cfg).items() if k != "sampler_seed"}
-        rows[row] = {"switched": dict(TRAINED[row] if row in trained else ROWS[row]), "mean": mean, "range": rng,
-                     "per_seed": per_seed, "external_wrench": wrench}
+        switched = ({**TRAINED[PAPER_FROM], **loop_off} if row == PAPER_AS_WRITTEN else
+                    dict(TRAINED[row] if row in trained else ROWS[row]))
+        rows[row] = {"switched": switched, "mean": mean, "range": rng, "per_seed": per_seed, "external_wrench": wrench}
         rows[row]["training_seed"] = training_seed(ckpt)
-        if row in trained:
+        if row in trained or row == PAPER_AS_WRITTEN:
             rows[row].update(retrained=True, model_files=model_files(gen, scorer.path))
     res = {"experiment": NAME, **record, "dataset": str(ds.path),
            "split": args.split, "release": release, "clips": names, "frames": args.frames,

@@ -227,7 +227,13 @@ def test_ablation_smoke_and_its_section(work):
                     "all off (the paper's loop)"])
     saved = json.loads((work / "abl" / "ablation.json").read_text())
     assert saved["smoke"] and saved["seeds"] == [0]
-    assert set(saved["rows"]) == {"defaults", "all off (the paper's loop)", "self-distillation term off"}
+    assert set(saved["rows"]) == {"defaults", "all off (the paper's loop)", "self-distillation term off",
+                                  "everything off (the paper as written)"}
+    paper = saved["rows"]["everything off (the paper as written)"]       # the retrained checkpoint, the loop all off
+    assert paper["switched"] == {"diffusion_weight": 0.0, "phase_smoothing": 0.0, "window_mode": "hold",
+                                 "input_clip": None} and paper["retrained"]
+    assert paper["model_files"]["kinematic"] == saved["rows"]["self-distillation term off"]["model_files"]["kinematic"]
+    assert saved["rollout_setting"]["everything off (the paper as written)"]["input_clip"] is None
     # the training-time row: its own (retrained) checkpoint, evaluated with the loop's defaults
     nd = saved["rows"]["self-distillation term off"]
     assert nd["retrained"] and nd["switched"] == {"diffusion_weight": 0.0}
