@@ -554,10 +554,11 @@ def recognition_section(r: dict) -> list[str]:
     label asked for, per model beside the mocap, and whether every label reaches the target."""
     out = ["## Styles and contents recognised in the generated motion", ""] + _banner(r)
     out += [f"{len(r.get('clips', []))} clips of the {r.get('split')} split x {r.get('frames')} frames"
-            + (", closed loop with C MuJoCo" if r.get("dynamics") else ", kinematic rollouts")
-            + ": each label asked for on every frame in turn, the generated windows classified by the FMD "
-              "encoder's head for that label set (docs/metrics.md); cells: the share of windows recognised as "
-              "the label asked for.", ""]
+            + (" (POMP rows in the closed loop with C MuJoCo, PFNN kinematic)" if r.get("dynamics") else
+               ", kinematic rollouts")
+            + ": each style asked for on every frame in turn, each content on the clips that have it (their own "
+              "path, speed and content label); the generated windows classified by the FMD encoder's head for that "
+              "label set (docs/metrics.md); cells: the share of windows recognised as the label asked for.", ""]
     for what, table in r["tables"].items():
         met = [m for m, ok in r["target_met"].items() if ok.get(what)]
         wrong = []
