@@ -98,10 +98,11 @@ class BufferedLoop(HostLoop):
     latency of ``horizon`` frames. The start ramp blends the committed targets from the simulated pose as
     ``_simulate`` does."""
 
-    def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0):
+    def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0,
+                 ground_feedback: bool = False):
         super().__init__(models, 1)
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
-        self.predicted, self.prewarm = bool(predicted), int(prewarm)
+        self.predicted, self.prewarm, self.ground_feedback = bool(predicted), int(prewarm), bool(ground_feedback)
         self.queue: list | None = None              # [(chain state before, kinematic stage output)] per frame
         self.chain = None
 
@@ -114,6 +115,13 @@ class BufferedLoop(HostLoop):
         """The feedback stage of the queue's last frame: its own target as if tracked (``pose`` None, zero
         impulses) or the given simulated pose and impulses (the MPC's predicted rollout)."""
         before, ks = self.queue[-1]
+        if pose is None and self.ground_feedback:      # the target moved vertically onto the ground, as a body stands
+            g = self._on_ground(Pose(np.asarray(ks.target.root_pos, np.float64)[0],
+                                     np.asarray(ks.target.rotations, np.float64)[0]))
+            pose = Pose(g.root_pos[None], g.rotations[None])
+            self.queue[-1] = (before, ks._replace(target=Pose(jnp.asarray(pose.root_pos, jnp.float32),
+                                                              jnp.asarray(pose.rotations, jnp.float32))))
+            before, ks = self.queue[-1]
         pose = ks.target if pose is None else Pose(jnp.asarray(pose.root_pos, jnp.float32),
                                                    jnp.asarray(pose.rotations, jnp.float32))
         imps = jnp.zeros((1, self.models.config.layout.num_colliders, 3)) if imps is None else jnp.asarray(
@@ -324,7 +332,8 @@ class MPCRunner:
 
 def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
             anchor: str | None = None, reanchor: bool = False, relative: bool = False,
-            fail_core: bool = False, speed_ramp: float = 0.0, stand: float = 0.0, prewarm: float = 0.0) -> dict:
+            fail_core: bool = False, speed_ramp: float = 0.0, stand: float = 0.0, prewarm: float = 0.0,
+            ground_feedback: bool = False) -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
     models = replace(bundle, root_bound=bound).models(None, use_dynamics=True, **fields)
@@ -341,7 +350,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     starts = np.asarray(DEFAULT_PATH[0], np.float64)[None]
     host = (LookaheadLoop(models, controls, mpc_cfg.horizon) if arm == "mpc-lookahead" else
             BufferedLoop(models, controls, mpc_cfg.horizon, predicted=arm == "mpc-predicted",
-                         prewarm=int(round(prewarm * cfg.fps)))
+                         prewarm=int(round(prewarm * cfg.fps)), ground_feedback=ground_feedback)
             if arm in ("mpc-buffer", "mpc-predicted") else HostLoop(models, 1))
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
@@ -385,6 +394,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     res = {
         "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "reanchor": reanchor, "relative": relative,
         "fail_core": fail_core, "speed_ramp_s": speed_ramp, "stand_s": stand, "prewarm_s": prewarm,
+        "ground_feedback": ground_feedback,
         "frames": frames, "fps": cfg.fps,
         "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
         "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
@@ -541,6 +551,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--prewarm", type=float, default=0.0, metavar="SECONDS",
                     help="mpc-buffer / mpc-predicted: the network chain runs this long standing before frame 0 and "
                          "the character starts in its last pose and velocity (not from the rest pose)")
+    ap.add_argument("--ground-feedback", action="store_true",
+                    help="mpc-buffer: each committed target is moved vertically onto the ground (colliders at the "
+                         "ground clearance) before the chain reads it back and the simulator tracks it")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
@@ -552,7 +565,7 @@ def main(argv=None) -> dict:
         arms[arm] = run_arm(bundle, arm, a.frames, mpc_cfg, a.fail_distance, a.seed, anchor=a.anchor,
                              reanchor=a.reanchor, relative=a.relative,
                              fail_core=a.fail_core, speed_ramp=a.speed_ramp, stand=a.stand,
-                             prewarm=a.prewarm)
+                             prewarm=a.prewarm, ground_feedback=a.ground_feedback)
         arms[arm]["seconds"] = time.perf_counter() - t0
         r = arms[arm]
         targets = r.pop("_targets")
