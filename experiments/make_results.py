@@ -16,6 +16,8 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import PAPER, REPO, RESULTS  # noqa: E402
@@ -168,33 +170,58 @@ def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
                 "runs in experiments/results/seeds/ are on " + ", ".join(sorted({f"{r.get('dataset')} ({r.get('split')})"
                                                                                 for r in other}))
                 + ", so their rows are not compared with it.", ""]
-    rows = {}
+    rows, values = {}, {}
+    names = {"pomp": "POMP", "pomp-moe": "POMP-MoE", "pfnn": "PFNN"}
     for r in [table1] + seed_runs:
         for model, d in r.get("details", {}).items():
-            if model == "pfnn" or not isinstance(d, dict) or "fmd" not in d:
+            if not isinstance(d, dict) or "fmd" not in d:
                 continue
             seed = d.get("training_seed")
-            name = {"pomp": "POMP", "pomp-moe": "POMP-MoE"}.get(model, model)
+            name = names.get(model, model)
             rows[f"{name}, training seed {'?' if seed is None else seed}"] = {
                 "FMD": round(d["fmd"], 1), "foot skating (m/s)": round(d["foot_skating"], 3),
+                "jerk (m/s^3)": round(d["jerk"]) if d.get("jerk") is not None else "-",
                 "success": f"{100 * d['success_rate']:.1f} %" if d.get("success_rate") is not None else "-",
                 "MPJPE (mm)": round(d["mpjpe_mm"], 1) if d.get("mpjpe_mm") is not None else "-",
                 "root path error (m)": round(d["root_path_error_m"], 2),
-                **(wrench_cells(d["external_wrench"]) if "external_wrench" in d else {})}
-    for model in sorted({k.split(",")[0] for k in rows}):
-        mine = [v for k, v in rows.items() if k.split(",")[0] == model]
-        if len(mine) > 1:
-            rows[f"{model}, mean of {len(mine)} seeds"] = {
-                "FMD": round(sum(v["FMD"] for v in mine) / len(mine), 1),
-                "foot skating (m/s)": round(sum(v["foot skating (m/s)"] for v in mine) / len(mine), 3),
-                "success": "-", "MPJPE (mm)": "-",
-                "root path error (m)": round(sum(v["root path error (m)"] for v in mine) / len(mine), 2)}
+                **(wrench_cells(d["external_wrench"]) if d.get("external_wrench") else {})}
+            values.setdefault(name, []).append(d)
+    stats = {}
+    for model, ds_ in values.items():
+        if len(ds_) > 1:
+            cell = {}
+            for key, label, nd in (("fmd", "FMD", 1), ("foot_skating", "foot skating (m/s)", 3),
+                                   ("jerk", "jerk (m/s^3)", 0)):
+                v = [d[key] for d in ds_ if d.get(key) is not None]
+                if len(v) == len(ds_):
+                    m, sd = float(np.mean(v)), float(np.std(v, ddof=1))
+                    stats.setdefault(model, {})[key] = (m, sd)
+                    cell[label] = f"{m:.{nd}f} ± {sd:.{nd}f}"
+            rows[f"{model}, mean ± sd of {len(ds_)} seeds"] = cell
     rows = dict(sorted(rows.items(), key=lambda kv: kv[0].split(",")[0]))
     out = ["### Table 1 over training seeds", "", seeds_note(rows), "",
-           markdown_table(rows, row_header="model, seed").rstrip(), ""]
+           markdown_table(rows, row_header="model, seed").rstrip(), ""] + seed_orderings(stats) + [""]
     for x in seed_runs:
         out += [f"- `{x['command']}`" + (f" ({x['date']})" if x.get("date") else "")]
     return out + [""]
+
+
+def seed_orderings(stats: dict) -> list[str]:
+    """Per measure, the models ordered by their mean over training seeds, and whether each gap between neighbours
+    is larger than twice the larger of their seed standard deviations (issue 22's margin)."""
+    out = []
+    for key, label in (("fmd", "FMD"), ("foot_skating", "foot skating"), ("jerk", "jerk")):
+        have = {m: v[key] for m, v in stats.items() if key in v}
+        if len(have) < 2:
+            continue
+        order = sorted(have, key=lambda m: have[m][0])
+        parts = []
+        for a, b in zip(order, order[1:]):
+            gap, sd = have[b][0] - have[a][0], max(have[a][1], have[b][1])
+            parts.append(f"{a} < {b} by {gap:.3g} ({'more' if gap > 2 * sd else 'less'} than twice the seed sd "
+                         f"{sd:.3g})")
+        out.append(f"- {label}, mean over seeds (lower is better): " + "; ".join(parts) + ".")
+    return out
 
 
 def table3_section(runs: list[dict]) -> list[str]:

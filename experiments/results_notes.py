@@ -200,7 +200,7 @@ def seeds_note(rows: dict) -> str:
         if rest.startswith("training seed"):
             per.setdefault(model, {})[rest.split()[-1]] = v
     out = ["Each model in Table 1 is one training run. This table reruns Table 1 (same command, encoders and "
-           "clips) with POMP and POMP-MoE retrained with another `--seed`; the loop and its choices are the same "
+           "clips) with its models retrained with another `--seed`; the loop and its choices are the same "
            "for every row."]
     a, b = per.get("POMP", {}), per.get("POMP-MoE", {})
     common = sorted(set(a) & set(b))
