@@ -110,8 +110,9 @@ def test_load_models_masks_untrained_inputs_and_clip_controls_follow_the_clip(sm
     from dataclasses import replace
 
     forced = C.clip_controls(ds, names, None, replace(cfg, content=lay.n_gait - 1, style=0), lay)
-    assert (forced.controls.gait[..., -1] == 1).all() and forced.controls.gait.sum() == forced.controls.gait[..., 0].size
-    assert (forced.controls.style[..., 0] == 1).all() and forced.controls.style.sum() == forced.controls.style[..., 0].size
+    gait, style = np.asarray(forced.controls.gait), np.asarray(forced.controls.style)
+    assert (gait[..., -1] == 1).all() and gait.sum() == gait[..., 0].size
+    assert (style[..., 0] == 1).all() and style.sum() == style[..., 0].size
     np.testing.assert_array_equal(forced.controls.velocity, batch.controls.velocity)
     with pytest.raises(PompInputError, match=f"content={lay.n_gait}"):
         C.clip_controls(ds, names, None, replace(cfg, content=lay.n_gait), lay)

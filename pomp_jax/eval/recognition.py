@@ -29,8 +29,9 @@ HEADS = ("content", "style")          # the FMD encoder's label sets, in its hea
 def label_recognition(checkpoint, ds, cfg, scorer, generator, what: str = "style", labels: list[str] | None = None,
                       force: bool | None = None, log=print) -> dict:
     """{"reproduced": "k/n", "labels": [...], "per_label_accuracy": {label: share}, "windows": {label: N},
-    "confusion": {label asked for: {label predicted: windows}}, "forced": bool} for ``what`` ("style" or "content") over ``labels`` (default: every label of the dataset's
-    vocabulary that the model has a control slot for; with ``force`` False only those some clip asks for).
+    "confusion": {label asked for: {label predicted: windows}}, "forced": bool} for ``what`` ("style" or
+    "content") over ``labels`` (default: every label of the dataset's vocabulary that the model has a control
+    slot for; with ``force`` False only those some clip asks for).
     ``force`` (default: True for styles, False for contents; module doc). ``checkpoint``, ``ds``, ``cfg``
     (``EvalConfig``), ``scorer`` (``scoring.load_fmd_scorer``) and ``generator`` as ``scoring.evaluate`` takes
     them."""
@@ -73,7 +74,8 @@ def label_recognition(checkpoint, ds, cfg, scorer, generator, what: str = "style
     for k, pred in runs.items():
         label = vocab[k]
         per[label], count[label] = float(np.mean(pred == k)), len(pred)
-        confusion[label] = {(vocab[j] if 0 <= j < len(vocab) else str(j)): n for j, n in Counter(pred.tolist()).most_common()}
+        confusion[label] = {(vocab[j] if 0 <= j < len(vocab) else str(j)): n
+                            for j, n in Counter(pred.tolist()).most_common()}
         if Counter(pred.tolist()).most_common(1)[0][0] == k:
             ok.append(label)
         log(f"  {what} {label}: {100 * per[label]:.0f} % of {count[label]} windows")

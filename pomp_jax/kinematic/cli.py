@@ -58,7 +58,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="weight of the denoising (self-distillation) term of the loss (default 1; 0: the paper's "
                         "eq. 5 alone, an ablation)")
     p.add_argument("--ortho-form", choices=("cosine", "raw"), default=None,
-                   help="orthogonality penalty: mean raw <w_i, w_j>^2 (default, the paper's) or mean cos^2 (an ablation)")
+                   help="orthogonality penalty: mean raw <w_i, w_j>^2 (default, the paper's) or mean cos^2 "
+                        "(an ablation)")
     p.add_argument("--no-progress", action="store_true")
     g = p.add_argument_group("several processes (docs/usage.md); each unset one falls back to JAX_COORDINATOR_"
                              "ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID, then to SLURM's variables")
