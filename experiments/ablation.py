@@ -9,8 +9,8 @@ Departures measured at inference (``eval.config.EvalConfig``):
 
 Training-time rows (the self-distillation term of the kinematic loss off; the orthogonality penalty on cosines
 instead of the paper's raw dot products) need a retrained model: ``--trained ROW=CHECKPOINT`` gives one (``pomp
-train ... --diffusion-weight 0`` or ``--ortho-form cosine``, otherwise the defaults' recipe: its config must differ from the defaults' checkpoint in the
-row's field alone, and its training record match), evaluated with the loop's defaults; without one a row is listed
+train ... --diffusion-weight 0`` or ``--ortho-form cosine``, otherwise the defaults' recipe: its config must
+differ from the defaults' checkpoint in the row's field alone, and its training record match), evaluated with the loop's defaults; without one a row is listed
 as not measured. ``--kinematic`` / ``--pae`` evaluate checkpoints other than ``--model``'s folder. Per row and seed: FMD, foot skating, jerk, tracking
 success, the external wrench's share of physics steps above 5 % outside pushes (and MPJPE, resets); per row
 the mean and range over the seeds, beside the mocap of the same clips.
@@ -75,6 +75,7 @@ TRAINED = {
 # self-distillation term (run when --trained gives that row's checkpoint)
 PAPER_AS_WRITTEN = "everything off (the paper as written)"
 PAPER_FROM = "self-distillation term off"
+ALL_OFF = "all off (the paper's loop)"
 METRICS = ("fmd", "foot_skating", "jerk", "success_rate", "ext_share_above", "mpjpe_mm", "resets")
 
 
@@ -207,6 +208,17 @@ def trained_rows(specs: list[str], defaults_checkpoint: Path) -> dict[str, Path]
     return out
 
 
+def row_specs(loop_rows: list[str], trained: dict[str, Path], kin: Path) -> dict[str, tuple[Path, dict, dict]]:
+    """{row: (checkpoint, EvalConfig fields, what the row switches)}: the loop rows on the defaults' checkpoint,
+    the training-time rows on theirs with the loop's defaults, and the paper as written (``PAPER_AS_WRITTEN``)
+    when both its parts are there."""
+    specs = {r: (kin, ROWS[r], dict(ROWS[r])) for r in loop_rows}
+    specs.update({r: (path, {}, dict(TRAINED[r])) for r, path in trained.items()})
+    if PAPER_FROM in trained and ALL_OFF in loop_rows:
+        specs[PAPER_AS_WRITTEN] = (trained[PAPER_FROM], ROWS[ALL_OFF], {**TRAINED[PAPER_FROM], **ROWS[ALL_OFF]})
+    return specs
+
+
 def main(argv: list[str] | None = None) -> dict:
     from pomp_jax.demo import DEFAULT_MODEL
     from pomp_jax.eval.clips import foot_rest_heights, select_eval_clips
@@ -293,11 +305,8 @@ def main(argv: list[str] | None = None) -> dict:
         return res
     trained = trained_rows(args.trained, kin)
     rows, settings, mocap, files = {}, {}, None, None
-    extra = [PAPER_AS_WRITTEN] if PAPER_FROM in trained and "all off (the paper's loop)" in args.rows else []
-    for row in list(args.rows) + list(trained) + extra:
-        loop_off = ROWS["all off (the paper's loop)"] if row == PAPER_AS_WRITTEN else ROWS.get(row, {})
-        cfg = replace(base, **loop_off)
-        ckpt = trained[PAPER_FROM] if row == PAPER_AS_WRITTEN else trained[row] if row in trained else kin
+    for row, (ckpt, loop_fields, switched) in row_specs(args.rows, trained, kin).items():
+        cfg = replace(base, **loop_fields)
         gen = load_generator(ckpt, ds, cfg, pae_path=pae, terrain=make_terrain_for(cfg), foot_rest=rest)
         per_seed, wrench = {}, {}
         for seed in args.seeds:
@@ -312,16 +321,15 @@ def main(argv: list[str] | None = None) -> dict:
                 files = model_files(gen, scorer.path)
         mean, rng = over_seeds(per_seed)
         settings[row] = {k: v for k, v in rollout_setting(gen, cfg).items() if k != "sampler_seed"}
-        switched = ({**TRAINED[PAPER_FROM], **loop_off} if row == PAPER_AS_WRITTEN else
-                    dict(TRAINED[row] if row in trained else ROWS[row]))
         rows[row] = {"switched": switched, "mean": mean, "range": rng, "per_seed": per_seed, "external_wrench": wrench}
         rows[row]["training_seed"] = training_seed(ckpt)
-        if row in trained or row == PAPER_AS_WRITTEN:
+        if ckpt != kin:
             rows[row].update(retrained=True, model_files=model_files(gen, scorer.path))
     res = {"experiment": NAME, **record, "dataset": str(ds.path),
            "split": args.split, "release": release, "clips": names, "frames": args.frames,
            "seeds": list(args.seeds), "fmd_encoder": str(enc), "model_files": files, "rows": rows,
-           "not_measured": {k: v for k, v in NOT_MEASURED.items() if k not in trained}, "mocap": mocap, "rollout_setting": settings, "metrics": list(METRICS)}
+           "not_measured": {k: v for k, v in NOT_MEASURED.items() if k not in trained}, "mocap": mocap,
+           "rollout_setting": settings, "metrics": list(METRICS)}
     if args.add_to:
         res = merge_runs(json.loads(Path(args.add_to).read_text()), res)
     write_json(res, out, echo=False)

@@ -61,6 +61,17 @@ from pomp_jax.sim.wrench import RootWrench, Wrench
 REFERENCES = ("hold", "velocity", "root", "lookahead", "buffer", "predicted")
 
 
+def ramped_qpos(loop: HostLoop, current: Pose, frame: int, target: Pose) -> np.ndarray:
+    """qpos (nq,) of the batch-of-one ``target`` at loop frame ``frame``, blended from the simulated pose
+    ``current`` over the start ramp as ``HostLoop._simulate`` will blend it."""
+    root, rot = np.asarray(target.root_pos, np.float64), np.asarray(target.rotations, np.float64)
+    if frame < loop.ramp_frames:
+        w = np.array([[(frame + 1.0) / (loop.ramp_frames + 1)]])
+        b = blend_poses(Pose(current.root_pos, current.rotations), Pose(root, rot), w)
+        root, rot = np.asarray(b.root_pos), np.asarray(b.rotations)
+    return poses_to_qpos_np(loop.models.sim.meta.pose_map, root, rot)[0]
+
+
 class LookaheadLoop(HostLoop):
     """``HostLoop`` whose each ``step`` first predicts the next ``horizon`` targets with the loop's own network
     stages (``HostLoop.network_step``: kinematic stage, the target fed back as if tracked exactly, on a copy of
@@ -78,12 +89,7 @@ class LookaheadLoop(HostLoop):
         current = self.cstate.poses()
         for h in range(self.horizon):
             st, out = self.network_step(st, jax.tree_util.tree_map(lambda a: a[:, min(t + h, F - 1)], self.controls))
-            root, rot = np.asarray(out.target.root_pos, np.float64), np.asarray(out.target.rotations, np.float64)
-            if t + h < self.ramp_frames:            # the start ramp of those frames, as ``_simulate`` will blend
-                w = np.array([[(t + h + 1.0) / (self.ramp_frames + 1)]])
-                b = blend_poses(Pose(current.root_pos, current.rotations), Pose(root, rot), w)
-                root, rot = np.asarray(b.root_pos), np.asarray(b.rotations)
-            fut.append(poses_to_qpos_np(self.models.sim.meta.pose_map, root, rot)[0])
+            fut.append(ramped_qpos(self, current, t + h, out.target))
         self.runner.future = np.stack(fut)
         return super().step(state, controls_t)
 
@@ -102,6 +108,8 @@ class BufferedLoop(HostLoop):
                  ground_feedback: bool = False):
         super().__init__(models, 1)
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
+        if prewarm == 1:
+            raise ValueError("BufferedLoop: prewarm needs 0 or at least 2 frames (the start velocity is a difference)")
         self.predicted, self.prewarm, self.ground_feedback = bool(predicted), int(prewarm), bool(ground_feedback)
         self.queue: list | None = None              # [(chain state before, kinematic stage output)] per frame
         self.chain = None
@@ -142,7 +150,7 @@ class BufferedLoop(HostLoop):
                 for h in range(self.prewarm):
                     self._advance(0)
                 self.controls = keep
-                (a, ka), (b, kb) = self.queue[-2], self.queue[-1]
+                (_, ka), (_, kb) = self.queue[-2], self.queue[-1]
                 self.queue = []
                 pm = self.models.sim.meta.pose_map
                 qa, qb = (poses_to_qpos_np(pm, np.asarray(k.target.root_pos, np.float64),
@@ -157,15 +165,8 @@ class BufferedLoop(HostLoop):
                 self._advance(h)
             self._kinematic(self.horizon - 1)          # fed back after the first plan
         current = self.cstate.poses()
-        fut = []
-        for h, (_, ks) in enumerate(self.queue):
-            root, rot = np.asarray(ks.target.root_pos, np.float64), np.asarray(ks.target.rotations, np.float64)
-            if t + h < self.ramp_frames:
-                w = np.array([[(t + h + 1.0) / (self.ramp_frames + 1)]])
-                b = blend_poses(Pose(current.root_pos, current.rotations), Pose(root, rot), w)
-                root, rot = np.asarray(b.root_pos), np.asarray(b.rotations)
-            fut.append(poses_to_qpos_np(self.models.sim.meta.pose_map, root, rot)[0])
-        self.runner.future = np.stack(fut)
+        self.runner.future = np.stack([ramped_qpos(self, current, t + h, ks.target)
+                                       for h, (_, ks) in enumerate(self.queue)])
         before, ks = self.queue.pop(0)
         roots, rots = np.asarray(ks.target.root_pos, np.float64), np.asarray(ks.target.rotations, np.float64)
         o = self._simulate(self.runner, self.cstate, state, np.asarray(state.frame), roots, rots)

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import PAPER, REPO, RESULTS  # noqa: E402
+from common import MODEL_NAMES, PAPER, REPO, RESULTS  # noqa: E402
 from results_notes import (NOTES, REFERENCE_ROWS, fmd_scale_note, pct, seeds_note, table3_note,  # noqa: E402
                            why_note)
 
@@ -171,13 +171,12 @@ def seeds_section(table1: dict | None, seed_runs: list[dict]) -> list[str]:
                                                                                 for r in other}))
                 + ", so their rows are not compared with it.", ""]
     rows, values = {}, {}
-    names = {"pomp": "POMP", "pomp-moe": "POMP-MoE", "pfnn": "PFNN"}
     for r in [table1] + seed_runs:
         for model, d in r.get("details", {}).items():
             if not isinstance(d, dict) or "fmd" not in d:
                 continue
             seed = d.get("training_seed")
-            name = names.get(model, model)
+            name = MODEL_NAMES.get(model, model)
             rows[f"{name}, training seed {'?' if seed is None else seed}"] = {
                 "FMD": round(d["fmd"], 1), "foot skating (m/s)": round(d["foot_skating"], 3),
                 "jerk (m/s^3)": round(d["jerk"]) if d.get("jerk") is not None else "-",
@@ -446,8 +445,8 @@ def ablation_section(r: dict, spread: dict | None = None, repeats: list[dict] | 
     kin = (files.get("kinematic") or {})
     out += [f"{len(r.get('clips', []))} clips of the {r.get('split')} split x {r.get('frames')} frames, closed loop "
             f"with C MuJoCo, model `{kin.get('path')}` (sha256 {str(kin.get('sha256'))[:12]}), sampler seeds "
-            f"{', '.join(str(x) for x in seeds)}: each of the loop's choices switched alone from its default (a departure "
-            "from the paper off; the orthogonality penalty, which follows the paper by default, on cosines "
+            f"{', '.join(str(x) for x in seeds)}: each of the loop's choices switched alone from its default (a "
+            "departure from the paper off; the orthogonality penalty, which follows the paper by default, on cosines "
             "instead), and the inference-time departures all off (the paper's loop as written). Cells: mean over "
             "the seeds [min, max].", ""]
     table = {}

@@ -18,8 +18,9 @@ class EvalConfig:
     (s). terrain: a ``sim.terrain`` kind ("flat" = no terrain). repeats: timed rollouts for the runtime.
     substeps: simulator substeps per frame (None: the dataset's simulate stage's). style / content: force every
     character's style / content label (index into the dataset's vocabulary). physics: with use_dynamics,
-    "mujoco" (``realtime.HostLoop``) or "mjx" (jitted scan). phase_smoothing: the loop's ``LoopConfig.phase_smoothing`` for POMP / POMP-MoE (None: the loop's
-    default; 0: the paper's unfiltered phase encoding module). window_mode: the phase module's inference
+    "mujoco" (``realtime.HostLoop``) or "mjx" (jitted scan). phase_smoothing: the loop's
+    ``LoopConfig.phase_smoothing`` for POMP / POMP-MoE (None: the loop's default; 0: the paper's unfiltered phase
+    encoding module). window_mode: the phase module's inference
     window (``phase.window.InferenceWindowConfig.mode``: "fade" or the paper's "hold"; None: the loop's).
 
     The rollout setting, the same for every generator (``eval.generators.rollout_setting`` records it):

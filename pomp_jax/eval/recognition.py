@@ -52,7 +52,7 @@ def label_recognition(checkpoint, ds, cfg, scorer, generator, what: str = "style
     if unknown:
         raise PompInputError(f"{what} labels {unknown} are not among the model's {vocab[:slots]}", field=what)
     head = HEADS.index(what)
-    runs = {}                                               # label index -> (predictions, asked) of its windows
+    runs = {}                                               # label index -> the head's predictions of its windows
     if force:
         for label in wanted:
             k = vocab.index(label)
@@ -74,9 +74,9 @@ def label_recognition(checkpoint, ds, cfg, scorer, generator, what: str = "style
     for k, pred in runs.items():
         label = vocab[k]
         per[label], count[label] = float(np.mean(pred == k)), len(pred)
-        confusion[label] = {(vocab[j] if 0 <= j < len(vocab) else str(j)): n
-                            for j, n in Counter(pred.tolist()).most_common()}
-        if Counter(pred.tolist()).most_common(1)[0][0] == k:
+        ranked = Counter(pred.tolist()).most_common()
+        confusion[label] = {(vocab[j] if 0 <= j < len(vocab) else str(j)): n for j, n in ranked}
+        if ranked[0][0] == k:
             ok.append(label)
         log(f"  {what} {label}: {100 * per[label]:.0f} % of {count[label]} windows")
     return {"reproduced": f"{len(ok)}/{len(per)}", "labels": ok, "per_label_accuracy": per, "windows": count,

@@ -224,14 +224,13 @@ def _fmd_entries(res: dict, scorer: FMDScorer, ds, out, batch: ClipBatch, mask: 
     smooth = float(ds.manifest["prepare_config"].get("features", {}).get(
         "facing_smoothing_s", FeatureConfig().facing_smoothing_s))
 
-    def windows(world):
+    def windows(world, index: bool = False):
         return motion_windows(world, mask, batch.fps, root_joint(sk), pairs, scorer.window, scorer.stride, smooth,
-                              scorer.joints)
-    win, where = motion_windows(out.positions, mask, batch.fps, root_joint(sk), pairs, scorer.window, scorer.stride,
-                                smooth, scorer.joints, index=True)
-    gait = np.asarray(batch.controls.gait)[where[:, 0], where[:, 1]]              # (N, n_gait) asked for
-    res["_window_content"] = np.where(gait.sum(-1) > 0, gait.argmax(-1), -1) if gait.shape[-1] else \
-        np.full(len(win), -1)
+                              scorer.joints, index=index)
+    win, where = windows(out.positions, index=True)
+    asked = np.asarray(batch.controls.gait)[where[:, 0], where[:, 1]]             # (N, n_gait) at each window's start
+    res["_window_content"] = (np.where(asked.any(-1), asked.argmax(-1), -1) if asked.shape[-1]
+                              else np.full(len(win), -1))
     res["fmd"] = scorer.score(win)
     res["fmd_windows"] = int(len(win))
     res["fmd_encoder"] = scorer.path
