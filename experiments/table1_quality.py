@@ -116,7 +116,8 @@ def main(argv: list[str] | None = None) -> dict:
         gen = load_generator(paths[m], ds, cfg, terrain=make_terrain_for(cfg), foot_rest=foot_rest_heights(ds, names))
         r = evaluate(paths[m], ds, cfg, scorer=scorer, generator=gen)
         row = {"fmd": r.get("fmd"), **spread(r.get("_windows")), "foot_skating": r["foot_skating"],
-               "jerk": r.get("jerk"), "runtime_ms": r["runtime_ms"], "n_params": format_param_count(r["n_params"])}
+               "jerk": r.get("jerk"), "fallen_share": r["falls"]["fallen_share"], "runtime_ms": r["runtime_ms"],
+               "n_params": format_param_count(r["n_params"])}
         if scorer is not None and not args.no_styles and len(ds.vocab.get("style", [])) >= 2:
             sc = style_count(paths[m], ds, cfg, scorer, gen)
             row["styles"] = sc["styles"]
@@ -126,17 +127,19 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{m}: {row}", flush=True)
     first = next(iter(results.values()))     # the reference rows are the same clips for every model
     rows["mocap (same clips)"] = {"fmd": first.get("fmd_mocap"), **spread(first.get("_windows_mocap")),
-                                  "foot_skating": first["mocap"]["foot_skating"], "jerk": first["mocap"].get("jerk")}
+                                  "foot_skating": first["mocap"]["foot_skating"], "jerk": first["mocap"].get("jerk"),
+                                  "fallen_share": first["mocap"]["falls"]["fallen_share"]}
     if first.get("replay") is not None:       # the simulator tracking the same clips (pomp simulate's replay)
         rows["replayed mocap (simulator, same clips)"] = {"fmd": first.get("fmd_replay"),
                                                           **spread(first.get("_windows_replay")),
                                                           "foot_skating": first["replay"]["foot_skating"],
                                                           "jerk": first["replay"].get("jerk")}
     full = {m: jsonable(r) for m, r in results.items()}
-    cols = ["fmd"] + (["fmd_mean", "fmd_range"] if more else []) + ["foot_skating", "jerk", "runtime_ms",
-                                                                     "n_params", "styles"]
+    cols = ["fmd"] + (["fmd_mean", "fmd_range"] if more else []) + ["foot_skating", "jerk", "fallen_share",
+                                                                     "runtime_ms", "n_params", "styles"]
     heads = {"fmd": "FMD", "fmd_mean": f"FMD, mean of {1 + len(more)} encoders", "fmd_range": "FMD range",
-             "foot_skating": "foot skating (m/s)", "jerk": "jerk (m/s^3)", "runtime_ms": "runtime (ms/frame)",
+             "foot_skating": "foot skating (m/s)", "jerk": "jerk (m/s^3)", "fallen_share": "fallen",
+             "runtime_ms": "runtime (ms/frame)",
              "n_params": "#params", "styles": "#styles"}
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)

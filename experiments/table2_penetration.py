@@ -94,18 +94,19 @@ def main(argv: list[str] | None = None) -> dict:
                                         "penetration_mean_depth_m": r["penetration_mean_depth_m"],
                                         "collider_penetration": r.get("collider_penetration"),
                                         "collider_penetration_mean_depth_m": r.get("collider_penetration_mean_depth_m"),
-                                        "foot_skating": r["foot_skating"], **({"resets": r["resets"]} if dyn else {})}
+                                        "foot_skating": r["foot_skating"], "fallen_share": r["falls"]["fallen_share"],
+                                        **({"resets": r["resets"]} if dyn else {})}
             details[f"{kind}/{label}"] = jsonable(r)
             print(f"{kind} {label}: penetration {r['penetration']:.1%}", flush=True)
         per_terrain[kind]["mocap path (flat data)"] = {
             "penetration": r["mocap"]["penetration"], "collider_penetration": r["mocap"].get("collider_penetration")}
     rows = {f"{lab} ({kind})": v for kind, t in per_terrain.items() for lab, v in t.items()}
     cols = ["penetration", "penetration_mean_depth_m", "collider_penetration", "collider_penetration_mean_depth_m",
-            "foot_skating", "resets"]
+            "foot_skating", "fallen_share", "resets"]
     heads = {"penetration": "penetration", "penetration_mean_depth_m": "mean depth (m)",
              "collider_penetration": "collider penetration",
              "collider_penetration_mean_depth_m": "collider depth (m)",
-             "foot_skating": "foot skating (m/s)", "resets": "sim resets"}
+             "foot_skating": "foot skating (m/s)", "fallen_share": "fallen", "resets": "sim resets"}
     table = markdown_table(rows, columns=cols, headers=heads)
     print(table)
     res = {"experiment": NAME, **record, "dataset": str(ds.path),

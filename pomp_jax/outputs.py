@@ -50,7 +50,7 @@ from pomp_jax.sim.colliders import character_spec
 from pomp_jax.sim.wrench import Wrench, wrench_summary
 from pomp_jax.sim.terrain import height_at
 
-FALL_FRACTION = 0.5
+FALL_FRACTION = M.FALL_FRACTION
 TOE_H, ANKLE_H = 0.025, 0.033
 
 
@@ -200,16 +200,15 @@ def rollout_metrics(positions: np.ndarray, failed: np.ndarray, skeleton: Skeleto
     pen = M.penetration_batch(fp, terrain_height=th, foot_height_offset=jnp.asarray(offset))
     root_h = pos[:, :, root, 1] - ground[:, :, root]
     stand_h = float(stand[root, 1] - ground_y)
-    fallen = root_h < FALL_FRACTION * stand_h
+    falls = M.fall_summary(root_h, stand_h)
     chars = []
     for i in range(b):
-        first = np.flatnonzero(fallen[i])
         chars.append({
             "foot_skating_mps": float(skate[i]),
             "penetration_ratio": float(pen.ratio[i]), "penetration_mean_depth_m": float(pen.mean_depth[i]),
             "penetration_max_depth_m": float(pen.max_depth[i]),
-            "failed_frames": int(fl[i].sum()), "fallen_frames": int(fallen[i].sum()),
-            "fell": bool(fallen[i].any()), "first_fall_frame": int(first[0]) if first.size else None,
+            "failed_frames": int(fl[i].sum()), "fallen_frames": falls["fallen_frames"][i],
+            "fell": falls["first_fall_frame"][i] is not None, "first_fall_frame": falls["first_fall_frame"][i],
             "min_root_height_m": float(root_h[i].min()),
             "distance_travelled_m": float(np.linalg.norm(pos[i, -1, root, [0, 2]] - pos[i, 0, root, [0, 2]])),
             "external_wrench": None if wrench is None else wrench_summary(Wrench(*(np.asarray(a)[i] for a in wrench))),

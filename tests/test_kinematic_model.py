@@ -141,3 +141,27 @@ def test_gamma_estimate_is_stored(params):
     np.testing.assert_allclose(g[pts], np.clip(raw, 0.0, 1.0), rtol=1e-6)
     assert new["encoder"] is params["encoder"] or jax.tree_util.tree_all(
         jax.tree_util.tree_map(lambda a, c: bool(jnp.all(a == c)), new["encoder"], params["encoder"]))
+
+
+def test_input_noise_perturbs_only_the_pose_columns_in_training(params):
+    """input_noise adds noise to the noise_slices columns of x in the loss only: a change to a column outside
+    them (the gating phase) is not masked by noise, and with noise 0 the loss is the plain one."""
+    from pomp_jax.kinematic.model import kinematic_loss
+    from pomp_jax.motion.layout import MotionLayout
+    lay = MotionLayout(num_joints=22, num_colliders=18, phase_channels=5, trajectory_samples=13)
+    full = KinematicConfig.from_layout(lay, "small")
+    assert [b - a for a, b in full.noise_slices] == [3, 66, 66]          # root velocity, positions, velocities
+    b, key = _batch(8), jax.random.PRNGKey(3)
+    noisy = TINY.with_(input_noise=0.5, noise_slices=((D_G, D_X),))
+    plain = float(kinematic_loss(params, TINY, b, key)[0])
+    assert float(kinematic_loss(params, TINY.with_(noise_slices=((D_G, D_X),)), b, key)[0]) == plain
+    assert float(kinematic_loss(params, noisy, b, key)[0]) != pytest.approx(plain, rel=1e-6)
+    # the noise goes to those columns only: the same loss as the plain one on x with that noise added by hand
+    eps = jax.random.normal(jax.random.fold_in(key, 7), b["x"].shape)
+    by_hand = dict(b, x=b["x"].at[:, D_G:].add(0.5 * eps[:, D_G:]))
+    assert float(kinematic_loss(params, noisy, b, key)[0]) == pytest.approx(
+        float(kinematic_loss(params, TINY, by_hand, key)[0]), rel=1e-5)
+    with pytest.raises(PompInputError, match="noise_slices"):
+        TINY.with_(input_noise=0.1)
+    with pytest.raises(PompInputError, match="input_noise"):
+        TINY.with_(input_noise=-0.1, noise_slices=((0, 1),))

@@ -426,3 +426,19 @@ def test_foot_collider_clearance_on_a_step_reads_the_terrain_under_each_corner()
     # the whole body lifted onto the step, well past its edge: clear of it as on flat ground
     on = foot_collider_clearance(ch, 0.0, np.array([[[0.0, 1.07, 1.8]]]), rest, stairs)[0, 0]
     np.testing.assert_allclose(on, flat, atol=1e-6)
+
+
+def test_fall_summary_counts_frames_below_half_the_standing_height():
+    h = np.full((3, 10), 0.9)
+    h[1, 6:] = 0.3                      # falls at frame 6, stays down
+    h[2, 2] = 0.44                      # one frame just below 0.45
+    mask = np.ones((3, 10), bool)
+    mask[2, :3] = False                 # ... but not counted
+    out = M.fall_summary(h, 0.9, mask)
+    assert out["clips_fallen"] == 1 and out["first_fall_frame"] == [None, 6, None]
+    assert out["fallen_frames"] == [0, 4, 0]
+    assert out["fallen_share"] == pytest.approx((4 / 10) / 3)
+    with pytest.raises(ValueError, match="standing_height"):
+        M.fall_summary(h, 0.0)
+    with pytest.raises(ShapeError):
+        M.fall_summary(h[0], 0.9)

@@ -135,6 +135,11 @@ def test_episodes_become_dataset_clips_with_state_labels_and_resume(dataset, tmp
     simulate_dataset(dataset, FAST, progress=False)          # plain clips need their sim slots for pairs
     pairs = build_pairs(ds, split, PairsConfig(use_phase=False))
     assert pairs.meta["mix"] == every
+    # a model without impulse inputs gets none by default (it cannot see what starts their falls), unless asked
+    assert PairsConfig(impulses="zeros").perturbed() == 0.0 and PairsConfig().perturbed() is None
+    assert PairsConfig(impulses="zeros", perturbed_share=0.5).perturbed() == 0.5
+    blind = build_pairs(ds, split, PairsConfig(use_phase=False, impulses="zeros"))
+    assert blind.meta["mix"] == none
     bumping = ds.vocab["content"].index("bumping")
     gait = pairs.x[:, pairs.layout.x_slices["gait"]]
     assert gait[:, bumping].sum() > 0                     # bumped frames carry their own gait label

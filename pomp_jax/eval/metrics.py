@@ -299,6 +299,31 @@ def floating_batch(foot_positions: Array, contacts: Array, *, mask: Array | None
         (foot_positions, contacts, mask, terrain_height))
 
 
+# ------------------------------------------------------------------------------ falls
+
+FALL_FRACTION = 0.5
+
+
+def fall_summary(root_height: np.ndarray, standing_height: float, mask: np.ndarray | None = None,
+                 fraction: float = FALL_FRACTION) -> dict:
+    """Falls of a batch: a frame is fallen when the root joint is lower than ``fraction`` (0.5) of its
+    standing height above the surface under it (issue 19's criterion). root_height (B, F) m above the surface;
+    standing_height m; mask (B, F) the frames counted (default all). Returns the share of counted frames that
+    are fallen (mean over clips), the clips with a fallen frame, and per clip its fallen frames and first fallen
+    frame (or None)."""
+    h = np.asarray(root_height, np.float64)
+    check_shape("root_height", h, (None, None))
+    m = np.ones(h.shape, bool) if mask is None else np.asarray(mask, bool)
+    check_shape("mask", m, h.shape)
+    if not standing_height > 0:
+        raise ValueError(f"standing_height={standing_height}; expected > 0 m")
+    fallen = (h < fraction * standing_height) & m
+    first = [int(np.flatnonzero(r)[0]) if r.any() else None for r in fallen]
+    share = fallen.sum(1) / np.maximum(m.sum(1), 1)
+    return {"fallen_share": float(np.mean(share)), "clips_fallen": int(fallen.any(1).sum()), "clips": int(h.shape[0]),
+            "fallen_frames": [int(k) for k in fallen.sum(1)], "first_fall_frame": first, "standing_root_height_m": float(standing_height), "fall_fraction": fraction}
+
+
 # ------------------------------------------------------------------------------ MPJPE and success
 
 def collider_metrics(clear: np.ndarray, mask: np.ndarray, tolerance: float = 0.01) -> dict[str, float]:
@@ -490,7 +515,7 @@ def format_param_count(n: int) -> str:
 
 
 __all__ = [
-    "collider_metrics",
+    "collider_metrics", "FALL_FRACTION", "fall_summary",
     "TOE_HEIGHT_THRESHOLD", "HEEL_HEIGHT_THRESHOLD", "SUCCESS_THRESHOLD", "pad_clips",
     "sqrtm_psd", "trace_sqrt_product", "frechet_distance", "feature_statistics", "fmd",
     "foot_skating_per_frame", "foot_skating", "foot_skating_batch",

@@ -18,6 +18,7 @@ DEFAULT_FORMATS: dict[str, str] = {
     "jerk": "{:.0f}",
     "penetration": "{:.1%}",
     "floating": "{:.1%}",
+    "fallen_share": "{:.1%}",
     "success_rate": "{:.1%}",
     "mpjpe_mm": "{:.1f}",
     "mpjpe_success_mm": "{:.1f}",
@@ -77,12 +78,12 @@ def markdown_table(results: Mapping[str, Mapping[str, Any]], *, columns: Sequenc
     return "\n".join(lines) + "\n"
 
 
-ROW_KEYS = ("fmd", "foot_skating", "jerk", "penetration", "collider_penetration", "floating",
+ROW_KEYS = ("fmd", "foot_skating", "jerk", "penetration", "collider_penetration", "floating", "fallen_share",
             "root_path_error_m", "success_rate", "mpjpe_mm", "ext_force_mean", "ext_share_above", "runtime_ms",
             "n_params")
 HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "jerk": "jerk (m/s^3)",
            "penetration": "penetration", "collider_penetration": "collider pen.", "floating": "floating",
-           "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
+           "fallen_share": "fallen", "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
            "ext_force_mean": "ext. F/mg", "ext_share_above": "ext. > 5 %",
            "runtime_ms": "ms/frame", "n_params": "params"}
 
@@ -90,12 +91,15 @@ HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "jerk": "jerk (m/s^3)"
 def result_table(res: dict) -> str:
     """Markdown table of an ``evaluate`` result: the model row, the mocap reference row and (datasets with
     ``pomp simulate``'s slots) the replayed mocap's row. The external wrench on the root (outside pushes: mean
-    |F| / (m g) and the share of physics steps above 5 %) is the model row's, empty without a simulator."""
+    |F| / (m g) and the share of physics steps above 5 %) is the model row's, empty without a simulator; "fallen":
+    the share of metric frames with the root below half its standing height (``scoring.falls``)."""
     row = {k: res.get(k) for k in ROW_KEYS}
     ew = (res.get("external_wrench") or {}).get("outside_push") or {}
     row["ext_force_mean"], row["ext_share_above"] = ew.get("force_mean"), ew.get("share_above")
     row["n_params"] = format_param_count(res["n_params"])
-    rows = {res["model"]: row, "mocap (same clips)": dict(res["mocap"], fmd=res.get("fmd_mocap"))}
+    row["fallen_share"] = (res.get("falls") or {}).get("fallen_share")
+    mocap = dict(res["mocap"], fmd=res.get("fmd_mocap"), fallen_share=(res["mocap"].get("falls") or {}).get("fallen_share"))
+    rows = {res["model"]: row, "mocap (same clips)": mocap}
     if res.get("replay") is not None:
         rows["replayed mocap (simulator)"] = dict(res["replay"], fmd=res.get("fmd_replay"))
     return markdown_table(rows, columns=list(ROW_KEYS), headers=HEADERS)

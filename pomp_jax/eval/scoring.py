@@ -133,6 +133,17 @@ def jerk_metric(world: np.ndarray, mask: np.ndarray, fps: float, skeleton) -> fl
                                                  joint_mask=jnp.asarray(joints)))))
 
 
+def falls(world: np.ndarray, batch: ClipBatch, mask: np.ndarray, root: int, terrain=None) -> dict:
+    """``metrics.fall_summary`` of (B, F, J, 3) world positions over the ``mask`` frames: the root's height
+    above the terrain under it against the standing height, the median root height of the clips' own mocap
+    (``batch.world``, on its flat ground) over the same frames."""
+    root_xyz = np.asarray(world, np.float32)[:, :, root]
+    ground = 0.0 if terrain is None or terrain.flat else np.asarray(
+        height_at(terrain, jnp.asarray(root_xyz[..., [0, 2]])), np.float32)
+    standing = float(np.median(np.asarray(batch.world)[:, :, root, 1][np.asarray(mask, bool)]))
+    return M.fall_summary(root_xyz[..., 1] - ground, standing, mask)
+
+
 def model_files(gen: Generator, fmd_path=None) -> dict:
     """{role: {"path", "sha256"}} of the model files a result was made with (kinematic checkpoint, aligned
     PAE, FMD encoder; None when not used)."""
@@ -279,6 +290,7 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
                  "rollout_setting": rollout_setting(gen, cfg), "code": code_state(), "load_s": load_s, **timing}
     res.update(foot_metrics(out.positions, mask, **fm))
     res["jerk"] = jerk_metric(out.positions, mask, batch.fps, sk)
+    res["falls"] = falls(out.positions, batch, mask, root_joint(sk), terrain)
     err = np.linalg.norm(out.root_pos - batch.root, axis=-1)
     res["root_path_error_m"] = float(np.sum(err * mask) / max(mask.sum(), 1))
     if gen.models.config.use_dynamics:
@@ -290,6 +302,7 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
     res["external_wrench"] = None if out.wrench is None else wrench_summary(out.wrench, batch.mask)
     ref = foot_metrics(batch.world, mask, **fm)
     ref["jerk"] = jerk_metric(batch.world, mask, batch.fps, sk)
+    ref["falls"] = falls(batch.world, batch, mask, root_joint(sk), None)
     # foot colliders of the simulated character, dressed on every model's poses (and on the mocap's)
     col = dict(mask=mask, terrain=terrain, tolerance=cfg.penetration_tolerance)
     res.update(collider_penetration(gen.models, ds, out.pose_root, out.pose_rotations, log=log, **col))
@@ -311,5 +324,5 @@ def evaluate(checkpoint_path, dataset, cfg: EvalConfig = EvalConfig(), *, fmd_en
     return res
 
 
-__all__ = ["foot_metrics", "collider_penetration",
+__all__ = ["foot_metrics", "collider_penetration", "falls",
            "jerk_metric", "model_files", "motion_windows", "FMDScorer", "load_fmd_scorer", "evaluate"]

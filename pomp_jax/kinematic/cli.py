@@ -48,7 +48,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="y's future trajectory samples k = 1..L/2 from frame i's window (default) or frame i+1's")
     p.add_argument("--perturbed-share", type=float, default=None,
                    help="share of training frames from perturbed episodes (pomp simulate --perturb); default: all "
-                        "of them, 0: none")
+                        "of them (none with --impulses zeros: such a model cannot see what starts their falls), "
+                        "0: none")
     p.add_argument("--max-clips", type=_positive, default=None,
                    help="use an evenly spread subset of this many training clips (CPU-sized runs)")
     p.add_argument("--max-val-clips", type=_positive, default=None, help="same for the validation split")
@@ -60,6 +61,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ortho-form", choices=("cosine", "raw"), default=None,
                    help="orthogonality penalty: mean raw <w_i, w_j>^2 (default, the paper's) or mean cos^2 "
                         "(an ablation)")
+    p.add_argument("--input-noise", type=float, default=None, metavar="STD",
+                   help="Gaussian noise (std, normalised units) added in training to the x-side pose (root velocity, "
+                        "joint positions and velocities) against the drift of rollouts fed their own output "
+                        "(default 0, the paper's)")
     p.add_argument("--no-progress", action="store_true")
     g = p.add_argument_group("several processes (docs/usage.md); each unset one falls back to JAX_COORDINATOR_"
                              "ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID, then to SLURM's variables")
@@ -83,13 +88,14 @@ def options_from_args(args: argparse.Namespace) -> TrainOptions:
 
 
 def loss_changes(args: argparse.Namespace) -> tuple:
-    """The model-config changes of ``--diffusion-weight`` / ``--ortho-form`` ((field, value), ...); they apply to
-    the POMP models (PFNN has neither term)."""
+    """The model-config changes of ``--diffusion-weight`` / ``--ortho-form`` / ``--input-noise`` ((field, value),
+    ...); they apply to the POMP models (PFNN has none of them)."""
     changes = tuple((k, v) for k, v in (("diffusion_weight", args.diffusion_weight),
-                                        ("ortho_form", args.ortho_form)) if v is not None)
+                                        ("ortho_form", args.ortho_form),
+                                        ("input_noise", args.input_noise)) if v is not None)
     if changes and args.model == "pfnn":
-        raise PompInputError("--diffusion-weight / --ortho-form apply to pomp and pomp-moe, not pfnn",
-                             field="model")
+        raise PompInputError("--diffusion-weight / --ortho-form / --input-noise apply to pomp and pomp-moe, "
+                             "not pfnn", field="model")
     return changes
 
 

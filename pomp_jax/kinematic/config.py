@@ -22,6 +22,9 @@ _ENCODERS = ("ortho", "moe")
 ORTHO_FORMS = ("cosine", "raw")
 
 
+NOISE_PARTS = ("root_vel", "positions", "velocities")   # the x parts ``input_noise`` perturbs
+
+
 @dataclass(frozen=True)
 class KinematicConfig:
     """Kinematic module: gating net E_g, (Ortho-)MoE encoder E_m, diffusion decoder over 8 motion codes.
@@ -44,6 +47,10 @@ class KinematicConfig:
     ortho_weight: float = 0.1            # weight of the orthogonality penalty on the w_k
     ortho_form: str = "raw"              # "raw": mean <w_i, w_j>^2 (the paper's <w_i, w_j> = 0 as written);
                                          # "cosine": mean cos^2(w_i, w_j) (an ablation, docs/kinematic.md)
+    # training only: Gaussian noise (std, normalised units) on the x-side pose (root velocity, joint positions and
+    # velocities) against the exposure bias of autoregressive rollouts (docs/kinematic.md); 0 = the paper's
+    input_noise: float = 0.0
+    noise_slices: tuple[tuple[int, int], ...] = ()   # the (start, stop) columns of x it is added to
     # diffusion
     n_diffusion: int = 1000              # N forward steps
     beta_start: float = 1e-4             # linear beta schedule (DDPM / DDIM / Analytic-DPM "LS")
@@ -77,6 +84,14 @@ class KinematicConfig:
         if self.lambda_kind not in _LAMBDAS:
             raise PompInputError(f"lambda_kind={self.lambda_kind!r}; expected one of {_LAMBDAS}",
                                  field="lambda_kind")
+        if not 0.0 <= self.input_noise <= 1.0:
+            raise PompInputError(f"input_noise={self.input_noise}; expected 0 <= std <= 1", field="input_noise")
+        if self.input_noise > 0 and not self.noise_slices:
+            raise PompInputError("input_noise > 0 needs noise_slices (KinematicConfig.from_layout fills them)",
+                                 field="noise_slices")
+        if any(not 0 <= a < b <= self.d_x for a, b in self.noise_slices):
+            raise PompInputError(f"noise_slices={self.noise_slices}; expected ranges inside d_x={self.d_x}",
+                                 field="noise_slices")
         if not 0.0 <= self.dropout < 1.0:
             raise PompInputError(f"dropout={self.dropout}; expected 0 <= rate < 1", field="dropout")
         if not 0.0 < self.beta_start < self.beta_end < 1.0:
@@ -101,6 +116,9 @@ class KinematicConfig:
         sl = layout.gate_slice
         kw = dict(d_x=int(layout.d_x), d_y=int(layout.d_y), d_gate=int(sl.stop - sl.start),
                   gate_slice=(int(sl.start), int(sl.stop)))
+        parts = getattr(layout, "x_slices", {})
+        kw["noise_slices"] = tuple((int(parts[k].start), int(parts[k].stop))
+                                   for k in NOISE_PARTS if k in parts)
         kw.update(changes)
         if preset == "paper":
             return cls.paper(**kw)

@@ -16,7 +16,10 @@ Sources of the parts, recorded in ``Pairs.meta`` (and so in every checkpoint):
 - ``impulses``: ``"dataset"`` when the clips hold ``impulses`` (F, N_b, 3), else ``"zeros"`` (N_b = the
   character's collider count, ``character_colliders``).
 - perturbed episodes (``pomp simulate --perturb``, manifest ``origin: perturb``) join the plain clips of their
-  split; ``PairsConfig.perturbed_share`` sets their share of the frames (``mix_perturbed``).
+  split; ``PairsConfig.perturbed_share`` sets their share of the frames (``mix_perturbed``). A model trained
+  with ``impulses="zeros"`` (for rollouts without a simulator) gets none of them unless a share is given: it
+  cannot see the bump that starts an episode's fall, so it learns falls without a cause, and its rollouts lie
+  down (measured on /tmp/d3's val split: docs/kinematic.md, "Kinematic-only models and the perturbed episodes").
 - ``phase``: ``"pae"`` from ``phase_input`` / ``phase_output`` (``pomp phase``), or ``"zeros"`` with
   ``use_phase=False`` (ablations and smoke runs only; the gating input is then constant).
 - ``trajectory_target``: ``"current"`` (default: samples k = 1 .. L/2 of frame i's own window, in the root
@@ -57,8 +60,15 @@ class PairsConfig:
     trajectory_target: str = "current"
     std_floor: float = 1e-2
     pfnn_phase: str = "auto"          # "pae" (dominant PAE channel), "contacts", or "auto" (pae if phase)
-    perturbed_share: float | None = None   # share of training frames from perturbed episodes (None: all of them)
+    perturbed_share: float | None = None   # share of training frames from perturbed episodes (None: the default)
     impulses: str = "auto"
+
+    def perturbed(self) -> float | None:
+        """The share ``mix_perturbed`` uses: ``perturbed_share`` when given, else all the episodes (None) with
+        impulse inputs and none (0) with ``impulses="zeros"`` (see the module doc)."""
+        if self.perturbed_share is not None:
+            return self.perturbed_share
+        return 0.0 if self.impulses == "zeros" else None
 
     def __post_init__(self) -> None:
         if self.pose_source not in ("auto", "sim", "mocap"):
@@ -333,7 +343,7 @@ def build_pairs(ds, split: str, cfg: PairsConfig = PairsConfig(), *, layout: Mot
     """All (x_i, y_i) of a split (unnormalised). ``max_clips`` takes an evenly spread subset of clips."""
     sources = resolve_sources(ds, cfg)
     layout = layout_for(ds, cfg) if layout is None else layout
-    names, mix = mix_perturbed(ds, ds.clip_names(split), cfg.perturbed_share)
+    names, mix = mix_perturbed(ds, ds.clip_names(split), cfg.perturbed())
     names = select_clips(names, max_clips)
     if not names:
         raise DatasetError(f"no clips in split {split!r}", path=ds.path)

@@ -54,6 +54,7 @@ def _config_from_meta(meta: dict):
     for k in ("gate_slice", "gate_hidden"):
         if mc.get(k) is not None:
             mc[k] = tuple(mc[k])
+    mc["noise_slices"] = tuple(tuple(int(v) for v in r) for r in mc.get("noise_slices", ()))
     mc.setdefault("ortho_form", LEGACY_ORTHO_FORM)
     return KinematicConfig(**mc)
 

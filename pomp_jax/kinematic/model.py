@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pomp_jax import nn
 from pomp_jax.errors import PompInputError, check_shape
@@ -89,12 +90,23 @@ def kinematic_apply(params: Params, cfg: KinematicConfig, x: jax.Array, gate_in:
     return jnp.einsum("bk,bkd->bd", alpha, z0)
 
 
+def _noise_mask(cfg: KinematicConfig, dtype) -> jax.Array:
+    """(d_x,) 1 on the columns ``cfg.input_noise`` perturbs (``cfg.noise_slices``), else 0."""
+    m = np.zeros(cfg.d_x, np.float32)
+    for a, b in cfg.noise_slices:
+        m[a:b] = 1.0
+    return jnp.asarray(m, dtype)
+
+
 def kinematic_loss(params: Params, cfg: KinematicConfig, batch: dict, key: jax.Array):
     """batch {"x": (B, d_x), "y": (B, d_y), "gate_in": (B, d_gate) (or cfg.gate_slice)} -> (loss, aux)."""
     x, y = batch["x"], batch["y"]
     gate_in = _gate_input(cfg, batch)
     check_shape("y", y, (x.shape[0], cfg.d_y))
     k_codes, k_n, k_eps = jax.random.split(key, 3)
+    if cfg.input_noise > 0:
+        noise = jax.random.normal(jax.random.fold_in(key, 7), x.shape, x.dtype)
+        x = x + cfg.input_noise * _noise_mask(cfg, x.dtype) * noise
     z0, alpha, w, w_k = kinematic_codes(params, cfg, x, gate_in, key=k_codes, train=True,
                                         steps=cfg.train_steps)
     y_hat = jnp.einsum("bk,bkd->bd", alpha, z0)
