@@ -33,7 +33,7 @@ from common import (add_common_arguments, add_real_arguments, dataset_and_checkp
 
 NAME = "fig3"
 SEGMENT = 40
-VARIANTS = {"w/o DM": (False, True), "w/o PEM": (True, False), "POMP": (True, True)}   # (dynamics, PEM)
+VARIANTS = {"w/o DM": (False, False), "w/o PEM": (True, False), "POMP": (True, True)}   # (dynamics, PEM)
 
 
 def obstacle_terrain(distance: float, height: float, depth: float, width: float, half: float = 8.0,

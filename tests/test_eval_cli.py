@@ -277,7 +277,14 @@ def test_impulses_without_a_simulator_follow_the_rollout_setting(smoke, tmp_path
             else:
                 np.testing.assert_array_equal(x_std, 0.5)
     pae = smoke_pae(ds, tmp_path / "pae.npz", paths["pomp"])
+    # without the dynamic module the predicted phase is fed back unless the module is asked for on the output
+    gen = load_generator(paths["pomp"], ds, EvalConfig(use_dynamics=False), pae_path=pae)
+    assert not gen.models.config.use_phase_module
+    assert rollout_setting(gen, EvalConfig())["phase_fed"] == "predicted phase"
+    with pytest.raises(PompInputError, match="kinematic_phase"):
+        EvalConfig(kinematic_phase="pae")
     for mode in ("fade", "hold"):
-        cfg = EvalConfig(use_dynamics=False, window_mode=mode)
+        cfg = EvalConfig(use_dynamics=False, window_mode=mode, kinematic_phase="module")
         gen = load_generator(paths["pomp"], ds, cfg, pae_path=pae)
+        assert rollout_setting(gen, cfg)["phase_fed"] == "phase module"
         assert gen.models.config.window.mode == mode and rollout_setting(gen, cfg)["window_mode"] == mode

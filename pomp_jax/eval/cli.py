@@ -7,7 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
-from pomp_jax.eval.config import KINEMATIC_IMPULSES, EvalConfig
+from pomp_jax.eval.config import KINEMATIC_IMPULSES, KINEMATIC_PHASES, EvalConfig
 from pomp_jax.eval.report import jsonable, result_table
 from pomp_jax.eval.scoring import evaluate
 
@@ -36,6 +36,9 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kinematic-impulses", choices=KINEMATIC_IMPULSES, default=EvalConfig.kinematic_impulses,
                    help="without a simulator, the impulse inputs of a checkpoint trained on the replay's: masked "
                         "(normalised to 0, the training mean; default) or zeros")
+    p.add_argument("--kinematic-phase", choices=KINEMATIC_PHASES, default=EvalConfig.kinematic_phase,
+                   help="without --dynamics, the phase a POMP rollout feeds back: its own predicted phase (default) "
+                        "or the phase encoding module on its output")
     p.add_argument("--pae", default=None, help="aligned-PAE model (default DATASET/models/pae_aligned.npz)")
     p.add_argument("--fmd-encoder", default=None,
                    help="pomp fmd-encoder checkpoint (default DATASET/models/fmd_encoder.npz if present)")
@@ -53,7 +56,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                      physics=args.physics, terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats,
                      phase_smoothing=args.phase_smoothing, window_mode=args.window_mode,
                      input_clip=None if args.no_input_clip else args.input_clip,
-                     kinematic_impulses=args.kinematic_impulses)
+                     kinematic_impulses=args.kinematic_impulses, kinematic_phase=args.kinematic_phase)
     enc = args.fmd_encoder
     if enc is None:
         cand = Path(args.dataset) / "models" / "fmd_encoder.npz"

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pomp_jax.errors import PompInputError
+from pomp_jax.loop.build import KINEMATIC_PHASES
 
 MODELS_WITH_LOOP = ("pomp", "pomp-moe")
 KINEMATIC_IMPULSES = ("mask", "zeros")
@@ -29,7 +30,9 @@ class EvalConfig:
     what a rollout WITHOUT a simulator feeds a checkpoint trained on the replay's contact impulses: "mask"
     (normalised to exactly 0, the training mean, as inputs trained as zeros are) or "zeros" (zero impulses,
     normalised as they come). A checkpoint trained on zero impulses always has them masked; with a simulator
-    the impulses are the simulator's."""
+    the impulses are the simulator's. kinematic_phase: the phase a POMP rollout WITHOUT the dynamic module feeds
+    back, "predicted" (y's own; default) or "module" (the phase encoding module on the kinematic output;
+    ``loop.runs_phase_module``); with the dynamic module the module always runs unless ``use_phase_module`` is off."""
 
     split: str = "test"
     frames: int | None = None
@@ -53,6 +56,7 @@ class EvalConfig:
     window_mode: str | None = None
     input_clip: float | None = 2.0
     kinematic_impulses: str = "mask"
+    kinematic_phase: str = "predicted"
 
     def __post_init__(self) -> None:
         if self.frames is not None and self.frames < 2:
@@ -71,6 +75,9 @@ class EvalConfig:
                                  field="window_mode")
         if self.input_clip is not None and not self.input_clip > 0:
             raise PompInputError(f"input_clip={self.input_clip}; expected > 0 or None", field="input_clip")
+        if self.kinematic_phase not in KINEMATIC_PHASES:
+            raise PompInputError(f"kinematic_phase={self.kinematic_phase!r}; expected one of {KINEMATIC_PHASES}",
+                                 field="kinematic_phase")
         if self.kinematic_impulses not in KINEMATIC_IMPULSES:
             raise PompInputError(f"kinematic_impulses={self.kinematic_impulses!r}; expected one of "
                                  f"{KINEMATIC_IMPULSES}", field="kinematic_impulses")

@@ -11,7 +11,7 @@ import numpy as np
 from pomp_jax.errors import PompInputError
 from pomp_jax.eval.config import MODELS_WITH_LOOP, EvalConfig
 from pomp_jax.kinematic.io import load_model, n_params
-from pomp_jax.loop import load_models, make_models, mask_untrained_inputs
+from pomp_jax.loop import load_models, make_models, mask_untrained_inputs, runs_phase_module
 from pomp_jax.motion.canonical import root_joint
 from pomp_jax.motion.features import foot_joints, is_left
 from pomp_jax.phase.io import default_model_path
@@ -164,13 +164,14 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
     if kind in MODELS_WITH_LOOP:
         if cfg.use_dynamics and sim is None:
             sim = dataset_sim(ds, terrain, cfg.substeps)
-        if pae_path is None and cfg.use_phase_module:
+        wants_pem = cfg.use_phase_module and runs_phase_module(cfg.use_dynamics, cfg.kinematic_phase)
+        if pae_path is None and wants_pem:
             cand = default_model_path(ds.path, True)
             pae_path = cand if cand.exists() else None
         kw = {} if cfg.use_dynamics else {"skeleton": sk, "character": dataset_character(ds)}
         if cfg.phase_smoothing is not None:
             kw["phase_smoothing"] = float(cfg.phase_smoothing)
-        use_pem = cfg.use_phase_module and pae_path is not None
+        use_pem = wants_pem and pae_path is not None
         models = load_models(checkpoint_path, pae_path, sim=sim if cfg.use_dynamics else None, terrain=terrain,
                              fps=float(ds.fps), use_dynamics=cfg.use_dynamics, use_phase_module=use_pem,
                              input_clip=cfg.input_clip, **kw)

@@ -40,8 +40,8 @@ frame, the scans). ``rollout`` is ``lax.scan`` of ``pomp_step``; ``batch_rollout
 """
 
 
-from pomp_jax.loop.build import (default_pairs, load_models, make_models, mask_static_inputs, mask_static_window,
-                                 mask_untrained_inputs, rest_pose)
+from pomp_jax.loop.build import (KINEMATIC_PHASES, default_pairs, load_models, make_models, mask_static_inputs,
+                                 mask_static_window, mask_untrained_inputs, rest_pose, runs_phase_module)
 from pomp_jax.loop.geometry import (advance_root, facing_yaw, heading, ring_ordered, ring_write, rotate_xz, rotate_y,
                                     world_positions, wrap_angle)
 from pomp_jax.loop.phase import future_targets, phase_from_params, phase_from_prediction, smooth_phase
@@ -52,6 +52,7 @@ from pomp_jax.loop.step import (KinematicStage, assemble_x, batch_init, batch_ro
 from pomp_jax.loop.types import LoopConfig, LoopModels, LoopState, StepOutputs
 
 __all__ = ["LoopConfig", "LoopModels", "LoopState", "StepOutputs", "make_models", "load_models", "init_state",
+           "KINEMATIC_PHASES", "runs_phase_module",
            "batch_init", "pomp_step", "ramp_target", "mask_static_inputs", "mask_static_window", "KinematicStage",
            "kinematic_stage", "feedback_stage", "ground_under", "root_frame_motion", "next_state", "initial_pose",
            "rollout",

@@ -188,13 +188,29 @@ def mask_untrained_inputs(meta: dict) -> dict:
     return norm
 
 
+KINEMATIC_PHASES = ("predicted", "module")
+
+
+def runs_phase_module(use_dynamics: bool, kinematic_phase: str = "predicted") -> bool:
+    """Whether the phase encoding module runs: always with the dynamic module (it encodes the simulated pose,
+    paper sec. 3.3); without it only when ``kinematic_phase`` is "module" (the PAE then encodes the kinematic
+    module's own output). The default "predicted" feeds y's predicted phase back, as PFNN / MANN do: with the
+    module on its own output the kinematic-only rollouts of /tmp/d3's models froze in a crouch or lay down in
+    9-28 of 31 val clips, with the predicted phase in none (docs/kinematic.md)."""
+    if kinematic_phase not in KINEMATIC_PHASES:
+        raise PompInputError(f"kinematic_phase={kinematic_phase!r}; expected one of {KINEMATIC_PHASES}",
+                             field="kinematic_phase")
+    return bool(use_dynamics) or kinematic_phase == "module"
+
+
 def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrain: Terrain | None = None,
                 **kw) -> LoopModels:
     """``make_models`` from a ``pomp train`` checkpoint and (optionally) a ``pomp train-pae`` model file.
 
     Without a sim, give ``skeleton`` (the dataset's, metres) and ``fps`` (or a PAE file); the root joint
     defaults to the one the data pipeline used (``canonical.root_joint``: Hips, not a static parent such as
-    Bandai's ``joint_Root``). Inputs the checkpoint was trained WITHOUT (``meta["pairs"]``: phase "zeros",
+    Bandai's ``joint_Root``). ``use_phase_module`` defaults to ``runs_phase_module(use_dynamics)`` when a PAE is
+    given (off without the dynamic module). Inputs the checkpoint was trained WITHOUT (``meta["pairs"]``: phase "zeros",
     impulses "zeros") are masked: their x_std is set to +inf, so they normalise to exactly 0, as in training,
     whatever the loop computes for them.
     """
@@ -207,6 +223,7 @@ def load_models(kinematic_path, pae_path=None, *, sim: Sim | None = None, terrai
         p, c, s, _ = load_pae(pae_path)
         pae = dict(pae_params=p, pae_cfg=c, pae_stats=s)
         kw.setdefault("fps", c.fps)
+        kw.setdefault("use_phase_module", runs_phase_module(kw.get("use_dynamics", True)))
     else:
         kw.setdefault("use_phase_module", False)
     if "fps" not in kw:
