@@ -275,3 +275,14 @@ def test_recognition_smoke_forces_each_label_and_reads_the_encoder_heads(tmp_pat
         assert res["target_met"]["POMP"][what] == all(v >= 0.7 for v in acc.values())
     text = _script("make_results").main([str(tmp_path / "recognition.json"), "--out", str(tmp_path / "r.md")])
     assert "## Styles and contents recognised in the generated motion" in text and "| style asked for |" in text
+
+
+def test_kinematic_rollouts_smoke(work):
+    """experiments/kinematic_rollouts.py --smoke: rows per checkpoint x phase x terrain with falls and the phase
+    actually fed back (the smoke data has no aligned PAE, so the module's rows say so)."""
+    res = _script("kinematic_rollouts").main(["--smoke", "--work", str(work / "kin"), "--terrains", "flat"])
+    saved = json.loads((work / "kin" / "kinematic_rollouts.json").read_text())
+    assert saved["smoke"] and set(saved["rows"]) == set(res["rows"]) and len(res["rows"]) == 2
+    for r in saved["rows"].values():
+        assert 0.0 <= r["fallen_share"] <= 1.0 and r["phase_fed"] == "predicted phase"
+        assert 0.0 <= r["penetration"] <= 1.0
