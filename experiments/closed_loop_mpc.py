@@ -105,8 +105,12 @@ class BufferedLoop(HostLoop):
     ``_simulate`` does."""
 
     def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0,
-                 ground_feedback: bool = False):
+                 ground_feedback: bool = False, chain_phase: str = "module"):
         super().__init__(models, 1)
+        if chain_phase == "predicted":           # the chain feeds its own predicted phase back (kinematic-only rollouts)
+            self._stage_models = replace(self._stage_models,
+                                         config=replace(self._stage_models.config, use_phase_module=False))
+        self.chain_phase = chain_phase
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
         if prewarm == 1:
             raise ValueError("BufferedLoop: prewarm needs 0 or at least 2 frames (the start velocity is a difference)")
@@ -334,7 +338,7 @@ class MPCRunner:
 def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
             anchor: str | None = None, reanchor: bool = False, relative: bool = False,
             fail_core: bool = False, speed_ramp: float = 0.0, stand: float = 0.0, prewarm: float = 0.0,
-            ground_feedback: bool = False) -> dict:
+            ground_feedback: bool = False, chain_phase: str = "module") -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
     models = replace(bundle, root_bound=bound).models(None, use_dynamics=True, **fields)
@@ -351,7 +355,8 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     starts = np.asarray(DEFAULT_PATH[0], np.float64)[None]
     host = (LookaheadLoop(models, controls, mpc_cfg.horizon) if arm == "mpc-lookahead" else
             BufferedLoop(models, controls, mpc_cfg.horizon, predicted=arm == "mpc-predicted",
-                         prewarm=int(round(prewarm * cfg.fps)), ground_feedback=ground_feedback)
+                         prewarm=int(round(prewarm * cfg.fps)), ground_feedback=ground_feedback,
+                         chain_phase=chain_phase)
             if arm in ("mpc-buffer", "mpc-predicted") else HostLoop(models, 1))
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
@@ -395,7 +400,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     res = {
         "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "reanchor": reanchor, "relative": relative,
         "fail_core": fail_core, "speed_ramp_s": speed_ramp, "stand_s": stand, "prewarm_s": prewarm,
-        "ground_feedback": ground_feedback,
+        "ground_feedback": ground_feedback, "chain_phase": chain_phase if arm in ("mpc-buffer", "mpc-predicted") else None,
         "frames": frames, "fps": cfg.fps,
         "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
         "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
@@ -555,6 +560,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--ground-feedback", action="store_true",
                     help="mpc-buffer: each committed target is moved vertically onto the ground (colliders at the "
                          "ground clearance) before the chain reads it back and the simulator tracks it")
+    ap.add_argument("--chain-phase", choices=["module", "predicted"], default="module",
+                    help="mpc-buffer / mpc-predicted: the committed chain runs the phase module on its own output "
+                         "(default) or feeds its predicted phase back, as kinematic-only rollouts do")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
@@ -566,7 +574,7 @@ def main(argv=None) -> dict:
         arms[arm] = run_arm(bundle, arm, a.frames, mpc_cfg, a.fail_distance, a.seed, anchor=a.anchor,
                              reanchor=a.reanchor, relative=a.relative,
                              fail_core=a.fail_core, speed_ramp=a.speed_ramp, stand=a.stand,
-                             prewarm=a.prewarm, ground_feedback=a.ground_feedback)
+                             prewarm=a.prewarm, ground_feedback=a.ground_feedback, chain_phase=a.chain_phase)
         arms[arm]["seconds"] = time.perf_counter() - t0
         r = arms[arm]
         targets = r.pop("_targets")

@@ -28,7 +28,7 @@ def setting_note(r: dict) -> str:
         for row, s in r["rollout_setting"].items():
             if isinstance(s, dict):
                 parts.append(f"{row}: inputs clipped at {s.get('input_clip')} std, impulses {s.get('impulses_fed')} "
-                             f"(trained on {s.get('impulses_trained')})")
+                             f"(trained on {s.get('impulses_trained')}), {s.get('phase_fed')} fed back")
         return "Rollout setting (`rollout_setting` of the JSON): " + "; ".join(parts) + "."
     return ("This JSON predates the recorded rollout setting (issue 24): its kinematic-only rows were fed zero "
             "impulses and PFNN's inputs were not clipped; the section \"Kinematic-only rows: the impulse inputs\" "
