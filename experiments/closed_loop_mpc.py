@@ -531,6 +531,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--samples", type=int, default=MPCConfig.samples)
     ap.add_argument("--horizon", type=int, default=MPCConfig.horizon)
     ap.add_argument("--sigma", type=float, default=MPCConfig.sigma)
+    ap.add_argument("--limit", type=float, default=MPCConfig.limit, help="bound on the set-point offsets (rad)")
     ap.add_argument("--dofs", default=MPCConfig.dofs, choices=["legs_torso", "all"])
     ap.add_argument("--fail-distance", type=float, default=0.5,
                     help="m: a horizon frame whose body is this far from the extrapolated target fails (0.5: "
@@ -567,7 +568,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
     bundle = load_bundle(a.model)
-    mpc_cfg = MPCConfig(samples=a.samples, horizon=a.horizon, sigma=a.sigma, dofs=a.dofs, seed=a.seed)
+    mpc_cfg = MPCConfig(samples=a.samples, horizon=a.horizon, sigma=a.sigma, limit=a.limit, dofs=a.dofs, seed=a.seed)
     arms = {}
     for arm in a.arms:
         t0 = time.perf_counter()
