@@ -79,16 +79,27 @@ class LookaheadLoop(HostLoop):
     (the ``lookahead`` reference), the start ramp applied to the frames it covers (blended from the current
     simulated pose)."""
 
-    def __init__(self, models, controls, horizon: int):
+    def __init__(self, models, controls, horizon: int, chain_phase: str = "module"):
         super().__init__(models, 1)
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
+        self.chain_phase = chain_phase
+        self._chain_models = (replace(self._stage_models, config=replace(self._stage_models.config,
+                                                                         use_phase_module=False))
+                              if chain_phase == "predicted" else self._stage_models)
+
+    def _chain_step(self, st, ct):
+        """One frame of the look-ahead chain: the kinematic stage, its target fed back as if tracked (zero
+        impulses), with the chain's phase feedback (``chain_phase``)."""
+        ks = _kinematic_batch(self._chain_models, st, ct)
+        imps = jnp.zeros((1, self.models.config.layout.num_colliders, 3))
+        return _feedback_batch(self._chain_models, st, ks, ks.target, imps, jnp.zeros((1,), bool), None)
 
     def step(self, state, controls_t):
         t, F = int(np.asarray(state.frame)[0]), self.controls.velocity.shape[1]
         st, fut = state, []
         current = self.cstate.poses()
         for h in range(self.horizon):
-            st, out = self.network_step(st, jax.tree_util.tree_map(lambda a: a[:, min(t + h, F - 1)], self.controls))
+            st, out = self._chain_step(st, jax.tree_util.tree_map(lambda a: a[:, min(t + h, F - 1)], self.controls))
             fut.append(ramped_qpos(self, current, t + h, out.target))
         self.runner.future = np.stack(fut)
         return super().step(state, controls_t)
@@ -353,7 +364,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     first = np.asarray(DEFAULT_PATH[1]) - np.asarray(DEFAULT_PATH[0])
     yaw0 = float(np.arctan2(first[0], first[1]))
     starts = np.asarray(DEFAULT_PATH[0], np.float64)[None]
-    host = (LookaheadLoop(models, controls, mpc_cfg.horizon) if arm == "mpc-lookahead" else
+    host = (LookaheadLoop(models, controls, mpc_cfg.horizon, chain_phase) if arm == "mpc-lookahead" else
             BufferedLoop(models, controls, mpc_cfg.horizon, predicted=arm == "mpc-predicted",
                          prewarm=int(round(prewarm * cfg.fps)), ground_feedback=ground_feedback,
                          chain_phase=chain_phase)
@@ -400,7 +411,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     res = {
         "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "reanchor": reanchor, "relative": relative,
         "fail_core": fail_core, "speed_ramp_s": speed_ramp, "stand_s": stand, "prewarm_s": prewarm,
-        "ground_feedback": ground_feedback, "chain_phase": chain_phase if arm in ("mpc-buffer", "mpc-predicted") else None,
+        "ground_feedback": ground_feedback, "chain_phase": chain_phase if arm in ("mpc-buffer", "mpc-predicted", "mpc-lookahead") else None,
         "frames": frames, "fps": cfg.fps,
         "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
         "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
@@ -562,7 +573,8 @@ def main(argv=None) -> dict:
                     help="mpc-buffer: each committed target is moved vertically onto the ground (colliders at the "
                          "ground clearance) before the chain reads it back and the simulator tracks it")
     ap.add_argument("--chain-phase", choices=["module", "predicted"], default="module",
-                    help="mpc-buffer / mpc-predicted: the committed chain runs the phase module on its own output "
+                    help="mpc-buffer / mpc-predicted / mpc-lookahead: the network's chain ahead of the simulator runs the "
+                         "phase module on its own output "
                          "(default) or feeds its predicted phase back, as kinematic-only rollouts do")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
