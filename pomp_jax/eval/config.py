@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pomp_jax.errors import PompInputError
-from pomp_jax.loop.build import KINEMATIC_PHASES
+from pomp_jax.kinematic.config import KINEMATIC_PHASES
 
 MODELS_WITH_LOOP = ("pomp", "pomp-moe")
 KINEMATIC_IMPULSES = ("mask", "zeros")

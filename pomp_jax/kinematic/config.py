@@ -23,6 +23,9 @@ ORTHO_FORMS = ("cosine", "raw")
 
 
 NOISE_PARTS = ("root_vel", "positions", "velocities")   # the x parts ``input_noise`` perturbs
+# the phase a rollout without the dynamic module feeds back (``loop.runs_phase_module``): y's own predicted phase
+# or the phase encoding module run on the kinematic output
+KINEMATIC_PHASES = ("predicted", "module")
 
 
 @dataclass(frozen=True)

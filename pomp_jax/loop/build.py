@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pomp_jax.errors import PompInputError, check_shape
-from pomp_jax.kinematic.config import KinematicConfig
+from pomp_jax.kinematic.config import KINEMATIC_PHASES, KinematicConfig
 from pomp_jax.kinematic.io import load_model as load_kinematic
 from pomp_jax.loop.geometry import world_positions
 from pomp_jax.loop.types import LoopConfig, LoopModels
@@ -186,9 +186,6 @@ def mask_untrained_inputs(meta: dict) -> dict:
             x_std[layout.x_slices[k]] = np.inf
     norm["x_std"] = x_std
     return norm
-
-
-KINEMATIC_PHASES = ("predicted", "module")
 
 
 def runs_phase_module(use_dynamics: bool, kinematic_phase: str = "predicted") -> bool:
