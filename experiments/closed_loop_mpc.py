@@ -118,7 +118,8 @@ class BufferedLoop(HostLoop):
     def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0,
                  ground_feedback: bool = False, chain_phase: str = "module"):
         super().__init__(models, 1)
-        if chain_phase == "predicted":           # the chain feeds its own predicted phase back (kinematic-only rollouts)
+        if chain_phase == "predicted":           # the chain feeds its own predicted phase back, as kinematic-only
+                                                 # rollouts do
             self._stage_models = replace(self._stage_models,
                                          config=replace(self._stage_models.config, use_phase_module=False))
         self.chain_phase = chain_phase
@@ -411,7 +412,8 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     res = {
         "arm": arm, "root_bound": bound, "anchor": cfg.anchor, "reanchor": reanchor, "relative": relative,
         "fail_core": fail_core, "speed_ramp_s": speed_ramp, "stand_s": stand, "prewarm_s": prewarm,
-        "ground_feedback": ground_feedback, "chain_phase": chain_phase if arm in ("mpc-buffer", "mpc-predicted", "mpc-lookahead") else None,
+        "ground_feedback": ground_feedback,
+        "chain_phase": chain_phase if arm in ("mpc-buffer", "mpc-predicted", "mpc-lookahead") else None,
         "frames": frames, "fps": cfg.fps,
         "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
         "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
@@ -573,8 +575,8 @@ def main(argv=None) -> dict:
                     help="mpc-buffer: each committed target is moved vertically onto the ground (colliders at the "
                          "ground clearance) before the chain reads it back and the simulator tracks it")
     ap.add_argument("--chain-phase", choices=["module", "predicted"], default="module",
-                    help="mpc-buffer / mpc-predicted / mpc-lookahead: the network's chain ahead of the simulator runs the "
-                         "phase module on its own output "
+                    help="mpc-buffer / mpc-predicted / mpc-lookahead: the network's chain ahead of the simulator "
+                         "runs the phase module on its own output "
                          "(default) or feeds its predicted phase back, as kinematic-only rollouts do")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")

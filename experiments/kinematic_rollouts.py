@@ -27,9 +27,9 @@ from common import add_common_arguments, output_paths, run_record, smoke_setup, 
 NAME = "kinematic_rollouts"
 COLUMNS = ("phase_fed", "penetration", "collider_penetration", "fallen_share", "clips_fallen", "foot_skating", "jerk",
            "root_path_error_m")
-HEADERS = {"phase_fed": "phase fed back", "penetration": "foot-joint penetration", "collider_penetration": "collider penetration",
-           "fallen_share": "fallen", "clips_fallen": "clips fallen", "foot_skating": "foot skating (m/s)",
-           "jerk": "jerk (m/s^3)", "root_path_error_m": "root path error (m)"}
+HEADERS = {"phase_fed": "phase fed back", "penetration": "foot-joint penetration",
+           "collider_penetration": "collider penetration", "fallen_share": "fallen", "clips_fallen": "clips fallen",
+           "foot_skating": "foot skating (m/s)", "jerk": "jerk (m/s^3)", "root_path_error_m": "root path error (m)"}
 FORMATS = {"penetration": "{:.1%}", "collider_penetration": "{:.1%}", "fallen_share": "{:.1%}",
            "foot_skating": "{:.3f}", "jerk": "{:.0f}", "root_path_error_m": "{:.2f}"}
 
@@ -37,10 +37,10 @@ FORMATS = {"penetration": "{:.1%}", "collider_penetration": "{:.1%}", "fallen_sh
 def row(res: dict) -> dict:
     """The table's cells of one ``evaluate`` result."""
     f = res["falls"]
-    return {"phase_fed": res["rollout_setting"]["phase_fed"], "penetration": res["penetration"], "collider_penetration": res.get("collider_penetration"),
-            "fallen_share": f["fallen_share"], "clips_fallen": f"{f['clips_fallen']} / {f['clips']}",
-            "foot_skating": res["foot_skating"], "jerk": res.get("jerk"),
-            "root_path_error_m": res["root_path_error_m"]}
+    return {"phase_fed": res["rollout_setting"]["phase_fed"], "penetration": res["penetration"],
+            "collider_penetration": res.get("collider_penetration"), "fallen_share": f["fallen_share"],
+            "clips_fallen": f"{f['clips_fallen']} / {f['clips']}", "foot_skating": res["foot_skating"],
+            "jerk": res.get("jerk"), "root_path_error_m": res["root_path_error_m"]}
 
 
 def main(argv: list[str] | None = None) -> dict:

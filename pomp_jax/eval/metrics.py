@@ -321,7 +321,8 @@ def fall_summary(root_height: np.ndarray, standing_height: float, mask: np.ndarr
     first = [int(np.flatnonzero(r)[0]) if r.any() else None for r in fallen]
     share = fallen.sum(1) / np.maximum(m.sum(1), 1)
     return {"fallen_share": float(np.mean(share)), "clips_fallen": int(fallen.any(1).sum()), "clips": int(h.shape[0]),
-            "fallen_frames": [int(k) for k in fallen.sum(1)], "first_fall_frame": first, "standing_root_height_m": float(standing_height), "fall_fraction": fraction}
+            "fallen_frames": [int(k) for k in fallen.sum(1)], "first_fall_frame": first,
+            "standing_root_height_m": float(standing_height), "fall_fraction": fraction}
 
 
 # ------------------------------------------------------------------------------ MPJPE and success

@@ -83,7 +83,8 @@ ROW_KEYS = ("fmd", "foot_skating", "jerk", "penetration", "collider_penetration"
             "n_params")
 HEADERS = {"fmd": "FMD", "foot_skating": "skating (m/s)", "jerk": "jerk (m/s^3)",
            "penetration": "penetration", "collider_penetration": "collider pen.", "floating": "floating",
-           "fallen_share": "fallen", "root_path_error_m": "path err (m)", "success_rate": "track success", "mpjpe_mm": "track MPJPE (mm)",
+           "fallen_share": "fallen", "root_path_error_m": "path err (m)", "success_rate": "track success",
+           "mpjpe_mm": "track MPJPE (mm)",
            "ext_force_mean": "ext. F/mg", "ext_share_above": "ext. > 5 %",
            "runtime_ms": "ms/frame", "n_params": "params"}
 
@@ -98,7 +99,8 @@ def result_table(res: dict) -> str:
     row["ext_force_mean"], row["ext_share_above"] = ew.get("force_mean"), ew.get("share_above")
     row["n_params"] = format_param_count(res["n_params"])
     row["fallen_share"] = (res.get("falls") or {}).get("fallen_share")
-    mocap = dict(res["mocap"], fmd=res.get("fmd_mocap"), fallen_share=(res["mocap"].get("falls") or {}).get("fallen_share"))
+    mocap = dict(res["mocap"], fmd=res.get("fmd_mocap"),
+                 fallen_share=(res["mocap"].get("falls") or {}).get("fallen_share"))
     rows = {res["model"]: row, "mocap (same clips)": mocap}
     if res.get("replay") is not None:
         rows["replayed mocap (simulator)"] = dict(res["replay"], fmd=res.get("fmd_replay"))
