@@ -46,6 +46,7 @@ import numpy as np
 
 from pomp_jax.bundle import load_bundle
 from pomp_jax.demo import DEFAULT_MODEL, DEFAULT_PATH, DemoOptions, demo_controls
+from pomp_jax.eval.generators import mask_impulse_inputs
 from pomp_jax.provenance import code_state
 from pomp_jax.outputs import path_following, rollout_metrics, world_positions
 from pomp_jax.realtime import HostLoop, _feedback_batch, _kinematic_batch
@@ -116,13 +117,15 @@ class BufferedLoop(HostLoop):
     ``_simulate`` does."""
 
     def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0,
-                 ground_feedback: bool = False, chain_phase: str = "module"):
+                 ground_feedback: bool = False, chain_phase: str = "module", mask_impulses: bool = False):
         super().__init__(models, 1)
         if chain_phase == "predicted":           # the chain feeds its own predicted phase back, as kinematic-only
                                                  # rollouts do
             self._stage_models = replace(self._stage_models,
                                          config=replace(self._stage_models.config, use_phase_module=False))
-        self.chain_phase = chain_phase
+        if mask_impulses:                        # the chain's zero impulses normalised to the training mean
+            self._stage_models = mask_impulse_inputs(self._stage_models, self._stage_models.config.layout)
+        self.chain_phase, self.mask_impulses = chain_phase, bool(mask_impulses)
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
         if prewarm == 1:
             raise ValueError("BufferedLoop: prewarm needs 0 or at least 2 frames (the start velocity is a difference)")
@@ -350,7 +353,7 @@ class MPCRunner:
 def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
             anchor: str | None = None, reanchor: bool = False, relative: bool = False,
             fail_core: bool = False, speed_ramp: float = 0.0, stand: float = 0.0, prewarm: float = 0.0,
-            ground_feedback: bool = False, chain_phase: str = "module") -> dict:
+            ground_feedback: bool = False, chain_phase: str = "module", chain_masked: bool = False) -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
     models = replace(bundle, root_bound=bound).models(None, use_dynamics=True, **fields)
@@ -368,7 +371,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     host = (LookaheadLoop(models, controls, mpc_cfg.horizon, chain_phase) if arm == "mpc-lookahead" else
             BufferedLoop(models, controls, mpc_cfg.horizon, predicted=arm == "mpc-predicted",
                          prewarm=int(round(prewarm * cfg.fps)), ground_feedback=ground_feedback,
-                         chain_phase=chain_phase)
+                         chain_phase=chain_phase, mask_impulses=chain_masked)
             if arm in ("mpc-buffer", "mpc-predicted") else HostLoop(models, 1))
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
@@ -414,6 +417,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
         "fail_core": fail_core, "speed_ramp_s": speed_ramp, "stand_s": stand, "prewarm_s": prewarm,
         "ground_feedback": ground_feedback,
         "chain_phase": chain_phase if arm in ("mpc-buffer", "mpc-predicted", "mpc-lookahead") else None,
+        "chain_impulses": ("masked" if chain_masked else "zeros") if arm in ("mpc-buffer", "mpc-predicted") else None,
         "frames": frames, "fps": cfg.fps,
         "fell": c["fell"], "first_fall_frame": c["first_fall_frame"], "fallen_frames": c["fallen_frames"],
         "failed_frames": c["failed_frames"], "min_root_height_m": c["min_root_height_m"],
@@ -578,6 +582,9 @@ def main(argv=None) -> dict:
                     help="mpc-buffer / mpc-predicted / mpc-lookahead: the network's chain ahead of the simulator "
                          "runs the phase module on its own output "
                          "(default) or feeds its predicted phase back, as kinematic-only rollouts do")
+    ap.add_argument("--chain-masked-impulses", action="store_true",
+                    help="mpc-buffer: the chain's impulse inputs normalised to the training mean (as pomp eval's "
+                         "kinematic-only rollouts), not zero impulses")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
@@ -589,7 +596,8 @@ def main(argv=None) -> dict:
         arms[arm] = run_arm(bundle, arm, a.frames, mpc_cfg, a.fail_distance, a.seed, anchor=a.anchor,
                              reanchor=a.reanchor, relative=a.relative,
                              fail_core=a.fail_core, speed_ramp=a.speed_ramp, stand=a.stand,
-                             prewarm=a.prewarm, ground_feedback=a.ground_feedback, chain_phase=a.chain_phase)
+                             prewarm=a.prewarm, ground_feedback=a.ground_feedback, chain_phase=a.chain_phase,
+                             chain_masked=a.chain_masked_impulses)
         arms[arm]["seconds"] = time.perf_counter() - t0
         r = arms[arm]
         targets = r.pop("_targets")

@@ -108,7 +108,7 @@ def impulse_source(meta: dict, use_dynamics: bool, kinematic_impulses: str) -> s
     return "masked" if kinematic_impulses == "mask" else "zeros"
 
 
-def _mask_impulses(models, layout):
+def mask_impulse_inputs(models, layout):
     """``models`` with the impulse inputs normalised to exactly 0 (x_std = +inf)."""
     x_std = np.array(models.norm["x_std"], np.float32)
     x_std[layout.x_slices["impulses"]] = np.inf
@@ -178,7 +178,7 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
         models = _with_window_mode(models, cfg.window_mode)
         fed = impulse_source(meta, cfg.use_dynamics, cfg.kinematic_impulses)
         if fed == "masked":
-            models = _mask_impulses(models, meta["layout"])
+            models = mask_impulse_inputs(models, meta["layout"])
         files = {"kinematic": str(checkpoint_path), "pae": str(pae_path) if use_pem else None}
         return Generator(kind, models, meta, n_params(kind, params), files=files, impulses_fed=fed)
     models = make_models(params, kcfg, mask_untrained_inputs(meta), meta["layout"], fps=float(ds.fps), skeleton=sk,
@@ -186,7 +186,7 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
                          character=dataset_character(ds), input_clip=cfg.input_clip)
     fed = impulse_source(meta, False, cfg.kinematic_impulses)
     if fed == "masked":
-        models = _mask_impulses(models, meta["layout"])
+        models = mask_impulse_inputs(models, meta["layout"])
     feet = foot_joints(sk)
     rest = np.zeros(len(feet)) if foot_rest is None else np.asarray(foot_rest, np.float64)
     spec = PFNNSpec(meta["pairs"].get("pfnn_phase", "contacts"), tuple(int(f) for f in feet),
@@ -196,4 +196,4 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
 
 
 __all__ = ["PFNNSpec", "Generator", "dataset_character", "dataset_ground_offset", "dataset_sim",
-           "make_terrain_for", "impulse_source", "rollout_setting", "load_generator"]
+           "make_terrain_for", "impulse_source", "mask_impulse_inputs", "rollout_setting", "load_generator"]
