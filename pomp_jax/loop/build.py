@@ -191,9 +191,9 @@ def mask_untrained_inputs(meta: dict) -> dict:
 def runs_phase_module(use_dynamics: bool, kinematic_phase: str = "predicted") -> bool:
     """Whether the phase encoding module runs: always with the dynamic module (it encodes the simulated pose,
     paper sec. 3.3); without it only when ``kinematic_phase`` is "module" (the PAE then encodes the kinematic
-    module's own output). The default "predicted" feeds y's predicted phase back, as PFNN / MANN do: with the
-    module on its own output the kinematic-only rollouts of /tmp/d3's models froze in a crouch or lay down in
-    9-28 of 31 val clips, with the predicted phase in none (docs/kinematic.md)."""
+    module's own output). The default "predicted" feeds y's predicted phase back (PFNN too advances its own):
+    with the module on its own output the kinematic-only rollouts of /tmp/d3's models froze in a crouch or lay
+    down in 9-28 of 31 val clips, with the predicted phase in none (docs/kinematic.md)."""
     if kinematic_phase not in KINEMATIC_PHASES:
         raise PompInputError(f"kinematic_phase={kinematic_phase!r}; expected one of {KINEMATIC_PHASES}",
                              field="kinematic_phase")
