@@ -73,6 +73,14 @@ def ramped_qpos(loop: HostLoop, current: Pose, frame: int, target: Pose) -> np.n
     return poses_to_qpos_np(loop.models.sim.meta.pose_map, root, rot)[0]
 
 
+def chain_models(models, chain_phase: str):
+    """The stage models of a network chain run ahead of the simulator: with ``chain_phase`` "predicted" the chain
+    feeds its own predicted phase back, as kinematic-only rollouts do (``loop.runs_phase_module``); "module": as
+    given."""
+    return (replace(models, config=replace(models.config, use_phase_module=False)) if chain_phase == "predicted"
+            else models)
+
+
 class LookaheadLoop(HostLoop):
     """``HostLoop`` whose each ``step`` first predicts the next ``horizon`` targets with the loop's own network
     stages (``HostLoop.network_step``: kinematic stage, the target fed back as if tracked exactly, on a copy of
@@ -84,23 +92,15 @@ class LookaheadLoop(HostLoop):
         super().__init__(models, 1)
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
         self.chain_phase = chain_phase
-        self._chain_models = (replace(self._stage_models, config=replace(self._stage_models.config,
-                                                                         use_phase_module=False))
-                              if chain_phase == "predicted" else self._stage_models)
-
-    def _chain_step(self, st, ct):
-        """One frame of the look-ahead chain: the kinematic stage, its target fed back as if tracked (zero
-        impulses), with the chain's phase feedback (``chain_phase``)."""
-        ks = _kinematic_batch(self._chain_models, st, ct)
-        imps = jnp.zeros((1, self.models.config.layout.num_colliders, 3))
-        return _feedback_batch(self._chain_models, st, ks, ks.target, imps, jnp.zeros((1,), bool), None)
+        self._chain_models = chain_models(self._stage_models, chain_phase)
 
     def step(self, state, controls_t):
         t, F = int(np.asarray(state.frame)[0]), self.controls.velocity.shape[1]
         st, fut = state, []
         current = self.cstate.poses()
         for h in range(self.horizon):
-            st, out = self._chain_step(st, jax.tree_util.tree_map(lambda a: a[:, min(t + h, F - 1)], self.controls))
+            ct = jax.tree_util.tree_map(lambda a: a[:, min(t + h, F - 1)], self.controls)
+            st, out = self.network_step(st, ct, self._chain_models)
             fut.append(ramped_qpos(self, current, t + h, out.target))
         self.runner.future = np.stack(fut)
         return super().step(state, controls_t)
@@ -119,10 +119,7 @@ class BufferedLoop(HostLoop):
     def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0,
                  ground_feedback: bool = False, chain_phase: str = "module", mask_impulses: bool = False):
         super().__init__(models, 1)
-        if chain_phase == "predicted":           # the chain feeds its own predicted phase back, as kinematic-only
-                                                 # rollouts do
-            self._stage_models = replace(self._stage_models,
-                                         config=replace(self._stage_models.config, use_phase_module=False))
+        self._stage_models = chain_models(self._stage_models, chain_phase)
         if mask_impulses:                        # the chain's zero impulses normalised to the training mean
             self._stage_models = mask_impulse_inputs(self._stage_models, self._stage_models.config.layout)
         self.chain_phase, self.mask_impulses = chain_phase, bool(mask_impulses)

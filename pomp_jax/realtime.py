@@ -235,13 +235,15 @@ class HostLoop:
         joined = [jax.tree_util.tree_map(lambda *a: np.concatenate(a), *o) for o in outs]
         return state, jax.tree_util.tree_map(lambda *a: np.stack(a, 1), *joined)
 
-    def network_step(self, state: L.LoopState, controls_t: Controls) -> tuple[L.LoopState, L.StepOutputs]:
+    def network_step(self, state: L.LoopState, controls_t: Controls,
+                     models: L.LoopModels | None = None) -> tuple[L.LoopState, L.StepOutputs]:
         """``step`` without the simulator: both jitted stages for the batch, the target pose fed back as the
-        simulated one with zero impulses (the network's share of a frame; the simulators are not touched)."""
-        ks = _kinematic_batch(self._stage_models, state, controls_t)
+        simulated one with zero impulses (the network's share of a frame; the simulators are not touched).
+        ``models``: the stages' models (default this loop's; e.g. with another phase feedback)."""
+        models = self._stage_models if models is None else models
+        ks = _kinematic_batch(models, state, controls_t)
         imps = jnp.zeros((self.characters, self.models.config.layout.num_colliders, 3))
-        return _feedback_batch(self._stage_models, state, ks, ks.target, imps, jnp.zeros((self.characters,), bool),
-                               None)
+        return _feedback_batch(models, state, ks, ks.target, imps, jnp.zeros((self.characters,), bool), None)
 
     def close(self) -> None:
         """Stop the C runners' worker threads."""

@@ -438,7 +438,7 @@ def test_fall_summary_counts_frames_below_half_the_standing_height():
     assert out["clips_fallen"] == 1 and out["first_fall_frame"] == [None, 6, None]
     assert out["fallen_frames"] == [0, 4, 0]
     assert out["fallen_share"] == pytest.approx((4 / 10) / 3)
-    with pytest.raises(ValueError, match="standing_height"):
+    with pytest.raises(PompInputError, match="standing_height"):
         M.fall_summary(h, 0.0)
     with pytest.raises(ShapeError):
         M.fall_summary(h[0], 0.9)

@@ -316,7 +316,7 @@ def fall_summary(root_height: np.ndarray, standing_height: float, mask: np.ndarr
     m = np.ones(h.shape, bool) if mask is None else np.asarray(mask, bool)
     check_shape("mask", m, h.shape)
     if not standing_height > 0:
-        raise ValueError(f"standing_height={standing_height}; expected > 0 m")
+        raise PompInputError(f"standing_height={standing_height}; expected > 0 m", field="standing_height")
     fallen = (h < fraction * standing_height) & m
     first = [int(np.flatnonzero(r)[0]) if r.any() else None for r in fallen]
     share = fallen.sum(1) / np.maximum(m.sum(1), 1)

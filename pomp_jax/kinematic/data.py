@@ -19,7 +19,7 @@ Sources of the parts, recorded in ``Pairs.meta`` (and so in every checkpoint):
   split; ``PairsConfig.perturbed_share`` sets their share of the frames (``mix_perturbed``). A model trained
   with ``impulses="zeros"`` (for rollouts without a simulator) gets none of them unless a share is given: it
   cannot see the bump that starts an episode's fall, so it learns falls without a cause, and its rollouts lie
-  down (measured on /tmp/d3's val split: docs/kinematic.md, "Kinematic-only models and the perturbed episodes").
+  down (measured on /tmp/d3's val split: docs/kinematic.md, "Kinematic-only rollouts").
 - ``phase``: ``"pae"`` from ``phase_input`` / ``phase_output`` (``pomp phase``), or ``"zeros"`` with
   ``use_phase=False`` (ablations and smoke runs only; the gating input is then constant).
 - ``trajectory_target``: ``"current"`` (default: samples k = 1 .. L/2 of frame i's own window, in the root
