@@ -54,7 +54,7 @@ from pomp_jax.sim.character import C2M
 from pomp_jax.sim.clearance import blend_poses
 from pomp_jax.sim.contacts import c_geom_contact_forces
 from pomp_jax.sim.controller import SetPoint
-from pomp_jax.sim.mpc import MPCConfig, SamplingMPC, references
+from pomp_jax.sim.mpc import MPCConfig, SamplingMPC, plant_pd, references
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.runner import CState, SimOutput
 from pomp_jax.sim.wrench import RootWrench, Wrench
@@ -353,7 +353,8 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
             ground_feedback: bool = False, chain_phase: str = "module", chain_masked: bool = False) -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
-    models = replace(bundle, root_bound=bound).models(None, use_dynamics=True, **fields)
+    gains = plant_pd(bundle.pd, mpc_cfg) if arm.startswith("mpc") else bundle.pd     # MPC arms: the plant's legs
+    models = replace(bundle, root_bound=bound, pd=gains).models(None, use_dynamics=True, **fields)
     cfg = models.config
     opts = DemoOptions(frames=frames, seed=seed, terrain="flat", video="none")
     offsets = np.zeros((1, 2))
@@ -547,6 +548,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--sigma", type=float, default=MPCConfig.sigma)
     ap.add_argument("--limit", type=float, default=MPCConfig.limit, help="bound on the set-point offsets (rad)")
     ap.add_argument("--dofs", default=MPCConfig.dofs, choices=["legs_torso", "all"])
+    ap.add_argument("--leg-kp", type=float, default=MPCConfig.leg_kp,
+                    help="MPC arms: the plant's leg kp (N m/rad; 0: the package PD's, mpc.plant_pd)")
+    ap.add_argument("--foot-kp", type=float, default=MPCConfig.foot_kp,
+                    help="MPC arms: the plant's foot kp (N m/rad; 0: the package PD's)")
+    ap.add_argument("--torso-kp", type=float, default=MPCConfig.torso_kp,
+                    help="MPC arms: the plant's torso kp (N m/rad; 0: the package PD's)")
     ap.add_argument("--fail-distance", type=float, default=0.5,
                     help="m: a horizon frame whose body is this far from the extrapolated target fails (0.5: "
                          "the replay's)")
@@ -586,7 +593,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
     bundle = load_bundle(a.model)
-    mpc_cfg = MPCConfig(samples=a.samples, horizon=a.horizon, sigma=a.sigma, limit=a.limit, dofs=a.dofs, seed=a.seed)
+    mpc_cfg = MPCConfig(samples=a.samples, horizon=a.horizon, sigma=a.sigma, limit=a.limit, dofs=a.dofs, seed=a.seed,
+                        leg_kp=a.leg_kp, foot_kp=a.foot_kp, torso_kp=a.torso_kp)
     arms = {}
     for arm in a.arms:
         t0 = time.perf_counter()

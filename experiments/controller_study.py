@@ -267,7 +267,9 @@ def run_mpc(rep: ClipReplayer, t: Targets, tq: np.ndarray, bound: float = 0.0,
     (``pomp_jax.sim.mpc.track_mpc``: its failure rule and reset) on the study's targets ``tq``, with the ablation
     assist ``bound`` in its rollouts and in the character's steps (``mpc_assist``, none at 0)."""
     model = copy.deepcopy(t.model)
-    runner = rep.make_runner(t.ch, model, 0.0)               # writes the PD's kd into the model's damping
+    plant = copy.copy(rep)                                   # the MPC's plant gains (mpc.plant_pd): compliant legs
+    plant.cfg = replace(rep.cfg, controller="mpc", mpc=mpc_params or MPCConfig())
+    runner = plant.make_runner(t.ch, model, 0.0)             # writes the plant's kd into the model's damping
     kp = np.asarray(runner.controller.kp, np.float64)
     runner.close()
     t0 = time.perf_counter()

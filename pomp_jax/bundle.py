@@ -71,6 +71,7 @@ class Bundle:
     ground_offset: float = 0.0
     vocab: dict = field(default_factory=dict)
     source: dict = field(default_factory=dict)
+    pd: PDConfig = field(default_factory=PDConfig)     # the character's PD gains (root rows from root_bound)
 
     def label_index(self, kind: str, word: str) -> int | None:
         """Index of the first label of vocabulary ``kind`` ("content" / "style") containing ``word``."""
@@ -108,10 +109,10 @@ class Bundle:
     def sim(self, fps: float, terrain=None):
         """The MJX simulator of this character at ``fps`` with ``substeps``, the residual root bound and the
         floor ``ground_offset`` m below the dataset's ground (``dataset_sim.stage_ground_offset``; 0 when model.json
-        has none, as folders written before the field)."""
+        has none, as folders written before the field); the PD's gains are ``pd``'s."""
 
         ch = self.character()
-        pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, self.root_bound)
+        pd = root_bounded_pd(self.pd, character_mass(build_model(ch)), ch.height, self.root_bound)
         return make_sim(ch, terrain, SimConfig(fps=fps, substeps=self.substeps, pd=pd,
                                                ground_offset=self.ground_offset))
 

@@ -181,3 +181,30 @@ def test_relative_scoring_and_failure_mask(walk):
     assert rel["failed"] == 0 and rel["best_first_failed_frame"] == -1 and rel["best_failed_body"] is None
     masked = plan(fail_mask=np.zeros(len(ids), bool))
     assert masked["failed"] == 0
+
+
+def test_the_plant_has_compliant_legs_and_the_pd_keeps_its_gains(walk, monkeypatch):
+    """``mpc.plant_pd``: the MPC's runner carries the plant's leg / foot / torso kp (kd follows through critical
+    damping); 0 keeps the PD's gain; the PD controller's runner is untouched; a negative gain is refused. (The
+    synthetic skeleton has no gain groups, so the replayer's wiring is checked with a plant of halved gains.)"""
+    from pomp_jax.sim.mpc import plant_pd
+    from pomp_jax.sim.pd import PDConfig
+    groups = dict((g, kp) for g, kp, _ in plant_pd(PDConfig(), MPCConfig()).gains)
+    assert (groups["leg"], groups["foot"], groups["torso"]) == (MPCConfig.leg_kp, MPCConfig.foot_kp,
+                                                                 MPCConfig.torso_kp)
+    assert groups["arm"] == dict((g, kp) for g, kp, _ in PDConfig().gains)["arm"]
+    kept = dict((g, kp) for g, kp, _ in plant_pd(PDConfig(), MPCConfig(leg_kp=0.0)).gains)
+    assert kept["leg"] == dict((g, kp) for g, kp, _ in PDConfig().gains)["leg"]
+    with pytest.raises(PompInputError, match="torso_kp"):
+        MPCConfig(torso_kp=-1.0)
+
+    _, t_pd = _targets(walk, BASE)
+    _, t_mpc = _targets(walk, replace(BASE, controller="mpc"))
+    import pomp_jax.sim.replayer as replayer
+    monkeypatch.setattr(replayer, "plant_pd", lambda pd, cfg: replace(
+        pd, gains=tuple((g, kp / 2, kd) for g, kp, kd in pd.gains)))
+    _, t_half = _targets(walk, replace(BASE, controller="mpc"))
+    kp_pd, kp_half = (np.asarray(t.runner.controller.kp, np.float64)[6:] for t in (t_pd, t_half))
+    assert np.allclose(kp_half, kp_pd / 2)
+    assert np.allclose(t_half.model.dof_damping[6:], t_pd.model.dof_damping[6:] / np.sqrt(2))  # kd = 2 sqrt(kp M)
+    assert np.allclose(np.asarray(t_mpc.runner.controller.kp)[6:], kp_pd)     # no leg / foot / torso group here

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -51,6 +51,7 @@ import numpy as np
 from pomp_jax.errors import PompInputError
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.contacts import c_geom_contact_forces
+from pomp_jax.sim.pd import PDConfig
 from pomp_jax.sim.wrench import RootWrench, Wrench
 
 TORSO_LEGS = ("Spine", "Chest", "UpperLeg", "LowerLeg", "Foot", "Toes")   # joint-name parts of "legs_torso"
@@ -76,6 +77,9 @@ class MPCConfig:
     w_effort: float = 0.0          # squared offset (rad^2, mean over dofs and knots)
     temperature: float = 0.0       # 0: take the best; > 0: MPPI mean
     seed: int = 0
+    leg_kp: float = 2400.0         # N m/rad: the plant's kp of the PD's "leg" group (0: the PD's own)
+    foot_kp: float = 1600.0        # N m/rad: the plant's kp of the PD's "foot" group (0: the PD's own)
+    torso_kp: float = 9600.0       # N m/rad: the plant's kp of the PD's "torso" group (0: the PD's own)
 
     def __post_init__(self):
         if self.samples < 2:
@@ -85,8 +89,21 @@ class MPCConfig:
             raise PompInputError("mpc.horizon, mpc.knots and mpc.every must be >= 1", field="mpc")
         if not 1 <= self.every <= self.horizon:
             raise PompInputError(f"mpc.every must be in 1..horizon, got {self.every}", field="mpc.every")
+        if not all(k >= 0 for k in (self.leg_kp, self.foot_kp, self.torso_kp)):
+            raise PompInputError("mpc.leg_kp, mpc.foot_kp and mpc.torso_kp must be >= 0 (0: the PD's own gain)",
+                                 field="mpc")
         if self.dofs not in ("legs_torso", "all"):
             raise PompInputError(f"mpc.dofs must be 'legs_torso' or 'all', got {self.dofs!r}", field="mpc.dofs")
+
+
+def plant_pd(pd: PDConfig, config: MPCConfig) -> PDConfig:
+    """The PD the MPC's plant runs: ``pd`` with its "leg", "foot" and "torso" groups' kp replaced by
+    ``config.leg_kp``, ``foot_kp`` and ``torso_kp`` (0 keeps the PD's; kd follows kp through ``damping_ratio``).
+    A compliant body is what lets the sampler hold runs at zero external wrench: with the PD's calibrated gains
+    (leg 19,200, foot 12,800, torso 38,400 N m/rad, calibrated for the assisted PD) the runs drift and reset
+    (docs/physics.md, "Compliant plant")."""
+    over = {"leg": config.leg_kp, "foot": config.foot_kp, "torso": config.torso_kp}
+    return replace(pd, gains=tuple((g, over[g] if over.get(g, 0.0) > 0 else kp, kd) for g, kp, kd in pd.gains))
 
 
 def spring_model(model: mujoco.MjModel, kp: np.ndarray) -> mujoco.MjModel:
@@ -368,4 +385,4 @@ def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, re
     return qpos, imp, failed, Wrench(force, torque, np.zeros_like(force, bool)), plan_s
 
 
-__all__ = ["MPCConfig", "SamplingMPC", "spring_model", "references", "offset_dofs", "track_mpc", "TORSO_LEGS"]
+__all__ = ["MPCConfig", "SamplingMPC", "plant_pd", "spring_model", "references", "offset_dofs", "track_mpc", "TORSO_LEGS"]

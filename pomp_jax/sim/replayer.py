@@ -52,7 +52,7 @@ from pomp_jax.sim.clearance import clearance
 from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.foot_fit import fit_foot_colliders
-from pomp_jax.sim.mpc import MPCConfig, track_mpc
+from pomp_jax.sim.mpc import MPCConfig, plant_pd, track_mpc
 from pomp_jax.sim.pd_batch import batch_torques
 from pomp_jax.sim.pd import PDConfig, root_bounded_pd
 from pomp_jax.sim.pose import PoseMap, poses_to_qpos_np, qpos_to_poses_np
@@ -171,9 +171,11 @@ class ClipReplayer:
         """The C runner (one character, no fault reset) of this config on ``model`` with the residual root
         bound ``root_bound`` body weights (sets the model's joint damping when the config integrates damping
         in the model). Its set point moves over the substeps (``interpolate_targets``) and tracks the
-        targets' velocity (``track_velocity``: every dof)."""
+        targets' velocity (``track_velocity``: every dof). With the MPC its gains are the plant's
+        (``mpc.plant_pd``: compliant legs)."""
         cfg = self.cfg
-        pd = root_bounded_pd(cfg.pd, character_mass(model), ch.height, root_bound)
+        gains = plant_pd(cfg.pd, cfg.mpc) if cfg.controller == "mpc" else cfg.pd
+        pd = root_bounded_pd(gains, character_mass(model), ch.height, root_bound)
         sim_cfg = SimConfig(fps=self.fps, substeps=cfg.substeps, pd=pd, iterations=cfg.iterations,
                             ls_iterations=cfg.ls_iterations, pull_gain_scales=())
         meta, kp, kd = sim_meta(ch, model, sim_cfg)
