@@ -36,7 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import jax
@@ -548,11 +548,13 @@ def main(argv=None) -> dict:
     ap.add_argument("--sigma", type=float, default=MPCConfig.sigma)
     ap.add_argument("--limit", type=float, default=MPCConfig.limit, help="bound on the set-point offsets (rad)")
     ap.add_argument("--dofs", default=MPCConfig.dofs, choices=["legs_torso", "all"])
-    ap.add_argument("--leg-kp", type=float, default=MPCConfig.leg_kp,
-                    help="MPC arms: the plant's leg kp (N m/rad; 0: the package PD's, mpc.plant_pd)")
-    ap.add_argument("--foot-kp", type=float, default=MPCConfig.foot_kp,
+    ap.add_argument("--leg-kp", type=float, default=0.0,
+                    help="MPC arms: the plant's leg kp (N m/rad; default 0: the package PD's, as the runs in "
+                         "docs/physics.md; the replay's MPC default, MPCConfig.leg_kp, falls in the walk here: "
+                         "mpc.plant_pd)")
+    ap.add_argument("--foot-kp", type=float, default=0.0,
                     help="MPC arms: the plant's foot kp (N m/rad; 0: the package PD's)")
-    ap.add_argument("--torso-kp", type=float, default=MPCConfig.torso_kp,
+    ap.add_argument("--torso-kp", type=float, default=0.0,
                     help="MPC arms: the plant's torso kp (N m/rad; 0: the package PD's)")
     ap.add_argument("--fail-distance", type=float, default=0.5,
                     help="m: a horizon frame whose body is this far from the extrapolated target fails (0.5: "
@@ -614,7 +616,7 @@ def main(argv=None) -> dict:
     out = {"what": "closed loop at root bound 0: package PD vs sampling MPC against the held / extrapolated target",
            "model": str(a.model), "terrain": "flat", "pushes": None, "seed": a.seed, "code": code_state(),
            "command": "experiments/closed_loop_mpc.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
-           "arms": arms}
+           "mpc": asdict(mpc_cfg), "arms": arms}
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=1))
     print(f"wrote {a.out}")
