@@ -37,7 +37,7 @@ from pomp_jax.sim.character import C2M  # noqa: E402
 from pomp_jax.sim.pd import PDConfig  # noqa: E402
 from pomp_jax.sim.pose import poses_to_qpos_np  # noqa: E402
 from pomp_jax.sim.dataset_sim import choose_reference_clip  # noqa: E402
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig  # noqa: E402
 
 PATTERNS = ("walk", "run", "wave", "raise", "dash", "kick", "jump", "dance")
 
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
     ap.add_argument("dataset")
     ap.add_argument("--clips", type=int, default=6)
     ap.add_argument("--rounds", type=int, default=1)
-    ap.add_argument("--root-bound", type=float, default=SimulateConfig.root_bound)
+    ap.add_argument("--root-bound", type=float, default=ASSISTED_PD.root_bound)
     ap.add_argument("--damping-ratio", type=float, default=1.0)
     ap.add_argument("--fail-penalty", type=float, default=20.0, help="mm added to the score per failed frame")
     ap.add_argument("--factors", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0, 4.0])
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     ref_rot = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
     frames = sum(len(c[1]) for c in clips)
     print(f"clips ({frames} frames): {names}", flush=True)
-    base = SimulateConfig(root_bound=args.root_bound)
+    base = replace(ASSISTED_PD, root_bound=args.root_bound)          # the PD's gains: the PD replay
     d0 = PDConfig()
     gains = {g: kp for g, kp, _ in d0.gains}
     gains.update(root_pos=d0.root_kp_pos, root_rot=d0.root_kp_rot)

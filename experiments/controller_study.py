@@ -54,7 +54,7 @@ from pomp_jax.motion.skeleton import fk_clip
 from pomp_jax.sim.character import C2M, foot_colliders
 from pomp_jax.sim.dataset_sim import choose_reference_clip
 from pomp_jax.sim.mpc import MPCConfig, track_mpc
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig, Targets
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig, Targets
 from pomp_jax.sim.wrench import RootWrench, Wrench, pooled_summary, wrench_summary
 
 VAL_CLIPS = ("dataset-2_walk_normal_008", "dataset-2_walk_active_022", "dataset-2_run_normal_024",
@@ -518,13 +518,13 @@ def main(argv: list[str] | None = None) -> dict:
         if args.write_doc:
             write_doc(Path(args.write_doc), block)
         return res
-    sim_cfg = SimulateConfig()
+    sim_cfg = ASSISTED_PD                  # the PD rows' replay; run_mpc gives the MPC its own plant
     if args.smoke:
         from pomp_jax.eval.smoke import smoke_dataset
 
         ds = smoke_dataset(Path(args.work or tempfile.mkdtemp(prefix="pomp-smoke-")))
         # no retargeting fit; 8 substeps at 30 fps: the real replay's 4.2 ms physics step (60 fps x 4)
-        sim_cfg = SimulateConfig(retarget_steps=0, substeps=8)
+        sim_cfg = replace(ASSISTED_PD, retarget_steps=0, substeps=8)
         if args.clips == list(VAL_CLIPS):
             args.clips = [n for n in ds.clip_names() if n.startswith("walk_")][:1]
     elif args.dataset is None:

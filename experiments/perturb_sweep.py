@@ -27,7 +27,7 @@ from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.perturb_dataset import base_clips, getup_clips, getup_targets  # noqa: E402
 from pomp_jax.sim.perturb_replay import PerturbConfig, PullDistribution, run_episode  # noqa: E402
 from pomp_jax.sim.dataset_sim import choose_reference_clip  # noqa: E402
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig  # noqa: E402
 
 OUTCOMES = ("recovered", "got-up", "stayed-down", "fell")
 
@@ -119,7 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args(argv)
-    sim_cfg = replace(SimulateConfig(), retarget_steps=args.retarget_steps)
+    sim_cfg = replace(ASSISTED_PD, retarget_steps=args.retarget_steps)     # the episodes run the assisted PD
     if args.smoke:
         args.impulses, args.clips, args.no_getup = [0.0, 300.0], 2, True
         sim_cfg = replace(sim_cfg, retarget_steps=0)

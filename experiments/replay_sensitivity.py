@@ -23,7 +23,7 @@ from common import run_record, write_json
 from pomp_jax.motion.dataset import PreparedDataset
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.dataset_sim import choose_reference_clip
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer
 
 
 def body_error_mm(model: mujoco.MjModel, qpos: np.ndarray, body_ids: np.ndarray, ref: np.ndarray) -> float:
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     ds = PreparedDataset(args.dataset)
     ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
-    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, SimulateConfig())
+    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, ASSISTED_PD)     # the PD replay's sensitivity
     a = ds.clip(args.clip, ["local_rotations", "local_translations", "contacts"])
     t = rep.targets(args.clip, a["local_rotations"], a["local_translations"], a["contacts"])
     rng = np.random.default_rng(args.seed)

@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import run_record  # noqa: E402
 from pomp_jax.motion.dataset import PreparedDataset  # noqa: E402
 from pomp_jax.sim.dataset_sim import choose_reference_clip, prepare_config  # noqa: E402
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig  # noqa: E402
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig  # noqa: E402
 from pomp_jax.sim.wrench import pooled_summary  # noqa: E402
 from pomp_jax.eval.clips import recorded_clips  # noqa: E402
 from pomp_jax.eval.release import release_record  # noqa: E402
@@ -42,7 +42,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--all-of", nargs="*", default=["walk", "run"], help="content prefixes taken in full")
     ap.add_argument("--every", type=int, default=1, help="take every N-th clip of each content (a subsample of "
                     "a large split, e.g. train)")
-    ap.add_argument("--bounds", type=float, nargs="+", default=[SimulateConfig.root_bound, 0.0])
+    ap.add_argument("--bounds", type=float, nargs="+", default=[ASSISTED_PD.root_bound, 0.0])
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="SimulateConfig overrides, e.g. interpolate_targets=false substeps=6")
     ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
@@ -163,7 +163,7 @@ def simulate_overrides(items: list[str]) -> SimulateConfig:
             changes[key] = float(value)
         else:
             changes[key] = value
-    return replace(SimulateConfig(), **changes)
+    return replace(ASSISTED_PD, **changes)          # the PD replay unless --set controller=mpc fit_feet=true
 
 
 def retarget_residuals(data_root: str, frames: int = 120) -> list[dict]:

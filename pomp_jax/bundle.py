@@ -46,7 +46,7 @@ from pomp_jax.phase.io import save_model
 from pomp_jax.phase.pae import PAEConfig, pae_init
 from pomp_jax.sim.character import build_character, character_mass
 from pomp_jax.sim.colliders import character_spec
-from pomp_jax.sim.dataset_sim import choose_reference_clip, stage_ground_offset
+from pomp_jax.sim.dataset_sim import choose_reference_clip, closed_loop_root_bound, stage_ground_offset
 from pomp_jax.sim.pd import PDConfig, root_bounded_pd
 from pomp_jax.sim.scene import build_model
 from pomp_jax.sim.step import SimConfig, make_sim
@@ -219,7 +219,7 @@ def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None,
     source = {"dataset": str(Path(dataset).resolve()), "clips": len(ds.clip_names()), "fps": ds.fps,
               "reference_clip": ref_clip, "note": note, **(extra_source or {})}
     return write_bundle(out, kin, ds.skeleton(), ref, pae=pae_p if pae_p.exists() else None,
-                        substeps=int(sim_cfg.get("substeps", 4)), root_bound=float(sim_cfg.get("root_bound", 1.0)),
+                        substeps=int(sim_cfg.get("substeps", 4)), root_bound=closed_loop_root_bound(sim_cfg),
                         ground_offset=stage_ground_offset(sim_stage), vocab=ds.vocab, source=source)
 
 

@@ -46,6 +46,10 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
                    help="share of training frames from perturbed episodes (default: all of them)")
     p.add_argument("--pae-stride", type=int, default=4, help="PAE windows centred on every N-th frame")
     p.add_argument("--workers", type=int, default=1, help="processes replaying clips in the simulate stages")
+    p.add_argument("--replay", choices=("mpc", "pd"), default="mpc",
+                   help="the simulate stage's controller: 'mpc' (pomp simulate's default: no external force, about "
+                        "0.1-0.15 s a frame on one core) or 'pd' (the assisted PD, --controller pd --root-bound 1 "
+                        "--no-fit-feet: how the shipped model's data were replayed; minutes instead of hours)")
     p.add_argument("--mirror", action="store_true", help="also prepare left/right mirrored copies of the clips")
     p.add_argument("--limit", type=int, default=None, help="only the first N source clips")
     p.add_argument("--fps-override", type=float, default=None, help="source frame rate, if the files are wrong")
@@ -72,6 +76,8 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     pae = ["--config", pae_config, "--epochs", str(args.pae_epochs), "--batch-size", str(args.batch_size),
            "--stride", str(args.pae_stride), "--lr", str(args.pae_lr), "--seed", str(args.seed), *quiet]
     sim = ["simulate", args.out, "--workers", str(args.workers), *quiet]
+    assisted = ["--controller", "pd", "--root-bound", "1", "--no-fit-feet"]      # replayer.ASSISTED_PD
+    replay = assisted if getattr(args, "replay", "mpc") == "pd" else []
     train = ["train", args.out, "--config", args.config, "--epochs", str(args.epochs),
              "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--seed", str(args.seed), *quiet]
     if args.perturbed_share is not None:
@@ -84,9 +90,10 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
         cmds.append(("fit-terrain", ["terrain", args.out, "--fit", *quiet]))
     if args.terrain_data:
         cmds.append(("terrain-data", ["terrain", args.out, "--config", args.terrain_data, *quiet]))
-    cmds.append(("simulate", sim))
+    cmds.append(("simulate", [*sim, *replay]))
     if args.perturb:
-        cmds.append(("perturb", [*sim, "--perturb", args.perturb]))
+        # the episodes run the assisted PD (the MPC does not run them yet; docs/physics.md), said in the command
+        cmds.append(("perturb", [*sim, *assisted, "--perturb", args.perturb]))
     cmds += [
         ("train-pae", ["train-pae", args.out, *pae]),
         ("align", ["train-pae", args.out, "--align", *pae]),

@@ -19,7 +19,7 @@ from pomp_jax.sim.character import foot_colliders
 from pomp_jax.sim.clearance import collider_geom_ids, geom_clearance
 from pomp_jax.sim.dataset_sim import choose_reference_clip
 from pomp_jax.sim.replay import add_simulate_arguments
-from pomp_jax.sim.replayer import VERSION, ClipReplayer, SimulateConfig, config_hash
+from pomp_jax.sim.replayer import ASSISTED_PD, VERSION, ClipReplayer, SimulateConfig, config_hash
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,7 @@ def test_refitted_boxes_are_what_mujoco_collides_with(smoke):
 
 
 def test_fit_feet_hash_and_command_line():
-    cfg = SimulateConfig()
+    cfg = ASSISTED_PD                                          # the PD replay as before the MPC default
     rec = {"version": VERSION, "fps": 60.0, **asdict(cfg)}
     del rec["fit_feet"], rec["controller"], rec["mpc"]       # off / the PD: as before those options existed
     old = hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -87,4 +87,4 @@ def test_fit_feet_hash_and_command_line():
     assert config_hash(replace(cfg, fit_feet=True), 60.0) != old   # on: a resumed run redoes every clip
     ap = argparse.ArgumentParser()
     add_simulate_arguments(ap)
-    assert ap.parse_args(["ds", "--fit-feet"]).fit_feet and not ap.parse_args(["ds"]).fit_feet
+    assert ap.parse_args(["ds"]).fit_feet and not ap.parse_args(["ds", "--no-fit-feet"]).fit_feet   # on by default

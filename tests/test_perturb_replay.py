@@ -20,9 +20,9 @@ from pomp_jax.sim.perturb_dataset import perturb_dataset
 from pomp_jax.sim.perturb_replay import (STATES, BumpDistribution, PerturbConfig, PullDistribution,
                                          load_perturb_config, run_episode)
 from pomp_jax.sim.replay import add_simulate_arguments, cmd_simulate
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer
 
-FAST = SimulateConfig(retarget_steps=0)    # the same skeleton: no LM fit (its compile takes minutes here)
+FAST = replace(ASSISTED_PD, retarget_steps=0)   # the episodes' PD; the same skeleton: no LM fit (minutes to compile)
 BODIES = (("chest", 1.0), ("spine", 1.0))  # the synthetic skeleton's fallback colliders
 
 
@@ -104,7 +104,10 @@ def test_episodes_become_dataset_clips_with_state_labels_and_resume(dataset, tmp
                                                                  "impulse_ns": [30.0, 300.0]}}))
     p = argparse.ArgumentParser()
     add_simulate_arguments(p)
-    args = p.parse_args([str(dataset), "--retarget-steps", "0", "--no-progress", "--perturb", str(cfg_path)])
+    with pytest.raises(PompInputError, match="--controller pd"):      # the default, the MPC, runs no episodes
+        cmd_simulate(p.parse_args([str(dataset), "--perturb", str(cfg_path)]))
+    args = p.parse_args([str(dataset), "--retarget-steps", "0", "--no-progress", "--controller", "pd", "--root-bound",
+                         "1", "--no-fit-feet", "--perturb", str(cfg_path)])
     assert cmd_simulate(args) == 0
     ds = PreparedDataset(dataset)
     added = [n for n, r in ds.manifest["clips"].items() if r.get("origin") == "perturb"]

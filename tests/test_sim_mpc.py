@@ -18,10 +18,10 @@ from pomp_jax.motion.synthetic import synthetic_walk
 from pomp_jax.sim.dataset_sim import choose_reference_clip
 from pomp_jax.sim.mpc import MPCConfig, spring_model
 from pomp_jax.sim.replay import add_simulate_arguments
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig, config_hash
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig, config_hash
 
 FRAMES = 90                        # 1.5 s at 60 fps
-BASE = SimulateConfig(retarget_steps=0, root_bound=0.0, fit_feet=True)
+BASE = SimulateConfig(retarget_steps=0, root_bound=0.0, fit_feet=True, controller="pd")    # the PD at bound 0
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,11 @@ def test_bad_controller_is_a_clear_error():
 
 
 def test_controller_enters_the_hash_and_the_pd_hash_is_unchanged():
-    pd, mpc = SimulateConfig(), SimulateConfig(controller="mpc")
+    pd, mpc = ASSISTED_PD, SimulateConfig()
+    assert (mpc.controller, mpc.root_bound, mpc.fit_feet) == ("mpc", 0.0, True)     # the default: no external force
+    # the assisted PD keeps the hash the default PD replay had before the MPC became the default (commit 4bb2715):
+    # datasets replayed then resume with `--controller pd --root-bound 1 --no-fit-feet`
+    assert config_hash(pd, 60.0) == "25661b435a4dfc62"
     assert config_hash(pd, 60.0) != config_hash(mpc, 60.0)
     assert config_hash(mpc, 60.0) != config_hash(replace(mpc, mpc=MPCConfig(samples=16)), 60.0)
     # the PD's hash does not see the MPC's parameters (datasets replayed before the option resume)
@@ -102,8 +106,9 @@ def test_controller_enters_the_hash_and_the_pd_hash_is_unchanged():
 def test_cli_controller_flag():
     p = argparse.ArgumentParser()
     add_simulate_arguments(p)
-    assert p.parse_args(["ds"]).controller == "pd"
-    assert p.parse_args(["ds", "--controller", "mpc"]).controller == "mpc"
+    d = p.parse_args(["ds"])
+    assert (d.controller, d.root_bound, d.fit_feet) == ("mpc", 0.0, True)
+    assert p.parse_args(["ds", "--controller", "pd"]).controller == "pd"
     with pytest.raises(SystemExit):
         p.parse_args(["ds", "--controller", "lqr"])
 
@@ -208,3 +213,16 @@ def test_the_plant_has_compliant_legs_and_the_pd_keeps_its_gains(walk, monkeypat
     assert np.allclose(kp_half, kp_pd / 2)
     assert np.allclose(t_half.model.dof_damping[6:], t_pd.model.dof_damping[6:] / np.sqrt(2))  # kd = 2 sqrt(kp M)
     assert np.allclose(np.asarray(t_mpc.runner.controller.kp)[6:], kp_pd)     # no leg / foot / torso group here
+
+
+def test_the_closed_loop_keeps_its_assist_on_an_mpc_replayed_dataset():
+    """``dataset_sim.closed_loop_root_bound`` (``pomp eval --dynamics``, ``pack_model``): a PD-replayed dataset's
+    closed loop runs at the replay's bound (configs from before the controller field included); an MPC-replayed
+    one at ``CLOSED_LOOP_ROOT_BOUND``, not at the replay's 0, which its PD cannot stand on."""
+    from dataclasses import asdict
+
+    from pomp_jax.sim.dataset_sim import CLOSED_LOOP_ROOT_BOUND, closed_loop_root_bound
+    assert closed_loop_root_bound(asdict(replace(ASSISTED_PD, root_bound=0.5))) == 0.5
+    assert closed_loop_root_bound({"root_bound": 0.3}) == 0.3                    # before the controller field
+    assert closed_loop_root_bound(asdict(SimulateConfig())) == CLOSED_LOOP_ROOT_BOUND == 1.0
+    assert closed_loop_root_bound(None) == CLOSED_LOOP_ROOT_BOUND

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,11 +21,11 @@ from pomp_jax.sim.pose import make_pose_map  # noqa: E402
 from pomp_jax.sim.dataset_sim import SLOTS, simulate_dataset, stored_wrench  # noqa: E402
 from pomp_jax.sim.wrench import pooled_summary  # noqa: E402
 from pomp_jax.sim.replay import add_simulate_arguments, cmd_simulate  # noqa: E402
-from pomp_jax.sim.replayer import SimulateConfig  # noqa: E402
+from pomp_jax.sim.replayer import ASSISTED_PD  # noqa: E402
 from pomp_jax.sim.scene import build_model  # noqa: E402
 from pomp_jax.sim.step import SimConfig, sim_meta  # noqa: E402
 
-FAST = SimulateConfig(retarget_steps=0)   # the same skeleton: no LM fit (compiling it takes minutes here)
+FAST = replace(ASSISTED_PD, retarget_steps=0)   # the PD replay; the same skeleton: no LM fit (minutes to compile)
 
 
 @pytest.fixture(scope="module")
@@ -91,15 +92,15 @@ def test_resume_skips_done_clips_and_a_new_config_redoes_them(dataset, simulated
     again = simulate_dataset(dataset, FAST, progress=False)
     assert again.skipped == 2 and again.written == 0
     assert before == {p.name: p.stat().st_mtime_ns for p in files}
-    other = simulate_dataset(dataset, SimulateConfig(retarget_steps=0, root_bound=0.5), limit=1, progress=False)
+    other = simulate_dataset(dataset, replace(FAST, root_bound=0.5), limit=1, progress=False)
     assert other.written == 1 and other.skipped == 0
 
 
 def test_cli_hooks(dataset, capsys):
     p = argparse.ArgumentParser()
     add_simulate_arguments(p)
-    args = p.parse_args([str(dataset), "--limit", "1", "--root-bound", "0.5", "--retarget-steps", "0",
-                          "--no-progress"])
+    args = p.parse_args([str(dataset), "--limit", "1", "--controller", "pd", "--root-bound", "0.5", "--no-fit-feet",
+                          "--retarget-steps", "0", "--no-progress"])
     assert args.workers == 1 and args.root_bound == 0.5
     # the first call simulates the first clip, or skips it when the resume test ran in this worker before
     # (pytest-xdist may send the two tests to different processes, each with its own dataset fixture)

@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +18,11 @@ from pomp_jax.motion.dataset import PreparedDataset, prepare
 from pomp_jax.motion.shards import Shard, read_records
 from pomp_jax.motion.synthetic import synthetic_walk
 from pomp_jax.sim.dataset_sim import SLOTS, simulate_dataset
-from pomp_jax.sim.replayer import SimulateConfig
+from pomp_jax.sim.replayer import ASSISTED_PD
 
 REPO = Path(__file__).resolve().parents[1]
-FAST = SimulateConfig(retarget_steps=0)          # = `pomp simulate --retarget-steps 0`
+FAST = replace(ASSISTED_PD, retarget_steps=0)   # = `pomp simulate --retarget-steps 0` + PD_FLAGS
+PD_FLAGS = ["--controller", "pd", "--root-bound", "1", "--no-fit-feet"]
 
 
 def _close(a, b, path: str = "") -> None:
@@ -52,7 +54,7 @@ def test_two_simulate_shards_then_the_merge_equal_one_run(tmp_path):
     assert {Shard(0, 2).owns(n) for n in names} == {True, False}            # both shards have work
 
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    cmd = [sys.executable, "-m", "pomp_jax.cli", "simulate", str(tmp_path / "two"), "--retarget-steps", "0",
+    cmd = [sys.executable, "-m", "pomp_jax.cli", "simulate", str(tmp_path / "two"), "--retarget-steps", "0", *PD_FLAGS,
            "--no-progress", "--shard"]
     procs = [subprocess.Popen(cmd + [f"{k}/2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                               cwd=REPO) for k in (0, 1)]

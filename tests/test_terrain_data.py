@@ -178,7 +178,8 @@ def test_simulate_replays_a_laid_clip_on_its_terrain(tmp_path):
     cfg = tmp_path / "t.json"
     cfg.write_text(json.dumps({"kinds": ["step"], "riser_m": [0.2, 0.2], "down_share": 0.0}))
     assert main(["terrain", str(tmp_path / "ds"), "--config", str(cfg), "--no-progress"]) == 0
-    assert main(["simulate", str(tmp_path / "ds"), "--retarget-steps", "0", "--no-progress"]) == 0
+    assert main(["simulate", str(tmp_path / "ds"), "--retarget-steps", "0", "--controller", "pd", "--root-bound", "1",
+                 "--no-fit-feet", "--no-progress"]) == 0                  # the assisted PD: fast, tested here
     ds = PreparedDataset(tmp_path / "ds")
     v = "walk_normal_000~step0"
     rec = ds.manifest["stages"]["simulate"]["clips"][v]

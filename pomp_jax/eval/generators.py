@@ -16,7 +16,7 @@ from pomp_jax.motion.canonical import root_joint
 from pomp_jax.motion.features import foot_joints, is_left
 from pomp_jax.phase.io import default_model_path
 from pomp_jax.sim.character import build_character, character_mass
-from pomp_jax.sim.dataset_sim import choose_reference_clip, stage_ground_offset
+from pomp_jax.sim.dataset_sim import choose_reference_clip, closed_loop_root_bound, stage_ground_offset
 from pomp_jax.sim.pd import PDConfig, root_bounded_pd
 from pomp_jax.sim.replayer import SimulateConfig
 from pomp_jax.sim.scene import build_model
@@ -76,12 +76,13 @@ def dataset_ground_offset(ds) -> float:
 
 def dataset_sim(ds, terrain=None, substeps: int | None = None, root_bound: float | None = None):
     """A ``sim.step.Sim`` for the dataset's character (``dataset_character``) on ``terrain`` (None: flat
-    plane), at the dataset's fps, with the simulate stage's substeps and residual root bound and its floor
+    plane), at the dataset's fps, with the simulate stage's substeps, the closed loop's residual root bound
+    (``dataset_sim.closed_loop_root_bound``: the stage's when the PD replayed the data) and its floor
     ``dataset_ground_offset`` below the dataset's ground: the simulator the training data came from.
     substeps / root_bound override the stage's."""
     stage = _simulate_stage(ds)
     substeps = int(stage.get("substeps", SimulateConfig.substeps)) if substeps is None else int(substeps)
-    root_bound = float(stage.get("root_bound", SimulateConfig.root_bound)) if root_bound is None else root_bound
+    root_bound = closed_loop_root_bound(stage) if root_bound is None else root_bound
     ch = dataset_character(ds)
     pd = root_bounded_pd(PDConfig(), character_mass(build_model(ch)), ch.height, root_bound)
     return make_sim(ch, terrain, SimConfig(fps=float(ds.fps), substeps=substeps, pd=pd,

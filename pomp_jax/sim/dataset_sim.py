@@ -43,6 +43,22 @@ def stage_ground_offset(stage: dict | None) -> float:
     return float(np.median(vals)) if vals else 0.0
 
 
+CLOSED_LOOP_ROOT_BOUND = 1.0
+"""Body weights: the residual root bound of the closed loop's PD (``pomp demo``, ``pomp eval --dynamics``) when the
+dataset was replayed by the MPC. The closed loop has no controller that holds the character up without it yet
+(issue 19, docs/physics.md), so its runs stay assisted and report the assist under ``external_wrench``."""
+
+
+def closed_loop_root_bound(stage: dict | None) -> float:
+    """The residual root bound (body weights) a closed loop on a dataset's character runs its PD with: the
+    ``simulate`` stage's own when that stage ran the PD (the simulator the training data came from), else
+    ``CLOSED_LOOP_ROOT_BOUND`` (an MPC-replayed dataset: the PD is not what replayed it)."""
+    st = stage or {}
+    if st.get("controller", "pd") == "pd":
+        return float(st.get("root_bound", st.get("config", {}).get("root_bound", CLOSED_LOOP_ROOT_BOUND)))
+    return CLOSED_LOOP_ROOT_BOUND
+
+
 def choose_reference_clip(ds, requested: str | None = None) -> str:
     """``requested``, else the first clip (sorted) labelled like a walk, else the first clip."""
     names = ds.clip_names()
@@ -275,6 +291,7 @@ def simulate_dataset(path: str | Path, cfg: SimulateConfig = SimulateConfig(), *
 
 
 
-__all__ = ["SLOTS", "SimulateSummary", "simulate_dataset", "choose_reference_clip", "clip_terrains", "clip_terrain",
+__all__ = ["SLOTS", "CLOSED_LOOP_ROOT_BOUND", "SimulateSummary", "simulate_dataset", "closed_loop_root_bound",
+           "choose_reference_clip", "clip_terrains", "clip_terrain",
            "clip_placement", "terrain_name",
            "stage_ground_offset", "prepare_config", "stored_wrench", "stage_wrench"]

@@ -24,7 +24,7 @@ from pomp_jax.motion.shards import Shard, fold_clips, remove_records, write_reco
 from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.dataset_sim import choose_reference_clip, clip_terrain, clip_terrains, prepare_config
 from pomp_jax.sim.perturb_replay import STATES, PerturbConfig, perturb_hash, run_episode
-from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig
+from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig
 from pomp_jax.sim.terrain import ground_fn
 
 
@@ -75,10 +75,14 @@ def getup_targets(ds, name: str, ref: np.ndarray, sim_cfg: SimulateConfig, terra
     return rep.targets(name, g["local_rotations"], g["local_translations"], None, terrain).target_qpos
 
 
-def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfig = SimulateConfig(), *,
+def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfig = ASSISTED_PD, *,
                     progress: bool = True, shard: Shard | None = None) -> PerturbSummary:
     """Run ``cfg.episodes`` perturbed episodes (``shard``: its share of them) and store each as an extra clip
-    (module doc)."""
+    (module doc). The episodes run the PD (``sim_cfg.controller`` "pd"; default ``ASSISTED_PD``, the residual
+    root bound of one body weight outside the bump): the MPC does not run them yet."""
+    if sim_cfg.controller != "pd":
+        raise PompInputError(f"the perturbed episodes run the PD; got controller {sim_cfg.controller!r} "
+                             "(use replayer.ASSISTED_PD or --controller pd --root-bound 1)", field="controller")
     ds = PreparedDataset(path)
     bases = base_clips(ds, cfg)
     if not bases:

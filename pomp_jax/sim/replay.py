@@ -23,20 +23,22 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", type=int, default=None, help="replay only the first N clips (sorted names)")
     parser.add_argument("--split", choices=("train", "val", "test"), default=None, help="only this split")
     parser.add_argument("--root-bound", type=float, default=SimulateConfig.root_bound,
-                        help="residual root force/torque limit in body weights (0: fully physical; "
-                             "default %(default)s)")
+                        help="residual root force/torque limit in body weights: an ablation assist, an external "
+                             "force on the character (default %(default)s: none)")
     parser.add_argument("--substeps", type=int, default=SimulateConfig.substeps,
                         help="physics steps per animation frame (default %(default)s)")
     parser.add_argument("--retarget-steps", type=int, default=SimulateConfig.retarget_steps,
                         help="LM steps per frame of retargeting (0: use the mocap rotations as they are)")
-    parser.add_argument("--fit-feet", action="store_true",
-                        help="refit each clip's foot collider boxes to its stance frames before tracking (off by "
-                             "default: the shipped dataset and model were replayed without it; docs/physics.md)")
+    parser.add_argument("--fit-feet", action=argparse.BooleanOptionalAction, default=SimulateConfig.fit_feet,
+                        help="refit each clip's foot collider boxes to its stance frames before tracking "
+                             "(default on; docs/physics.md)")
     parser.add_argument("--controller", choices=CONTROLLERS, default=SimulateConfig.controller,
-                        help="tracking controller: 'pd' (the PD plus the residual root force of --root-bound) or "
-                             "'mpc' (sim/mpc.py: predictive-sampling MPC over the PD's set points, which holds the "
-                             "character up with joint torques and contacts alone at --root-bound 0; about 0.1 s of "
-                             "planning per frame on one core, so hours for a full dataset: default %(default)s)")
+                        help="tracking controller: 'mpc' (sim/mpc.py: predictive-sampling MPC over the set points "
+                             "of a compliant PD, which holds the character up with joint torques and contacts "
+                             "alone; about 0.1-0.15 s a frame on one core, so hours for a full dataset: use "
+                             "--workers or --shard) or 'pd' (the PD plus the residual root force of --root-bound; "
+                             "datasets replayed before the MPC became the default resume with --controller pd "
+                             "--root-bound 1 --no-fit-feet). Default %(default)s")
     parser.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
                         help="override MPCConfig fields of --controller mpc, e.g. samples=16 horizon=12 seed=1")
     parser.add_argument("--workers", type=int, default=1, help="processes replaying clips (default 1)")
@@ -56,11 +58,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise PompInputError(f"--substeps must be >= 1, got {args.substeps}", field="substeps")
     controller = getattr(args, "controller", SimulateConfig.controller)
     cfg = SimulateConfig(root_bound=args.root_bound, substeps=args.substeps,
-                         retarget_steps=max(0, args.retarget_steps), fit_feet=bool(getattr(args, "fit_feet", False)),
+                         retarget_steps=max(0, args.retarget_steps),
+                         fit_feet=bool(getattr(args, "fit_feet", SimulateConfig.fit_feet)),
                          controller=controller, mpc=mpc_config(getattr(args, "mpc", None) or []))
     if getattr(args, "perturb", None):
         if controller != "pd":
-            raise PompInputError("--perturb runs its episodes with the PD; drop --controller", field="controller")
+            raise PompInputError("--perturb runs its episodes with the PD (the MPC does not run them yet): pass "
+                                 "--controller pd --root-bound 1 --no-fit-feet, the assisted PD the pipeline's "
+                                 "perturb stage uses (docs/physics.md)", field="controller")
         return _simulate_perturbed(args, cfg)
     s = simulate_dataset(args.dataset, cfg, split=args.split, limit=args.limit, workers=max(1, args.workers),
                          progress=not args.no_progress, shard=args.shard)

@@ -8,11 +8,10 @@ Per clip (``runner.CRunner``: C MuJoCo on the same MJCF as MJX, float64, the con
    dataset-wide standing clip, so every clip gets the same joint frames);
 3. retargeting (``retarget.retarget_frames``: optimistix LM per frame, warm-started from the mocap rotations
    with welded joints at their reference);
-4. PD tracking of the retargeted poses (``substeps`` physics steps per animation frame) on the clip's
-   terrain (a plane for flat ground), with a residual root force/torque bounded by ``root_bound`` body
-   weights (0: fully physical); with ``controller = "mpc"`` the predictive-sampling MPC of ``sim.mpc`` over
-   the PD's set points instead (``track_mpc``: no root force at bound 0). Frame 0 starts at the reference pose
-   and velocity. With ``fit_feet`` the
+4. tracking of the retargeted poses (``substeps`` physics steps per animation frame) on the clip's terrain (a
+   plane for flat ground): by default the predictive-sampling MPC of ``sim.mpc`` over the PD's set points
+   (``track_mpc``: no root force at bound 0); with ``controller = "pd"`` the PD with a residual root
+   force/torque bounded by ``root_bound`` body weights. Frame 0 starts at the reference pose and velocity. With ``fit_feet`` the
    clip model's foot boxes are first refitted to the placed (and lifted) targets' stance frames
    (``foot_fit``);
 5. a frame whose simulated joints are more than ``fail_distance`` (0.5 m, as PHC) from the reference (any
@@ -72,16 +71,17 @@ CONTROLLERS = ("pd", "mpc")
 
 @dataclass(frozen=True)
 class SimulateConfig:
-    """Replay options. ``root_bound``: residual root force limit in body weights (N = b m g) and torque
-    limit b m g h (N m, h = stature); 0 = fully physical. ``fail_distance`` metres (any joint). ``fit_feet``:
-    refit each clip model's foot boxes to the clip's stance frames (``ClipReplayer.fit_feet``); off by default
-    because the shipped dataset and model were replayed without it (the closed loop's character keeps the
-    built feet either way). ``controller``: ``"pd"`` (the package PD, ``controller.Controller``, through the C
-    runner) or ``"mpc"`` (``sim.mpc``: predictive sampling over the PD's set-point offsets with ``mpc``'s
-    parameters; holds the character up at ``root_bound`` 0, about 0.1 s of planning a frame here)."""
+    """Replay options; the defaults are ``pomp simulate``'s: the sampling MPC (``sim.mpc``, its compliant plant)
+    at ``root_bound`` 0 on refitted feet, so no external force acts on the character (issue 19; about 0.1-0.15 s a
+    frame on one core here). ``root_bound``: residual root force limit in body weights (N = b m g) and torque
+    limit b m g h (N m, h = stature); 0 = fully physical, > 0 an ablation assist. ``fail_distance`` metres (any
+    joint). ``fit_feet``: refit each clip model's foot boxes to the clip's stance frames
+    (``ClipReplayer.fit_feet``; the closed loop's character keeps the built feet). ``controller``: ``"mpc"``
+    (predictive sampling over the PD's set-point offsets with ``mpc``'s parameters) or ``"pd"`` (the package PD,
+    ``controller.Controller``, through the C runner, with the bounded residual: ``ASSISTED_PD``)."""
 
     substeps: int = 4
-    root_bound: float = 1.0
+    root_bound: float = 0.0
     fail_distance: float = 0.5
     pd: PDConfig = field(default_factory=PDConfig)
     iterations: int = 10
@@ -93,9 +93,9 @@ class SimulateConfig:
     lift_penetration: bool = True         # raise a target frame whose colliders would sink below the ground
     interpolate_targets: bool = True      # PD set point moves from the previous frame's target to this one's
                                           # over the substeps (else: this frame's target for every substep)
-    fit_feet: bool = False                # refit the clip model's foot boxes to its stance frames (foot_fit)
-    controller: str = "pd"                # "pd": the PD (+ the bounded root residual); "mpc": sim.mpc's
-                                          # sampling MPC over the PD's set points (~0.1 s a frame on one core)
+    fit_feet: bool = True                 # refit the clip model's foot boxes to its stance frames (foot_fit)
+    controller: str = "mpc"               # "mpc": sim.mpc's sampling MPC over the PD's set points (~0.1 s a
+                                          # frame on one core); "pd": the PD (+ the bounded root residual)
     mpc: MPCConfig = field(default_factory=MPCConfig)     # the MPC's parameters (controller "mpc")
 
     def __post_init__(self):
@@ -105,6 +105,12 @@ class SimulateConfig:
         if not isinstance(self.mpc, MPCConfig):
             raise PompInputError(f"SimulateConfig.mpc must be an MPCConfig, got {type(self.mpc).__name__}",
                                  field="mpc")
+
+
+ASSISTED_PD = SimulateConfig(root_bound=1.0, fit_feet=False, controller="pd")
+"""The replay before the MPC became the default: the PD with the residual root force and torque bounded at one body
+weight, the built feet (the ablation; the perturbed episodes' controller, ``pomp simulate --perturb``; its config hash
+is the one datasets replayed before the change carry, so they resume)."""
 
 
 def config_hash(cfg: SimulateConfig, fps: float) -> str:
@@ -404,4 +410,4 @@ class Targets(NamedTuple):
 
 
 
-__all__ = ["CONTROLLERS", "SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets", "VERSION"]
+__all__ = ["ASSISTED_PD", "CONTROLLERS", "SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets", "VERSION"]
