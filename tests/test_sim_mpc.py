@@ -226,3 +226,21 @@ def test_the_closed_loop_keeps_its_assist_on_an_mpc_replayed_dataset():
     assert closed_loop_root_bound({"root_bound": 0.3}) == 0.3                    # before the controller field
     assert closed_loop_root_bound(asdict(SimulateConfig())) == CLOSED_LOOP_ROOT_BOUND == 1.0
     assert closed_loop_root_bound(None) == CLOSED_LOOP_ROOT_BOUND
+
+
+def test_a_non_finite_target_is_held_flagged_and_leaves_no_nan(walk):
+    """Issue 19 item 7 for the replay's MPC: a NaN target frame does not crash the clip nor leave a NaN in its
+    outputs; the frames are tracked toward the last finite target and flagged failed (``mpc.hold_finite``); a clip
+    with no finite frame is a clear error."""
+    from pomp_jax.sim.mpc import hold_finite
+    rep, t = _targets(walk, replace(BASE, controller="mpc", mpc=MPCConfig(samples=4, horizon=4)))
+    bad = slice(30, 33)
+    t.target_qpos[bad] = np.nan
+    qpos, imp, failed, wr = rep.track_mpc(t)
+    assert failed[bad].all() and np.isfinite(qpos).all() and np.isfinite(imp).all()
+    assert np.isfinite(wr.force).all() and np.all(wr.force == 0.0)
+    held, flag = hold_finite(np.array([[np.nan, 0.0], [1.0, 2.0], [np.inf, 3.0], [4.0, 5.0]]))
+    assert np.array_equal(held, [[1.0, 2.0], [1.0, 2.0], [1.0, 2.0], [4.0, 5.0]])
+    assert flag.tolist() == [True, False, True, False]
+    with pytest.raises(PompInputError, match="non-finite"):
+        hold_finite(np.full((3, 2), np.nan))

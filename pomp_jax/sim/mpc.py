@@ -327,6 +327,18 @@ class SamplingMPC:
         return best_u.reshape(p.every, K, -1)
 
 
+def hold_finite(target_qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(targets (F, nq) with every non-finite frame replaced by the last finite one before it (the first finite
+    one for leading frames), bad (F,) bool: the replaced frames). Raises PompInputError when no frame is finite."""
+    q = np.asarray(target_qpos, np.float64)
+    good = np.isfinite(q).all(axis=1)
+    if not good.any():
+        raise PompInputError("every target frame is non-finite", field="target_qpos")
+    idx = np.maximum.accumulate(np.where(good, np.arange(len(q)), -1))
+    idx = np.where(idx < 0, int(np.argmax(good)), idx)
+    return q[idx], ~good
+
+
 def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, ref_world: np.ndarray, body_ids,
               collider_geoms, fps: float, substeps: int, fail_distance: float, config: MPCConfig = MPCConfig(),
               root=None, assist=None):
@@ -336,8 +348,10 @@ def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, re
     mocap positions of ``body_ids`` (canonical world). ``root`` / ``assist``: the package's residual root law or
     a per-``MjData`` root wrench (``SamplingMPC``), None for none. Returns (qpos (F, nq), world impulses
     (F, C, 3) canonical N s, failed (F,) bool, the external wrench on the root of frames 1..F-1 (``Wrench``,
-    (F - 1, K) fields), the MPC's seconds of planning)."""
+    (F - 1, K) fields), the MPC's seconds of planning). A non-finite target frame is replaced by the last finite one
+    (``hold_finite``) and flagged failed: the clip goes on, no NaN reaches the outputs."""
     F, K = target_qpos.shape[0], int(substeps)
+    target_qpos, bad_target = hold_finite(target_qpos)
     sp, vref, vc = references(model, target_qpos, fps, K)
     ctl = SamplingMPC(model, kp, sp, vref, target_qpos, ref_world, body_ids, fail_distance, config, root, assist)
     m = ctl.model
@@ -382,7 +396,9 @@ def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, re
         qpos[i] = data.qpos
     if F > 1:
         imp[0] = imp[1]
+    failed |= bad_target
     return qpos, imp, failed, Wrench(force, torque, np.zeros_like(force, bool)), plan_s
 
 
-__all__ = ["MPCConfig", "SamplingMPC", "plant_pd", "spring_model", "references", "offset_dofs", "track_mpc", "TORSO_LEGS"]
+__all__ = ["MPCConfig", "SamplingMPC", "hold_finite", "plant_pd", "spring_model", "references", "offset_dofs",
+           "track_mpc", "TORSO_LEGS"]
