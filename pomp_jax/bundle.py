@@ -33,6 +33,7 @@ import numpy as np
 from pomp_jax import checkpoint
 from pomp_jax import loop as L
 from pomp_jax.errors import PompInputError
+from pomp_jax.model_card import model_source
 from pomp_jax.kinematic import data as kdata
 from pomp_jax.kinematic.config import KinematicConfig
 from pomp_jax.kinematic.model import kinematic_init
@@ -203,9 +204,10 @@ def write_bundle(out, kinematic, skeleton: Skeleton, ref_rotations: np.ndarray, 
 
 def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None, note: str = "",
                extra_source: dict | None = None) -> Path:
-    """Model folder from a ``pomp pipeline`` dataset (module doc). kinematic / pae: other files than
-    DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz. ``extra_source``: more keys for
-    model.json's ``source`` record (e.g. the command that trained it, the data's attribution)."""
+    """Model folder from a ``pomp pipeline`` dataset (module doc; ``pomp pack``). kinematic / pae: other files than
+    DATASET/models/pomp-<config>.npz and DATASET/models/pae_aligned.npz. model.json's ``source`` is written by
+    ``model_card.model_source`` (the pipeline's command and code, the training run, the replay, the data's
+    collections and licence); ``extra_source``: keys added on top (e.g. a licence the data does not tell)."""
 
     ds = PreparedDataset(dataset)
     kin = Path(kinematic) if kinematic else Path(dataset) / "models" / f"pomp-{config}.npz"
@@ -216,8 +218,8 @@ def pack_model(dataset, out, *, config: str = "small", kinematic=None, pae=None,
     sim_cfg = sim_stage.get("config", {})
     ref_clip = choose_reference_clip(ds, sim_cfg.get("reference_clip"))
     ref = ds.clip(ref_clip, ["local_rotations"])["local_rotations"][0]
-    source = {"dataset": str(Path(dataset).resolve()), "clips": len(ds.clip_names()), "fps": ds.fps,
-              "reference_clip": ref_clip, "note": note, **(extra_source or {})}
+    source = {"clips": len(ds.clip_names()), "fps": ds.fps, "reference_clip": ref_clip, "note": note,
+              **model_source(dataset, ds.manifest, kin, extra_source)}
     return write_bundle(out, kin, ds.skeleton(), ref, pae=pae_p if pae_p.exists() else None,
                         substeps=int(sim_cfg.get("substeps", 4)), root_bound=closed_loop_root_bound(sim_cfg),
                         ground_offset=stage_ground_offset(sim_stage), vocab=ds.vocab, source=source)

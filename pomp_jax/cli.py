@@ -10,6 +10,7 @@ import ctypes.util
 import glob
 import importlib
 import os
+import shlex
 import sys
 
 from pomp_jax.errors import PompInputError
@@ -42,6 +43,8 @@ COMMANDS = {
               "train the kinematic module (POMP, POMP-MoE) or the PFNN baseline on a prepared dataset"),
     "pipeline": (*_lazy("pomp_jax.pipeline", "add_pipeline_arguments", "cmd_pipeline"),
                  "run every stage from raw BVH files to a trained model (prepare ... train), skipping done ones"),
+    "pack": (*_lazy("pomp_jax.pack_cli", "add_pack_arguments", "cmd_pack"),
+             "make a model folder for pomp demo --model from a pomp pipeline dataset (model.json written by code)"),
     "demo": (*_lazy("pomp_jax.demo_cli", "add_demo_arguments", "cmd_demo"),
              "a character walks and runs along a path over generated terrain, is bumped; writes BVH, video, metrics"),
     "fmd-encoder": (*_lazy("pomp_jax.eval.fmd_cli", "add_fmd_encoder_arguments", "cmd_fmd_encoder"),
@@ -95,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     selected = next((a for a in argv if a in COMMANDS), None)
     args = build_parser(selected).parse_args(argv)
+    args.command_line = "pomp " + shlex.join(argv)          # recorded by the stages that write provenance
     try:
         return int(args.func(args) or 0)
     except PompInputError as e:

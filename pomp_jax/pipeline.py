@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from pomp_jax.provenance import code_state, record_run
+
 STAGES = ("prepare", "prepare-onto", "fit-terrain", "terrain-data", "simulate", "perturb", "train-pae", "align", "phase",
           "train")
 
@@ -106,13 +108,19 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
 def cmd_pipeline(args: argparse.Namespace) -> int:
     """Run the stages through ``args.run_command`` (the ``pomp`` entry point's ``main``, set by cli.py)."""
     main = args.run_command
+    run = {"command": getattr(args, "command_line", None), "code": code_state(),
+           "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "stages": {}}
     for stage, argv in stage_commands(args):
         if stage in args.skip:
             print(f"[pipeline] {stage}: skipped (--skip)")
+            run["stages"][stage] = {"skipped": True}
+            record_run(args.out, run)
             continue
         print(f"[pipeline] {stage}: pomp {' '.join(argv)}", flush=True)
         t0 = time.perf_counter()
         rc = main(argv)
+        run["stages"][stage] = {"argv": ["pomp", *argv], "rc": int(rc), "seconds": round(time.perf_counter() - t0, 1)}
+        record_run(args.out, run)
         if rc != 0:
             print(f"[pipeline] {stage} failed (exit {rc}); fix it and rerun: finished stages are skipped")
             return rc

@@ -30,7 +30,7 @@ FLOORS: tuple[tuple[str, int], ...] = (
     ("pomp_jax.loop", 3), ("pomp_jax.realtime", 3),
     ("pomp_jax.eval", 4), ("pomp_jax.bundle", 4), ("pomp_jax.outputs", 4), ("pomp_jax.render", 4),
     ("pomp_jax.export", 4), ("pomp_jax.demo", 4), ("pomp_jax.demo_cli", 4), ("pomp_jax.pipeline", 4),
-    ("pomp_jax.cli", 4),
+    ("pomp_jax.model_card", 4), ("pomp_jax.pack_cli", 4), ("pomp_jax.cli", 4),
     ("pomp_jax", 4),
 )
 

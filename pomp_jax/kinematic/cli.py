@@ -84,7 +84,7 @@ def options_from_args(args: argparse.Namespace) -> TrainOptions:
                         seed=args.seed, lr=args.lr, weight_decay=args.weight_decay, dropout=args.dropout,
                         pairs=pairs, max_clips=args.max_clips, max_val_clips=args.max_val_clips,
                         gamma_frames=args.gamma_frames, progress=not args.no_progress,
-                        model_changes=loss_changes(args))
+                        model_changes=loss_changes(args), command=getattr(args, "command_line", None))
 
 
 def loss_changes(args: argparse.Namespace) -> tuple:

@@ -38,6 +38,7 @@ from pomp_jax.kinematic.pfnn import pfnn_apply, pfnn_loss
 from pomp_jax.motion.layout import MotionLayout
 from pomp_jax.motion.prepared import PreparedDataset
 from pomp_jax.optim import OptimConfig
+from pomp_jax.provenance import code_state
 from pomp_jax.training import TrainConfig, fit
 
 MODELS = ("pomp", "pomp-moe", "pfnn")
@@ -63,6 +64,7 @@ class TrainOptions:
     checkpoint_every_steps: int = 500
     progress: bool = True
     model_changes: tuple = ()           # ((field, value), ...) applied to the model config (tests, ablations)
+    command: str | None = None          # the command line that asked for this run (recorded in the checkpoint)
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -145,7 +147,8 @@ def train_model(dataset: str | Path, out: str | Path | None = None, opts: TrainO
     meta = {"model": opts.model, "preset": opts.preset, "model_config": json.loads(json.dumps(asdict(cfg))),
             "layout": asdict(layout), "normalisation": kdata.norm_to_meta(norm), "pairs": train.meta,
             "val_pairs": None if val is None else val.meta, "dataset": str(Path(dataset).resolve()),
-            "n_params": count, "max_clips": opts.max_clips, "max_val_clips": opts.max_val_clips}
+            "n_params": count, "max_clips": opts.max_clips, "max_val_clips": opts.max_val_clips,
+            "command": opts.command, "code": code_state()}
     tcfg = TrainConfig(epochs=opts.epochs, batch_size=opts.batch_size, seed=opts.seed,
                        optim=OptimConfig(lr=opts.lr, weight_decay=opts.weight_decay),
                        checkpoint_every_steps=opts.checkpoint_every_steps, progress=opts.progress)
