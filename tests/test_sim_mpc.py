@@ -244,3 +244,19 @@ def test_a_non_finite_target_is_held_flagged_and_leaves_no_nan(walk):
     assert flag.tolist() == [True, False, True, False]
     with pytest.raises(PompInputError, match="non-finite"):
         hold_finite(np.full((3, 2), np.nan))
+
+
+def test_pomp_simulate_defaults_replay_with_the_mpc_and_no_external_force(walk, capsys):
+    """``pomp simulate DATASET`` (here with a tiny MPC to stay fast): the stage records the MPC at bound 0 on
+    refitted feet and zero external wrench."""
+    from pomp_jax.sim.replay import cmd_simulate
+    ds = walk[0]
+    p = argparse.ArgumentParser()
+    add_simulate_arguments(p)
+    args = p.parse_args([str(ds.path), "--retarget-steps", "0", "--mpc", "samples=2", "horizon=2", "--no-progress"])
+    assert cmd_simulate(args) == 0
+    assert "controller mpc" in capsys.readouterr().out
+    stage = PreparedDataset(ds.path).manifest["stages"]["simulate"]
+    assert (stage["config"]["controller"], stage["config"]["root_bound"], stage["config"]["fit_feet"]) == ("mpc", 0.0,
+                                                                                                          True)
+    assert stage["external_wrench"]["outside_push"]["share_above"] == 0.0
