@@ -350,13 +350,15 @@ class MPCRunner:
 def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
             anchor: str | None = None, reanchor: bool = False, relative: bool = False,
             fail_core: bool = False, speed_ramp: float = 0.0, stand: float = 0.0, prewarm: float = 0.0,
-            ground_feedback: bool = False, chain_phase: str = "module", chain_masked: bool = False) -> dict:
+            ground_feedback: bool = False, chain_phase: str = "module", chain_masked: bool = False,
+            run_speed: float | None = None) -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
     gains = plant_pd(bundle.pd, mpc_cfg) if arm.startswith("mpc") else bundle.pd     # MPC arms: the plant's legs
     models = replace(bundle, root_bound=bound, pd=gains).models(None, use_dynamics=True, **fields)
     cfg = models.config
-    opts = DemoOptions(frames=frames, seed=seed, terrain="flat", video="none")
+    opts = DemoOptions(frames=frames, seed=seed, terrain="flat", video="none",
+                       **({} if run_speed is None else {"run_speed": float(run_speed)}))
     offsets = np.zeros((1, 2))
     controls = demo_controls(opts, cfg.layout, cfg.fps, bundle, offsets)
     if speed_ramp > 0 or stand > 0:          # a gentler start: standing for ``stand`` s, the speed ramped in from 0
@@ -591,6 +593,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--chain-masked-impulses", action="store_true",
                     help="mpc-buffer: the chain's impulse inputs normalised to the training mean (as pomp eval's "
                          "kinematic-only rollouts), not zero impulses")
+    ap.add_argument("--run-speed", type=float, default=None, metavar="M_PER_S",
+                    help="the demo path's second half at this speed (default: the demo's 3.0 m/s; 1.3: walk throughout)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
@@ -604,7 +608,7 @@ def main(argv=None) -> dict:
                              reanchor=a.reanchor, relative=a.relative,
                              fail_core=a.fail_core, speed_ramp=a.speed_ramp, stand=a.stand,
                              prewarm=a.prewarm, ground_feedback=a.ground_feedback, chain_phase=a.chain_phase,
-                             chain_masked=a.chain_masked_impulses)
+                             chain_masked=a.chain_masked_impulses, run_speed=a.run_speed)
         arms[arm]["seconds"] = time.perf_counter() - t0
         r = arms[arm]
         targets = r.pop("_targets")
