@@ -235,6 +235,8 @@ class MPCRunner:
         self.plan_s: list[float] = []
         self.log: list[dict] = []
         self.lift: list[float] = []                    # m: the set-point lift of each frame's target (MuJoCo z)
+        self.push: tuple | None = None                 # (first frame, frames, body id, force (3,) MuJoCo world, N)
+        self.frame = 0
 
     @property
     def characters(self) -> int:
@@ -307,9 +309,13 @@ class MPCRunner:
         return ref
 
     def step(self, state: CState, targets, pushes=None, pull=None, root_scale=None):
+        """One frame: plan from the character's state, step it. A push (``self.push``) acts on the character's
+        steps only: the rollouts do not know it (it is cleared before the next plan), the planner meets it in the
+        state it leaves."""
         if pushes is not None or pull is not None:
-            raise ValueError("MPCRunner: no pushes / pulls in this experiment")
+            raise ValueError("MPCRunner: pushes come from MPCRunner.push, not the loop")
         cs, m, d, K = self.csim, self.m, self.data, self.K
+        pushing = self.push is not None and self.push[0] <= self.frame < self.push[0] + self.push[1]
         tq = poses_to_qpos_np(cs.pm, np.asarray(targets.root_pos, np.float64),
                               np.asarray(targets.rotations, np.float64))[0]
         raw_z = float(tq[2])
@@ -331,27 +337,31 @@ class MPCRunner:
         acc = np.zeros((len(self.geoms), 3))
         for s in range(K):
             self.mpc.apply(d, 0, s, plan[0, s])
+            if pushing:
+                d.xfrc_applied[self.push[2], 0:3] = self.push[3]
             mujoco.mj_step(m, d)
             force[s], torque[s] = self.measure.ratios_np(m, d)
             if d.ncon:
                 acc += c_geom_contact_forces(m, d)[self.geoms]
+        d.xfrc_applied[:] = 0.0
+        self.frame += 1
         ok = bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
         c = cs.data                                     # the loop's CSim: the simulated state, for its readers
         c.qpos[:], c.qvel[:] = d.qpos, d.qvel
         mujoco.mj_forward(cs.model, c)
         cs.frame += 1
         cs.prev_target = tq
-        cs.wrench = Wrench(force, torque, np.zeros(K, bool))
+        cs.wrench = Wrench(force, torque, np.full(K, pushing))
         imp = (acc * m.opt.timestep) @ C2M
         return state, SimOutput(state.poses(), imp[None], np.array([not ok]), Wrench(force[None], torque[None],
-                                                                                  np.zeros((1, K), bool)))
+                                                                                  np.full((1, K), pushing)))
 
 
 def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: float, seed: int, log=print,
             anchor: str | None = None, reanchor: bool = False, relative: bool = False,
             fail_core: bool = False, speed_ramp: float = 0.0, stand: float = 0.0, prewarm: float = 0.0,
             ground_feedback: bool = False, chain_phase: str = "module", chain_masked: bool = False,
-            run_speed: float | None = None) -> dict:
+            run_speed: float | None = None, push: tuple[float, int, float] | None = None) -> dict:
     bound = 1.0 if arm == "pd-bound1" else 0.0          # pd-bound1: the default demo's assist, for reference only
     fields = {} if anchor is None else {"anchor": anchor}
     gains = plant_pd(bundle.pd, mpc_cfg) if arm.startswith("mpc") else bundle.pd     # MPC arms: the plant's legs
@@ -376,12 +386,18 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
                                 fail_distance, reanchor, relative, fail_core)
+        if push is not None and push[0] > 0:          # (impulse N s, first frame, seconds): sideways on the chest
+            m0 = host.runner.m
+            chest = next(b for b in range(m0.nbody) if "Chest" in (mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, b)
+                                                                     or ""))
+            n = max(1, int(round(push[2] * cfg.fps)))
+            host.runner.push = (int(push[1]), n, chest, np.array([0.0, push[0] / (n / cfg.fps), 0.0]))
     keys = jax.random.split(jax.random.PRNGKey(seed), 1)
     state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((1,), yaw0, jnp.float32))
     ctrl_t = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, t]), controls)  # noqa: E731
     host.warmup(state, ctrl_t(0))
     times = np.zeros(frames)
-    sim_p, tgt_p, failed, wf, wt = [], [], [], [], []
+    sim_p, tgt_p, failed, wf, wt, wp = [], [], [], [], [], []
     recorded = []                                    # the lifted targets the simulator stepped toward (nq,)
     for t in range(frames):
         t1 = time.perf_counter()
@@ -394,12 +410,13 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
         failed.append(bool(np.asarray(out.failed)[0]))
         wf.append(np.asarray(out.wrench.force)[0])
         wt.append(np.asarray(out.wrench.torque)[0])
+        wp.append(np.asarray(out.wrench.pushed)[0])
         if (t + 1) % 30 == 0:
             log(f"[{arm}] frame {t + 1}/{frames}: root height {sim_p[-1][cfg.root, 1]:.3f} m, "
                 f"{np.median(times[:t + 1]) * 1e3:.0f} ms/frame (median)")
     sim_p, tgt_p = np.stack(sim_p), np.stack(tgt_p)
     force, torque = np.stack(wf), np.stack(wt)
-    wrench = Wrench(force[None], torque[None], np.zeros(force[None].shape, bool))
+    wrench = Wrench(force[None], torque[None], np.stack(wp)[None].astype(bool))      # push windows reported apart
     sk = models.skeleton
     rest = models.rest_pose
     standing = world_positions(sk, cfg.root, np.asarray(rest.root_pos)[None], np.asarray(rest.rotations)[None])[0]
@@ -595,6 +612,11 @@ def main(argv=None) -> dict:
                          "kinematic-only rollouts), not zero impulses")
     ap.add_argument("--run-speed", type=float, default=None, metavar="M_PER_S",
                     help="the demo path's second half at this speed (default: the demo's 3.0 m/s; 1.3: walk throughout)")
+    ap.add_argument("--push-impulse", type=float, default=0.0, metavar="N_S",
+                    help="MPC arms: a push on the chest along canonical +x (world), of this impulse (N s; 0: none), "
+                         "unknown to the rollouts")
+    ap.add_argument("--push-frame", type=int, default=180, help="the push's first frame (default 180: 3 s)")
+    ap.add_argument("--push-seconds", type=float, default=0.2, help="the push's duration (default 0.2 s)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "closed_loop_mpc.json")
     a = ap.parse_args(argv)
@@ -608,7 +630,8 @@ def main(argv=None) -> dict:
                              reanchor=a.reanchor, relative=a.relative,
                              fail_core=a.fail_core, speed_ramp=a.speed_ramp, stand=a.stand,
                              prewarm=a.prewarm, ground_feedback=a.ground_feedback, chain_phase=a.chain_phase,
-                             chain_masked=a.chain_masked_impulses, run_speed=a.run_speed)
+                             chain_masked=a.chain_masked_impulses, run_speed=a.run_speed,
+                             push=(a.push_impulse, a.push_frame, a.push_seconds))
         arms[arm]["seconds"] = time.perf_counter() - t0
         r = arms[arm]
         targets = r.pop("_targets")
@@ -618,7 +641,9 @@ def main(argv=None) -> dict:
               f"progress {r['path_following']['progress_m']:.2f} m, |F| max {r['external_wrench_max_abs']['force']}, "
               f"{r['ms_per_frame']['median']:.0f} ms/frame")
     out = {"what": "closed loop at root bound 0: package PD vs sampling MPC against the held / extrapolated target",
-           "model": str(a.model), "terrain": "flat", "pushes": None, "seed": a.seed, "code": code_state(),
+           "model": str(a.model), "terrain": "flat",
+           "pushes": None if not a.push_impulse else {"impulse_ns": a.push_impulse, "frame": a.push_frame,
+                                                      "seconds": a.push_seconds, "body": "Chest", "direction": "canonical +x (world)"}, "seed": a.seed, "code": code_state(),
            "command": "experiments/closed_loop_mpc.py " + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
            "mpc": asdict(mpc_cfg), "arms": arms}
     a.out.parent.mkdir(parents=True, exist_ok=True)
