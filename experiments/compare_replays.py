@@ -17,12 +17,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from common import run_record  # noqa: E402
 from pomp_jax.errors import DatasetError  # noqa: E402
 
 
 def simulate_record(path: Path) -> tuple[dict, dict]:
-    """(manifest clips, simulate stage's per-clip records) of a prepared dataset folder."""
+    """(manifest clips, simulate stage's per-clip records made with the stage's own config hash: a replay still
+    under way, or one resumed on another dataset's copy, keeps older records until it redoes their clips) of a
+    prepared dataset folder."""
     f = Path(path) / "manifest.json"
     if not f.exists():
         raise DatasetError("no manifest.json: not a prepared dataset", path=f)
@@ -30,11 +34,13 @@ def simulate_record(path: Path) -> tuple[dict, dict]:
     rec = m.get("stages", {}).get("simulate", {}).get("clips")
     if not rec:
         raise DatasetError("the dataset has no simulate stage record (run `pomp simulate` first)", path=f)
-    return m["clips"], rec
+    h = m["stages"]["simulate"].get("hash")
+    return m["clips"], {n: r for n, r in rec.items() if h is None or r.get("hash", h) == h}
 
 
-def compare(old: Path, new: Path) -> list[dict]:
-    """Rows {split, content, clips, frames, old/new mpjpe_mm, old/new clip_success, old/new reset_frames}."""
+def compare(old: Path, new: Path, splits: tuple[str, ...] | None = None) -> list[dict]:
+    """Rows {split, content, clips, frames, old/new mpjpe_mm, old/new clip_success, old/new reset_frames} over the
+    clips both records hold (``splits``: only those splits; None: all)."""
     _, a = simulate_record(old)
     clips, b = simulate_record(new)
     groups: dict[tuple[str, str], list] = {}
@@ -42,6 +48,8 @@ def compare(old: Path, new: Path) -> list[dict]:
         if name not in a or name not in clips:
             continue
         info = clips[name]
+        if splits is not None and str(info.get("split")) not in splits:
+            continue
         key = (str(info.get("split")), str(info.get("labels", {}).get("content") or info.get("content") or "?"))
         groups.setdefault(key, []).append((a[name]["mpjpe_mm"], rb["mpjpe_mm"], a[name]["failures"],
                                            rb["failures"], rb["frames"]))
@@ -61,9 +69,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("old")
     ap.add_argument("new")
+    ap.add_argument("--splits", nargs="+", default=None, metavar="SPLIT",
+                    help="only these splits (e.g. train val: keep the test split for the final tables)")
     ap.add_argument("--out", default=None, help="also write the rows as JSON")
     args = ap.parse_args(argv)
-    rows = compare(Path(args.old), Path(args.new))
+    rows = compare(Path(args.old), Path(args.new), tuple(args.splits) if args.splits else None)
     print("| split | content | clips | frames | MPJPE old (mm) | MPJPE new (mm) | clips w/o reset old | new | "
           "reset frames old | new |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -72,7 +82,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
               f"{r['new_mpjpe_mm']:.1f} | {100 * r['old_clip_success']:.1f} % | {100 * r['new_clip_success']:.1f} % | "
               f"{r['old_reset_frames']} | {r['new_reset_frames']} |")
     if args.out:
-        Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
+        rec = {**run_record(args, argv, "compare_replays.py"), "old": str(args.old), "new": str(args.new),
+               "splits": args.splits, "rows": rows}
+        Path(args.out).write_text(json.dumps(rec, indent=1) + "\n")
     return rows
 
 

@@ -131,6 +131,13 @@ def test_compare_replays_reads_two_simulate_records(tmp_path):
     assert r["old_mpjpe_mm"] == pytest.approx((50 * 100 + 20 * 300) / 400)
     assert r["new_mpjpe_mm"] == pytest.approx((40 * 100 + 20 * 300) / 400)
     assert (r["old_clip_success"], r["new_clip_success"], r["old_reset_frames"], r["new_reset_frames"]) == (0.5, 0.5, 1, 2)
+    # a replay under way keeps another config's records until it redoes their clips: those are not compared
+    (tmp_path / "mixed").mkdir()
+    st = {"simulate": {"hash": "h", "clips": {"a": {"mpjpe_mm": 40.0, "failures": 0, "frames": 100, "hash": "h"},
+                                             "b": {"mpjpe_mm": 20.0, "failures": 0, "frames": 300, "hash": "x"}}}}
+    (tmp_path / "mixed" / "manifest.json").write_text(json.dumps({"clips": clips, "stages": st}))
+    assert [r["clips"] for r in mod.compare(tmp_path / "old", tmp_path / "mixed")] == [1]
+    assert mod.compare(tmp_path / "old", tmp_path / "mixed", ("train",)) == []
     (tmp_path / "bare").mkdir()
     (tmp_path / "bare" / "manifest.json").write_text(json.dumps({"clips": {}, "stages": {}}))
     with pytest.raises(DatasetError, match="simulate stage"):
