@@ -386,7 +386,7 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
                                 fail_distance, reanchor, relative, fail_core)
-        if push is not None and push[0] > 0:          # (impulse N s, first frame, seconds): sideways on the chest
+        if push is not None and push[0] > 0:          # (impulse N s, first frame, seconds): MuJoCo +y = canonical +x
             m0 = host.runner.m
             chest = next(b for b in range(m0.nbody) if "Chest" in (mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, b)
                                                                      or ""))

@@ -17,6 +17,7 @@ import time
 
 from pomp_jax.provenance import code_state, record_run
 
+ASSISTED_FLAGS = ("--controller", "pd", "--root-bound", "1", "--no-fit-feet")   # = sim.replayer.ASSISTED_PD (tested)
 STAGES = ("prepare", "prepare-onto", "fit-terrain", "terrain-data", "simulate", "perturb", "train-pae", "align", "phase",
           "train")
 
@@ -78,8 +79,7 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     pae = ["--config", pae_config, "--epochs", str(args.pae_epochs), "--batch-size", str(args.batch_size),
            "--stride", str(args.pae_stride), "--lr", str(args.pae_lr), "--seed", str(args.seed), *quiet]
     sim = ["simulate", args.out, "--workers", str(args.workers), *quiet]
-    assisted = ["--controller", "pd", "--root-bound", "1", "--no-fit-feet"]      # replayer.ASSISTED_PD
-    replay = assisted if getattr(args, "replay", "mpc") == "pd" else []
+    replay = list(ASSISTED_FLAGS) if getattr(args, "replay", "mpc") == "pd" else []
     train = ["train", args.out, "--config", args.config, "--epochs", str(args.epochs),
              "--batch-size", str(args.batch_size), "--lr", str(args.lr), "--seed", str(args.seed), *quiet]
     if args.perturbed_share is not None:
@@ -95,7 +95,7 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     cmds.append(("simulate", [*sim, *replay]))
     if args.perturb:
         # the episodes run the assisted PD (the MPC does not run them yet; docs/physics.md), said in the command
-        cmds.append(("perturb", [*sim, *assisted, "--perturb", args.perturb]))
+        cmds.append(("perturb", [*sim, *ASSISTED_FLAGS, "--perturb", args.perturb]))
     cmds += [
         ("train-pae", ["train-pae", args.out, *pae]),
         ("align", ["train-pae", args.out, "--align", *pae]),

@@ -109,6 +109,11 @@ def test_cli_controller_flag():
     d = p.parse_args(["ds"])
     assert (d.controller, d.root_bound, d.fit_feet) == ("mpc", 0.0, True)
     assert p.parse_args(["ds", "--controller", "pd"]).controller == "pd"
+    # the flags the pipeline's perturb stage (and --replay pd) passes are the assisted PD, hash for hash
+    from pomp_jax.pipeline import ASSISTED_FLAGS
+    from pomp_jax.sim.replay import simulate_config
+    assert simulate_config(p.parse_args(["ds", *ASSISTED_FLAGS])) == ASSISTED_PD
+    assert simulate_config(d) == SimulateConfig()
     with pytest.raises(SystemExit):
         p.parse_args(["ds", "--controller", "lqr"])
 

@@ -59,7 +59,7 @@ def dataset_licences(manifest: dict) -> dict:
     nc = [c for c in KNOWN if c.name in counts and c.non_commercial]
     if unknown:
         licence = (f"unknown: {len(unknown)} clip(s) of no known collection (e.g. {unknown[0]}); state the data's "
-                   "licence (pack_model(..., extra_source={'license': ...}))")
+                   "licence (pomp pack --license ...)")
     elif nc:
         licence = f"{nc[0].licence} (non-commercial), inherited from the {nc[0].name} training data"
     else:

@@ -49,13 +49,14 @@ dataset was replayed by the MPC. The closed loop has no controller that holds th
 (issue 19, docs/physics.md), so its runs stay assisted and report the assist under ``external_wrench``."""
 
 
-def closed_loop_root_bound(stage: dict | None) -> float:
-    """The residual root bound (body weights) a closed loop on a dataset's character runs its PD with: the
-    ``simulate`` stage's own when that stage ran the PD (the simulator the training data came from), else
-    ``CLOSED_LOOP_ROOT_BOUND`` (an MPC-replayed dataset: the PD is not what replayed it)."""
-    st = stage or {}
-    if st.get("controller", "pd") == "pd":
-        return float(st.get("root_bound", st.get("config", {}).get("root_bound", CLOSED_LOOP_ROOT_BOUND)))
+def closed_loop_root_bound(config: dict | None) -> float:
+    """The residual root bound (body weights) a closed loop on a dataset's character runs its PD with, from the
+    ``simulate`` stage's recorded ``config`` (``asdict(SimulateConfig)``; None: no replay): its own bound when the
+    PD replayed the data (configs from before the controller field did), else ``CLOSED_LOOP_ROOT_BOUND`` (an
+    MPC-replayed dataset: the PD is not what replayed it)."""
+    cfg = config or {}
+    if cfg.get("controller", "pd") == "pd":
+        return float(cfg.get("root_bound", CLOSED_LOOP_ROOT_BOUND))
     return CLOSED_LOOP_ROOT_BOUND
 
 

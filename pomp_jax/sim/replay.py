@@ -56,13 +56,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise PompInputError(f"--root-bound must be >= 0, got {args.root_bound}", field="root_bound")
     if args.substeps < 1:
         raise PompInputError(f"--substeps must be >= 1, got {args.substeps}", field="substeps")
-    controller = getattr(args, "controller", SimulateConfig.controller)
-    cfg = SimulateConfig(root_bound=args.root_bound, substeps=args.substeps,
-                         retarget_steps=max(0, args.retarget_steps),
-                         fit_feet=bool(getattr(args, "fit_feet", SimulateConfig.fit_feet)),
-                         controller=controller, mpc=mpc_config(getattr(args, "mpc", None) or []))
+    cfg = simulate_config(args)
     if getattr(args, "perturb", None):
-        if controller != "pd":
+        if cfg.controller != "pd":
             raise PompInputError("--perturb runs its episodes with the PD (the MPC does not run them yet): pass "
                                  "--controller pd --root-bound 1 --no-fit-feet, the assisted PD the pipeline's "
                                  "perturb stage uses (docs/physics.md)", field="controller")
@@ -80,6 +76,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"  {n}: {e}")
     _report_shards(args, "simulate", s.merged_shards)
     return 0 if not s.failed_clips else 1
+
+
+def simulate_config(args: argparse.Namespace) -> SimulateConfig:
+    """The ``SimulateConfig`` of parsed ``add_simulate_arguments``."""
+    return SimulateConfig(root_bound=args.root_bound, substeps=args.substeps,
+                          retarget_steps=max(0, args.retarget_steps),
+                          fit_feet=bool(getattr(args, "fit_feet", SimulateConfig.fit_feet)),
+                          controller=getattr(args, "controller", SimulateConfig.controller),
+                          mpc=mpc_config(getattr(args, "mpc", None) or []))
 
 
 def mpc_config(overrides) -> MPCConfig:

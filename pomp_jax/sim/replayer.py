@@ -11,8 +11,8 @@ Per clip (``runner.CRunner``: C MuJoCo on the same MJCF as MJX, float64, the con
 4. tracking of the retargeted poses (``substeps`` physics steps per animation frame) on the clip's terrain (a
    plane for flat ground): by default the predictive-sampling MPC of ``sim.mpc`` over the PD's set points
    (``track_mpc``: no root force at bound 0); with ``controller = "pd"`` the PD with a residual root
-   force/torque bounded by ``root_bound`` body weights. Frame 0 starts at the reference pose and velocity. With ``fit_feet`` the
-   clip model's foot boxes are first refitted to the placed (and lifted) targets' stance frames
+   force/torque bounded by ``root_bound`` body weights. Frame 0 starts at the reference pose and velocity. With
+   ``fit_feet`` the clip model's foot boxes are first refitted to the placed (and lifted) targets' stance frames
    (``foot_fit``);
 5. a frame whose simulated joints are more than ``fail_distance`` (0.5 m, as PHC) from the reference (any
    joint) is a tracking failure: the character is reset to the reference pose and velocity of that frame
@@ -410,4 +410,5 @@ class Targets(NamedTuple):
 
 
 
-__all__ = ["ASSISTED_PD", "CONTROLLERS", "SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets", "VERSION"]
+__all__ = ["ASSISTED_PD", "CONTROLLERS", "SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets",
+           "VERSION"]
