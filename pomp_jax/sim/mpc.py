@@ -52,6 +52,7 @@ from pomp_jax.errors import PompInputError
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.contacts import c_geom_contact_forces
 from pomp_jax.sim.pd import PDConfig
+from pomp_jax.sim.sampling import HorizonRef, Rollouts, candidates, score, select, shift_knots, spline
 from pomp_jax.sim.wrench import RootWrench, Wrench
 
 TORSO_LEGS = ("Spine", "Chest", "UpperLeg", "LowerLeg", "Foot", "Toes")   # joint-name parts of "legs_torso"
@@ -151,15 +152,27 @@ def offset_dofs(model: mujoco.MjModel, which: str) -> np.ndarray:
     return np.array(dofs)
 
 
-def _spline(knots: np.ndarray, L: int) -> np.ndarray:
-    """(N, L, D) offsets per substep from (N, knots, D), knots evenly over substeps 0 .. L - 1."""
-    nk = knots.shape[1]
-    if nk == 1:
-        return np.repeat(knots, L, axis=1)
-    x = np.arange(L) * (nk - 1) / max(L - 1, 1)
-    k0 = np.minimum(x.astype(int), nk - 2)
-    w = (x - k0)[None, :, None]
-    return (1 - w) * knots[:, k0] + w * knots[:, k0 + 1]
+def reference_arrays(model: mujoco.MjModel, vref: np.ndarray, tq: np.ndarray, up_bodies: np.ndarray):
+    """(ff (F, K, nv) the set-point velocity torque kd v* (MuJoCo's ``dof_damping`` of ``model`` times ``vref``; the
+    -kd qdot is the model's damping; 0 on the root), com (F, 3) the targets' centre of mass, up (F, U, 3) the world
+    z axis of ``up_bodies`` at the targets ``tq`` (F, nq)); MuJoCo world frame."""
+    ff = np.zeros_like(vref)
+    ff[..., 6:] = model.dof_damping[6:] * vref[..., 6:]
+    d = mujoco.MjData(model)
+    F = len(tq)
+    com, up = np.zeros((F, 3)), np.zeros((F, len(up_bodies), 3))
+    for i in range(F):
+        d.qpos[:] = tq[i]
+        mujoco.mj_kinematics(model, d)
+        mujoco.mj_comPos(model, d)
+        com[i], up[i] = d.subtree_com[1], d.xmat[up_bodies].reshape(-1, 3, 3)[:, :, 2]
+    return ff, com, up
+
+
+def upright_bodies(model: mujoco.MjModel) -> np.ndarray:
+    """(U,) the bodies whose z axis the cost holds up: the pelvis (body 1) and the first body named Chest."""
+    chest = [b for b in range(model.nbody) if "Chest" in (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) or "")]
+    return np.array([1] + chest[:1])
 
 
 class SamplingMPC:
@@ -191,9 +204,7 @@ class SamplingMPC:
         self.fail_mask = np.ones(len(self.ids), bool) if fail_mask is None else np.asarray(fail_mask, bool)
         self.dofs = offset_dofs(m, config.dofs)
         self.kpd = np.asarray(kp, np.float64)[self.dofs]
-        chest = [b for b in range(m.nbody) if "Chest" in (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "")]
-        self.up_bodies = np.array([1] + chest[:1])
-        self._ref_data = mujoco.MjData(m)
+        self.up_bodies = upright_bodies(m)
         self.set_reference(sp, vref, tq, ref_body)
         self.pool = [mujoco.MjData(m) for _ in range(config.samples)]
         self.rng = np.random.default_rng(config.seed)
@@ -206,18 +217,9 @@ class SamplingMPC:
         (F, nq), ``ref_body`` (F, B, 3) as in the constructor (which calls this once with the clip's). A closed
         loop, whose reference is known one frame at a time, sets a horizon's worth (F = horizon, row 0 the frame
         about to be stepped) before each ``plan(data, 0)``; the nominal is kept."""
-        m, d = self.model, self._ref_data
         self.sp, self.vref, self.tq, self.ref_body = sp, vref, tq, ref_body
         self.K = sp.shape[1]
-        self.ff = np.zeros_like(vref)
-        self.ff[..., 6:] = m.dof_damping[6:] * vref[..., 6:]       # + kd v* (the -kd qdot is the model's damping)
-        F = len(tq)
-        self.ref_com, self.ref_up = np.zeros((F, 3)), np.zeros((F, len(self.up_bodies), 3))
-        for i in range(F):
-            d.qpos[:] = tq[i]
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            self.ref_com[i], self.ref_up[i] = d.subtree_com[1], d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
+        self.ff, self.ref_com, self.ref_up = reference_arrays(self.model, vref, tq, self.up_bodies)
 
     def reset(self) -> None:
         """Forget the nominal (after the character was reset)."""
@@ -241,34 +243,22 @@ class SamplingMPC:
         if self.assist is not None:
             data.qfrc_applied[0:6] = self.assist(self.model, data, self.sp[i, s], self.vref[i, s])
 
-    def plan(self, data: mujoco.MjData, i: int) -> np.ndarray:
-        """Offsets (every, K, D) for frames i .. i + every - 1 from the character's state ``data`` (before frame
-        i's first substep); ``self.last``: the update's costs."""
-        p, m, K = self.cfg, self.model, self.K
-        F = len(self.tq)
-        H = min(p.horizon, F - i)
-        L = H * K
-        if p.knots > 1:                          # shift the previous best by ``every`` frames, last knot held
-            tk = np.linspace(0, p.horizon * K - 1, p.knots)
-            shifted = np.array([np.interp(tk + p.every * K, tk, self.best[:, j])
-                                for j in range(self.best.shape[1])]).T
-        else:
-            shifted = self.best.copy()
-        N = p.samples
-        cand = np.repeat(shifted[None], N, axis=0)
-        cand[1] = 0.0                                           # the plain PD
-        cand[2:] += p.sigma * self.rng.standard_normal(cand[2:].shape)
-        np.clip(cand, -p.limit, p.limit, out=cand)
-        U = _spline(cand, p.horizon * K)[:, :L]
+    def horizon_reference(self, i: int, H: int) -> HorizonRef:
+        """The reference of frames i .. i + H - 1 for ``sampling.score`` (MuJoCo world frame)."""
+        f = slice(i, i + H)
+        return HorizonRef(self.ref_body[f] @ C2M.T, self.tq[f, 0:3], self.vref[f, -1, 0:3], self.ref_up[f],
+                          self.ref_com[f], np.ones(H, bool))
+
+    def rollouts(self, data: mujoco.MjData, U: np.ndarray, i: int, H: int) -> Rollouts:
+        """C MuJoCo rollouts of the per-substep offsets ``U`` (N, >= H K, D) for frames i .. i + H - 1 from the
+        character's state ``data``, each on its own pool ``MjData`` (left at the horizon's end)."""
+        m, K = self.model, self.K
+        N = len(U)
         for d in self.pool:
             mujoco.mj_copyData(d, m, data)
-        cost = p.w_effort * np.mean(cand ** 2, axis=(1, 2)) * H
-        failed = np.zeros(N, bool)
-        first_fail, fail_body = np.full(N, -1), np.full(N, -1)      # diagnostics: horizon frame, tracked body
-        X = np.zeros((N, len(self.ids), 3))
-        Q = np.zeros((N, 6))
-        UP = np.zeros((N, len(self.up_bodies), 3))
-        COM = np.zeros((N, 3))
+        B, nu = len(self.ids), len(self.up_bodies)
+        roll = Rollouts(np.zeros((N, H, B, 3)), np.zeros((N, H, 3)), np.zeros((N, H, 3)), np.zeros((N, H, nu, 3)),
+                        np.zeros((N, H, 3)))
         for h in range(H):
             f = i + h
             for s in range(K):
@@ -285,45 +275,34 @@ class SamplingMPC:
                         d.qfrc_applied[0:6] = self.assist(m, d, self.sp[f, s], self.vref[f, s])
                     mujoco.mj_step(m, d)
             for n, d in enumerate(self.pool):
-                X[n] = d.xpos[self.ids]
-                Q[n, 0:3], Q[n, 3:6] = d.qpos[0:3], d.qvel[0:3]
-                UP[n] = d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
-                COM[n] = d.subtree_com[1]
-            with np.errstate(invalid="ignore", over="ignore"):
-                if self.relative:        # bodies about their root's horizontal position, rollout and reference
-                    Xr = X.copy()
-                    Xr[..., 0:2] -= Q[:, None, 0:2]
-                    ref = self.ref_body[f] @ C2M.T
-                    ref[..., 0:2] -= self.tq[f, 0:2]
-                    dist = np.linalg.norm(Xr - ref, axis=-1)                           # (N, B)
-                else:
-                    dist = np.linalg.norm(X @ C2M - self.ref_body[f], axis=-1)            # (N, B)
-            bad = ~np.all(dist[:, self.fail_mask] <= self.fail, axis=1) | ~np.isfinite(dist).all(axis=1)
-            newly = bad & ~failed
-            first_fail[newly] = h
-            worst = np.where(self.fail_mask, np.where(np.isfinite(dist), dist, np.inf), -np.inf)   # (N, B)
-            fail_body[newly] = np.argmax(worst[newly], axis=1)
-            failed |= bad
-            dist = np.where(np.isfinite(dist), dist, 10.0)
-            with np.errstate(invalid="ignore", over="ignore"):
-                c = (p.w_body * np.mean(dist ** 2, axis=1)
-                     + p.w_root * np.sum((Q[:, 0:3] - self.tq[f, 0:3]) ** 2, axis=1)
-                     + p.w_vel * np.sum((Q[:, 3:6] - self.vref[f, -1, 0:3]) ** 2, axis=1)
-                     + p.w_up * np.sum((UP - self.ref_up[f]) ** 2, axis=(1, 2))
-                     + p.w_com * np.sum((COM[:, 0:2] - self.ref_com[f, 0:2]) ** 2, axis=1)
-                     + p.w_fail * failed)
-            cost += np.where(np.isfinite(c), c, 1e9)
-        k = int(np.argmin(cost))
-        if p.temperature > 0:
-            w = np.exp(-(cost - cost.min()) / (p.temperature * max(np.mean(cost - cost.min()), 1e-12)))
-            self.best = np.tensordot(w / w.sum(), cand, axes=1)
-        else:
-            self.best = cand[k].copy()
-        best_u = _spline(self.best[None], p.horizon * K)[0, :p.every * K]
+                roll.body[n, h] = d.xpos[self.ids]
+                roll.root_pos[n, h], roll.root_vel[n, h] = d.qpos[0:3], d.qvel[0:3]
+                roll.up[n, h] = d.xmat[self.up_bodies].reshape(-1, 3, 3)[:, :, 2]
+                roll.com[n, h] = d.subtree_com[1]
+        return roll
+
+    def plan(self, data: mujoco.MjData, i: int) -> np.ndarray:
+        """Offsets (every, K, D) for frames i .. i + every - 1 from the character's state ``data`` (before frame
+        i's first substep); ``self.last``: the update's costs. The rollouts are C MuJoCo's; candidates, spline,
+        cost and selection are ``sim.sampling``'s (with NumPy)."""
+        p, m, K = self.cfg, self.model, self.K
+        F = len(self.tq)
+        H = min(p.horizon, F - i)
+        L = H * K
+        shifted = shift_knots(np, self.best, p.horizon * K, p.every * K)
+        N = p.samples
+        cand = candidates(np, shifted, self.rng.standard_normal((N - 2,) + shifted.shape), p.sigma, p.limit)
+        U = spline(np, cand, p.horizon * K)[:, :L]
+        roll = self.rollouts(data, U, i, H)
+        with np.errstate(invalid="ignore", over="ignore"):
+            sc = score(np, roll, self.horizon_reference(i, H), cand, p, self.fail, self.fail_mask, self.relative)
+            self.best, k = select(np, sc.cost, cand, p.temperature)
+        k = int(k)
+        best_u = spline(np, self.best[None], p.horizon * K)[0, :p.every * K]
         self.predicted = self.pool[k]           # the best rollout's state at the horizon's end
-        self.last = {"cost": float(cost[k]), "cost_pd": float(cost[1]), "cost_nominal": float(cost[0]),
-                     "best": k, "failed": int(failed.sum()), "best_first_failed_frame": int(first_fail[k]),
-                     "best_failed_body": int(self.ids[fail_body[k]]) if fail_body[k] >= 0 else None}
+        self.last = {"cost": float(sc.cost[k]), "cost_pd": float(sc.cost[1]), "cost_nominal": float(sc.cost[0]),
+                     "best": k, "failed": int(sc.failed.sum()), "best_first_failed_frame": int(sc.first_fail[k]),
+                     "best_failed_body": int(self.ids[sc.fail_body[k]]) if sc.fail_body[k] >= 0 else None}
         return best_u.reshape(p.every, K, -1)
 
 
@@ -400,5 +379,5 @@ def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, re
     return qpos, imp, failed, Wrench(force, torque, np.zeros_like(force, bool)), plan_s
 
 
-__all__ = ["MPCConfig", "SamplingMPC", "hold_finite", "plant_pd", "spring_model", "references", "offset_dofs",
-           "track_mpc", "TORSO_LEGS"]
+__all__ = ["MPCConfig", "SamplingMPC", "hold_finite", "plant_pd", "spring_model", "references", "reference_arrays",
+           "upright_bodies", "offset_dofs", "track_mpc", "TORSO_LEGS"]
