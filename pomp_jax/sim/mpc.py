@@ -285,7 +285,7 @@ class SamplingMPC:
         """Offsets (every, K, D) for frames i .. i + every - 1 from the character's state ``data`` (before frame
         i's first substep); ``self.last``: the update's costs. The rollouts are C MuJoCo's; candidates, spline,
         cost and selection are ``sim.sampling``'s (with NumPy)."""
-        p, m, K = self.cfg, self.model, self.K
+        p, K = self.cfg, self.K
         F = len(self.tq)
         H = min(p.horizon, F - i)
         L = H * K
@@ -379,5 +379,16 @@ def track_mpc(model: mujoco.MjModel, kp: np.ndarray, target_qpos: np.ndarray, re
     return qpos, imp, failed, Wrench(force, torque, np.zeros_like(force, bool)), plan_s
 
 
-__all__ = ["MPCConfig", "SamplingMPC", "hold_finite", "plant_pd", "spring_model", "references", "reference_arrays",
-           "upright_bodies", "offset_dofs", "track_mpc", "TORSO_LEGS"]
+__all__ = [
+    "TORSO_LEGS",
+    "MPCConfig",
+    "SamplingMPC",
+    "hold_finite",
+    "offset_dofs",
+    "plant_pd",
+    "reference_arrays",
+    "references",
+    "spring_model",
+    "track_mpc",
+    "upright_bodies",
+]

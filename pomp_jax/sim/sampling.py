@@ -135,4 +135,4 @@ def select(xp, cost, knots, temperature: float):
     return knots[k], k
 
 
-__all__ = ["Rollouts", "HorizonRef", "Scored", "shift_knots", "candidates", "spline", "score", "select"]
+__all__ = ["HorizonRef", "Rollouts", "Scored", "candidates", "score", "select", "shift_knots", "spline"]
