@@ -39,13 +39,13 @@ def clip(tmp_path_factory):
     a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
     rep = ClipReplayer(ds.skeleton(), ds.fps, ref, SimulateConfig(retarget_steps=0))
     t = rep.targets(name, *(a[k][:FRAMES] for k in ("local_rotations", "local_translations", "contacts")))
-    return t, np.asarray(t.runner.controller.kp, np.float64)
+    return t, np.asarray(t.runner.controller.kp, np.float64), ds
 
 
 def test_mjx_rollouts_and_costs_are_the_c_planners(clip):
     """The same candidate offsets from the same state: MJX's trajectories match C MuJoCo's to 0.1 mm after 3
     frames (12 substeps), and ``sampling.score`` gives the same costs from either."""
-    t, kp = clip
+    t, kp, _ = clip
     sp, vref, vc = mpc.references(t.model, t.target_qpos, FPS, K)
     c = mpc.SamplingMPC(t.model, kp, sp, vref, t.target_qpos, t.ref, t.body_ids, 0.5, CFG)
     i = 4
@@ -76,7 +76,7 @@ def test_a_batch_is_tracked_with_zero_wrench_and_each_character_on_its_own(clip)
     """B = 2 characters in one jitted call: outputs finite and shaped as ``mpc.track_mpc``'s, the root's external
     wrench exactly 0 in every substep; a second character with non-finite target frames is held and flagged there,
     and the first character's result is bit for bit the one it gets beside a healthy twin (same seed)."""
-    t, kp = clip
+    t, kp, _ = clip
     healthy = np.stack([t.target_qpos, t.target_qpos])
     broken = healthy.copy()
     broken[1, 3:5] = np.nan
@@ -100,7 +100,7 @@ def test_a_batch_is_tracked_with_zero_wrench_and_each_character_on_its_own(clip)
 
 
 def test_bad_batches_are_clear_errors(clip):
-    t, kp = clip
+    t, kp, _ = clip
     with pytest.raises(PompInputError, match="target_qpos"):
         mpc_mjx.track(t.model, kp, t.target_qpos, t.ref[None], t.body_ids, t.geoms, FPS, K, 0.5, CFG)
     with pytest.raises(PompInputError, match="seeds"):
@@ -111,3 +111,28 @@ def test_bad_batches_are_clear_errors(clip):
                       CFG)
     with pytest.raises(PompInputError, match="ref_world"):
         mpc_mjx.track(t.model, kp, t.target_qpos[None], t.ref[None, :-1], t.body_ids, t.geoms, FPS, K, 0.5, CFG)
+
+
+def test_pomp_simulate_engine_mjx_replays_with_the_mjx_mpc(clip):
+    """``pomp simulate --engine mjx`` (``SimulateConfig.engine``): the stage runs the MJX planner (padded to
+    ``MJX_BUCKET`` frames), records the engine in its config and hash, and measures zero external wrench; the C
+    engine's hash is the one the MPC replays had before the option (datasets resume); a bad engine, or the MJX
+    engine with the PD or an assist, is a clear error."""
+    from dataclasses import replace
+
+    from pomp_jax.sim.dataset_sim import simulate_dataset
+    from pomp_jax.sim.replayer import SimulateConfig, config_hash
+    ds = clip[2]
+    cfg = SimulateConfig(retarget_steps=0, engine="mjx", mpc=CFG)
+    s = simulate_dataset(ds.path, cfg, progress=False)
+    assert s.written == 1 and not s.failed_clips
+    stage = PreparedDataset(ds.path).manifest["stages"]["simulate"]
+    assert stage["config"]["engine"] == "mjx" and stage["controller"] == "mpc"
+    assert stage["external_wrench"]["outside_push"]["share_above"] == 0.0
+    assert stage["external_wrench"]["outside_push"]["force_mean"] == 0.0
+    assert config_hash(SimulateConfig(), 60.0) == "2b60fb7c14079c63"            # the C engine: unchanged
+    assert config_hash(cfg, 60.0) != config_hash(replace(cfg, engine="c"), 60.0)
+    for bad in (dict(engine="warp"), dict(engine="mjx", controller="pd"), dict(engine="mjx", root_bound=0.5)):
+        with pytest.raises(PompInputError, match="engine") as e:
+            SimulateConfig(**bad)
+        assert e.value.field == "engine"

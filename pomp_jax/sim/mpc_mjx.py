@@ -117,18 +117,24 @@ def make_planner(model: mujoco.MjModel, body_ids, collider_geoms, substeps: int,
 
 
 def reference(model: mujoco.MjModel, planner: MJXPlanner, kp: np.ndarray, target_qpos: np.ndarray,
-              ref_world: np.ndarray, fps: float) -> Reference:
+              ref_world: np.ndarray, fps: float, frames: int | None = None) -> Reference:
     """``Reference`` of one clip: ``target_qpos`` (F, nq) on the spring ``model`` (``mpc.spring_model`` with the PD's
     gains ``kp`` (nv,)), ``ref_world`` (F, B, 3) the tracked bodies' mocap positions (canonical world, ``C2M`` from
-    MuJoCo's)."""
+    MuJoCo's). ``frames`` >= F: pad to that many frames (the last one repeated, not valid in any horizon), so that
+    clips of different lengths share a compilation."""
     tq, held = hold_finite(target_qpos)
     F = len(tq)
     if np.shape(ref_world) != (F, len(planner.body_ids), 3):
         raise PompInputError(f"ref_world has shape {np.shape(ref_world)}, expected {(F, len(planner.body_ids), 3)}",
                              field="ref_world")
+    pad = max(0, (F if frames is None else int(frames)) - F)
+    tq = np.concatenate([tq, np.repeat(tq[-1:], pad, 0)])
+    held = np.concatenate([held, np.zeros(pad, bool)])
+    ref_world = np.concatenate([ref_world, np.repeat(np.asarray(ref_world)[-1:], pad, 0)])
     sp, vref, vc = references(model, tq, fps, planner.substeps)
     ff, com, up = reference_arrays(model, vref, tq, planner.up_bodies)
-    target = HorizonRef(np.asarray(ref_world) @ C2M.T, tq[:, 0:3], vref[:, -1, 0:3], up, com, np.ones(F, bool))
+    target = HorizonRef(np.asarray(ref_world) @ C2M.T, tq[:, 0:3], vref[:, -1, 0:3], up, com,
+                        np.arange(F + pad) < F)
     f32 = lambda a: jnp.asarray(a, jnp.float32)
     return Reference(f32(sp), f32(ff), f32(tq), f32(vc), HorizonRef(*map(f32, target[:-1]), jnp.asarray(target[-1])),
                      jnp.asarray(held), f32(np.asarray(kp, np.float64)[planner.dofs]),
@@ -164,12 +170,12 @@ def rollout(p: MJXPlanner, model: mjx.Model, d: mjx.Data, kpd: jax.Array, U: jax
 
 def horizon(ref: Reference, i: jax.Array, H: int):
     """(``HorizonRef`` of frames i .. i + H - 1, sp (H, K, nq), ff (H, K, nv)): indices past the clip's end hold its
-    last frame and are not valid (they cost nothing)."""
+    last frame and are not valid (they cost nothing), nor are the frames ``reference`` padded."""
     F = ref.tq.shape[0]
     idx = i + jnp.arange(H)
     at = jnp.minimum(idx, F - 1)
     t = jax.tree_util.tree_map(lambda a: a[at], ref.target)
-    return t._replace(valid=idx < F), ref.sp[at], ref.ff[at]
+    return t._replace(valid=(idx < F) & t.valid), ref.sp[at], ref.ff[at]
 
 
 def plan(p: MJXPlanner, model: mjx.Model, d: mjx.Data, nominal: jax.Array, key: jax.Array, ref: Reference,
@@ -244,13 +250,15 @@ def track_one(p: MJXPlanner, model: mjx.Model, ref: Reference, key: jax.Array):
 
 
 def track(model, kp: np.ndarray, target_qpos: np.ndarray, ref_world: np.ndarray, body_ids, collider_geoms,
-          fps: float, substeps: int, fail_distance: float, config: MPCConfig = MPCConfig(), seeds=None) -> Tracked:
+          fps: float, substeps: int, fail_distance: float, config: MPCConfig = MPCConfig(), seeds=None,
+          bucket: int = 1) -> Tracked:
     """``mpc.track_mpc`` for B characters at once on MJX. ``model``: the clip model with the PD's kd as
     ``dof_damping``, shared by the characters, or a sequence of B such models of one skeleton (each clip its own
     bone lengths and refitted feet); ``kp`` (nv,) or (B, nv) the PD's gains; ``target_qpos`` (B, F, nq);
     ``ref_world`` (B, F, b, 3) canonical mocap positions of ``body_ids`` (b,); ``collider_geoms`` (C,); ``seeds``
-    (B,) ints (default ``config.seed`` + the character's index). A character's failure or non-finite target is
-    its own: the others are not touched."""
+    (B,) ints (default ``config.seed`` + the character's index); ``bucket``: run the clip padded to a multiple of
+    that many frames (``reference``; one compilation per padded length), the outputs cut back to F. A character's
+    failure or non-finite target is its own: the others are not touched."""
     target_qpos = np.asarray(target_qpos, np.float64)
     per_character = not isinstance(model, mujoco.MjModel)
     models = list(model) if per_character else [model]
@@ -270,14 +278,18 @@ def track(model, kp: np.ndarray, target_qpos: np.ndarray, ref_world: np.ndarray,
     if any(q != p for q in planners[1:]):
         raise PompInputError("the characters' models differ in structure (dofs, bodies, colliders or force sources);"
                              " batch only clips of one skeleton", field="model")
-    refs = [reference(springs[b if per_character else 0], p, kps[b], target_qpos[b], ref_world[b], fps)
+    F = target_qpos.shape[1]
+    padded = -(-F // max(int(bucket), 1)) * max(int(bucket), 1)
+    refs = [reference(springs[b if per_character else 0], p, kps[b], target_qpos[b], ref_world[b], fps, padded)
             for b in range(B)]
     stack = lambda trees: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *trees)
     mj = stack([mjx.put_model(m) for m in springs]) if per_character else mjx.put_model(springs[0])
     keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
     t0 = time.perf_counter()
     out = _track_batch(p, per_character, mj, stack(refs), keys)
-    qpos, imp, failed, force, torque = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(out))
+    qpos, imp, failed, force, torque = jax.tree_util.tree_map(lambda a: np.asarray(a)[:, :F],
+                                                              jax.block_until_ready(out))
+    force, torque = force[:, :F - 1], torque[:, :F - 1]
     return Tracked(qpos, imp, failed, Wrench(force, torque, np.zeros_like(force, bool)), time.perf_counter() - t0)
 
 

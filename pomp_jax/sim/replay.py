@@ -15,7 +15,7 @@ from pomp_jax.sim.dataset_sim import simulate_dataset
 from pomp_jax.sim.perturb_dataset import perturb_dataset
 from pomp_jax.sim.perturb_replay import load_perturb_config
 from pomp_jax.sim.mpc import MPCConfig
-from pomp_jax.sim.replayer import CONTROLLERS, SimulateConfig
+from pomp_jax.sim.replayer import CONTROLLERS, ENGINES, SimulateConfig
 
 
 def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,6 +41,10 @@ def add_simulate_arguments(parser: argparse.ArgumentParser) -> None:
                              "--root-bound 1 --no-fit-feet). Default %(default)s")
     parser.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE",
                         help="override MPCConfig fields of --controller mpc, e.g. samples=16 horizon=12 seed=1")
+    parser.add_argument("--engine", choices=ENGINES, default=SimulateConfig.engine,
+                        help="the MPC's rollouts: 'c' (C MuJoCo, the fastest on a CPU) or 'mjx' (sim/mpc_mjx.py: "
+                             "the same planner on MJX, jitted; meant for a GPU, minutes of compilation on a CPU). "
+                             "Default %(default)s")
     parser.add_argument("--workers", type=int, default=1, help="processes replaying clips (default 1)")
     parser.add_argument("--perturb", metavar="CONFIG", default=None,
                         help="instead of the plain replay, run the perturbed episodes (bumps, pulls, falls, get-ups) "
@@ -84,7 +88,8 @@ def simulate_config(args: argparse.Namespace) -> SimulateConfig:
                           retarget_steps=max(0, args.retarget_steps),
                           fit_feet=bool(getattr(args, "fit_feet", SimulateConfig.fit_feet)),
                           controller=getattr(args, "controller", SimulateConfig.controller),
-                          mpc=mpc_config(getattr(args, "mpc", None) or []))
+                          mpc=mpc_config(getattr(args, "mpc", None) or []),
+                          engine=getattr(args, "engine", SimulateConfig.engine))
 
 
 def mpc_config(overrides) -> MPCConfig:

@@ -51,6 +51,7 @@ from pomp_jax.sim.clearance import clearance
 from pomp_jax.sim.contacts import impulses_in_root_frame
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.foot_fit import fit_foot_colliders
+from pomp_jax.sim import mpc_mjx
 from pomp_jax.sim.mpc import MPCConfig, plant_pd, track_mpc
 from pomp_jax.sim.pd_batch import batch_torques
 from pomp_jax.sim.pd import PDConfig, root_bounded_pd
@@ -67,6 +68,8 @@ VERSION = 4          # bumped when the stored slots change for the same config (
 
 
 CONTROLLERS = ("pd", "mpc")
+ENGINES = ("c", "mjx")
+MJX_BUCKET = 60       # frames: an MJX replay pads each clip to a multiple of this (one compilation per length)
 
 
 @dataclass(frozen=True)
@@ -78,7 +81,9 @@ class SimulateConfig:
     joint). ``fit_feet``: refit each clip model's foot boxes to the clip's stance frames
     (``ClipReplayer.fit_feet``; the closed loop's character keeps the built feet). ``controller``: ``"mpc"``
     (predictive sampling over the PD's set-point offsets with ``mpc``'s parameters) or ``"pd"`` (the package PD,
-    ``controller.Controller``, through the C runner, with the bounded residual: ``ASSISTED_PD``)."""
+    ``controller.Controller``, through the C runner, with the bounded residual: ``ASSISTED_PD``). ``engine``: the
+    MPC's rollouts in C MuJoCo (``"c"``, ``mpc.track_mpc``; the fastest here on a CPU) or on MJX (``"mjx"``,
+    ``mpc_mjx.track``: jitted, for a GPU); the same planner either way, not the same random draws."""
 
     substeps: int = 4
     root_bound: float = 0.0
@@ -97,11 +102,20 @@ class SimulateConfig:
     controller: str = "mpc"               # "mpc": sim.mpc's sampling MPC over the PD's set points (~0.1 s a
                                           # frame on one core); "pd": the PD (+ the bounded root residual)
     mpc: MPCConfig = field(default_factory=MPCConfig)     # the MPC's parameters (controller "mpc")
+    engine: str = "c"                     # the MPC's rollouts: "c" (C MuJoCo) or "mjx" (MJX, jitted)
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
             raise PompInputError(f"SimulateConfig.controller must be one of {CONTROLLERS}, got {self.controller!r}",
                                  field="controller")
+        if self.engine not in ENGINES:
+            raise PompInputError(f"SimulateConfig.engine must be one of {ENGINES}, got {self.engine!r}",
+                                 field="engine")
+        if self.engine != "c" and self.controller != "mpc":
+            raise PompInputError(f"engine {self.engine!r} is the MPC's; the PD replay runs C MuJoCo only",
+                                 field="engine")
+        if self.engine != "c" and self.root_bound > 0:
+            raise PompInputError("the MJX MPC has no root assist: use root_bound 0 or engine 'c'", field="engine")
         if not isinstance(self.mpc, MPCConfig):
             raise PompInputError(f"SimulateConfig.mpc must be an MPCConfig, got {type(self.mpc).__name__}",
                                  field="mpc")
@@ -118,6 +132,8 @@ def config_hash(cfg: SimulateConfig, fps: float) -> str:
     rec = {"version": VERSION, "fps": fps, **asdict(cfg)}
     if not rec["fit_feet"]:
         del rec["fit_feet"]           # off: the hash of the configs made before the option existed
+    if rec["engine"] == "c":
+        del rec["engine"]             # C MuJoCo: the hash of the configs made before the MJX engine existed
     if rec["controller"] == "pd":
         del rec["controller"], rec["mpc"]      # the PD: the hash of the configs made before the MPC existed
     return hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -281,6 +297,12 @@ class ClipReplayer:
                 b = q.shape[0]
                 return batch_torques(ctrl, q, v, np.broadcast_to(sp, (b, sp.shape[0])),
                                      np.broadcast_to(vref, (b, vref.shape[0])))[:, 0:6]
+        if self.cfg.engine == "mjx":
+            out = mpc_mjx.track(t.model, np.asarray(ctrl.kp, np.float64), t.target_qpos[None], t.ref[None],
+                                t.body_ids, t.geoms, self.fps, self.cfg.substeps, self.cfg.fail_distance,
+                                self.cfg.mpc, bucket=MJX_BUCKET)
+            return (out.qpos[0].astype(np.float64), out.impulses[0].astype(np.float64), out.failed[0],
+                    Wrench(*(np.asarray(a[0]) for a in out.wrench)))
         qpos, imp, failed, wr, _ = track_mpc(t.model, np.asarray(ctrl.kp, np.float64), t.target_qpos, t.ref,
                                              t.body_ids, t.geoms, self.fps, self.cfg.substeps,
                                              self.cfg.fail_distance, self.cfg.mpc, root)
@@ -410,5 +432,5 @@ class Targets(NamedTuple):
 
 
 
-__all__ = ["ASSISTED_PD", "CONTROLLERS", "SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets",
+__all__ = ["ASSISTED_PD", "CONTROLLERS", "ENGINES", "MJX_BUCKET", "SimulateConfig", "config_hash", "ClipResult", "ClipReplayer", "Targets",
            "VERSION"]
