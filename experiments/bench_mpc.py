@@ -1,5 +1,6 @@
 """Cost of the sampling MPC per character-frame: C MuJoCo rollouts (``sim.mpc.track_mpc``, one character) against MJX
-(``sim.mpc_mjx.track``, B characters in one jitted call), with the tracking each gets (issue 19 items 2 and 5).
+(``sim.mpc_mjx.track``, B characters in one jitted call), beside the plain PD on the same clip (``ClipReplayer.track``,
+the same plant, no root assist), with the tracking each gets (issue 19 items 2 and 5).
 
     .venv/bin/python experiments/bench_mpc.py [--dataset DS --clip NAME] [--frames 30] [--batches 1 8]
         [--mpc samples=32 horizon=24] [--out JSON]
@@ -29,7 +30,8 @@ NAME = "bench_mpc"
 
 
 def clip_targets(dataset: str | None, clip: str | None, frames: int):
-    """(``replayer.Targets``, the PD's kp (nv,), fps, substeps, fail distance, the clip's name) of the clip."""
+    """(the ``ClipReplayer``, its ``Targets`` of the clip, the PD's kp (nv,), fps, substeps, fail distance, the clip's
+    name)."""
     import numpy as np
 
     from pomp_jax.motion.dataset import PreparedDataset, prepare
@@ -52,7 +54,7 @@ def clip_targets(dataset: str | None, clip: str | None, frames: int):
     a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
     rep = ClipReplayer(ds.skeleton(), ds.fps, ref, cfg)
     t = rep.targets(name, *(a[k][:frames] for k in ("local_rotations", "local_translations", "contacts")))
-    return t, np.asarray(t.runner.controller.kp, np.float64), float(ds.fps), cfg.substeps, cfg.fail_distance, name
+    return rep, t, np.asarray(t.runner.controller.kp, np.float64), float(ds.fps), cfg.substeps, cfg.fail_distance, name
 
 
 def tracking(model, body_ids, qpos, ref_world) -> float:
@@ -75,7 +77,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--dataset", default=None, help="prepared dataset (default: a synthetic walk)")
     ap.add_argument("--clip", default=None, help="clip name (default: the dataset's first)")
     ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--batches", type=int, nargs="+", default=[1, 8], help="MJX batch sizes (characters)")
+    ap.add_argument("--batches", type=int, nargs="*", default=[1, 8],
+                    help="MJX batch sizes (characters); none: no MJX rows")
     ap.add_argument("--mpc", nargs="*", default=[], metavar="KEY=VALUE", help="MPCConfig overrides")
     ap.add_argument("--no-c", action="store_true", help="skip the C MuJoCo engine")
     ap.add_argument("--out", default=None, help="write the JSON here")
@@ -86,9 +89,17 @@ def main(argv: list[str] | None = None) -> dict:
     from pomp_jax.sim import mpc, mpc_mjx
     from pomp_jax.sim.replay import mpc_config
     config = mpc_config(args.mpc)
-    t, kp, fps, K, fail, name = clip_targets(args.dataset, args.clip, args.frames)
+    rep, t, kp, fps, K, fail, name = clip_targets(args.dataset, args.clip, args.frames)
     F = len(t.target_qpos)
     rows = []
+    t0 = time.perf_counter()
+    q, _, failed, wr = rep.track(t.runner, t.body_ids, t.target_qpos, t.ref)     # the plain PD, the same plant
+    wall = time.perf_counter() - t0
+    rows.append({"engine": "pd", "batch": 1, "first_call_s": wall, "second_call_s": wall,
+                 "ms_per_character_frame": 1000 * wall / (F - 1), "reset_frames": int(failed.sum()),
+                 "mpjpe_mm": tracking(t.model, t.body_ids, q, t.ref),
+                 "wrench_max": float(max(np.max(wr.force, initial=0), np.max(wr.torque, initial=0)))})
+    print(rows[-1], flush=True)
     if not args.no_c:
         t0 = time.perf_counter()
         q, _, failed, wr, _ = mpc.track_mpc(t.model, kp, t.target_qpos, t.ref, t.body_ids, t.geoms, fps, K, fail,
