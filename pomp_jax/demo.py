@@ -36,7 +36,9 @@ from pomp_jax.errors import PompInputError
 from pomp_jax.outputs import (add_collider_penetration, path_following, rollout_metrics, world_positions,
                               write_metrics_json, write_motion_bvh)
 from pomp_jax.realtime import HostLoop
+from pomp_jax.realtime_mpc import BufferedLoop, MPCRunner
 from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_png, write_video
+from pomp_jax.sim.mpc import MPCConfig
 from pomp_jax.sim.perturb import impulse
 from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
 from pomp_jax.sim.scene import build_model
@@ -47,6 +49,11 @@ DEFAULT_MODEL = Path(__file__).resolve().parent / "assets" / "default_model"
 DEFAULT_PATH = ((0.0, 0.0), (0.0, 5.0), (3.0, 8.0), (6.0, 5.0), (6.0, -1.0))
 VIDEO_KINDS = ("auto", "gif", "mp4", "none")
 PHYSICS = ("mujoco", "mjx")
+CONTROLLERS = ("pd", "mpc")
+# the closed-loop MPC (``realtime_mpc``): the replay's planner with the package PD's own gains as its plant (the
+# compliant plant of the replay falls sooner in this loop, docs/physics.md) and the replay's failure distance
+DEMO_MPC = MPCConfig(leg_kp=0.0, foot_kp=0.0, torso_kp=0.0)
+MPC_FAIL_DISTANCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,7 @@ class DemoOptions:
     bump_seconds: float = 0.1
     kinematic_only: bool = False
     physics: str = "mujoco"
+    controller: str = "pd"               # "pd": the PD with the bundle's root assist; "mpc": realtime_mpc, bound 0
     chunk: int = 60
     video: str = "auto"
     renderer: str = "auto"
@@ -92,6 +100,11 @@ class DemoOptions:
             raise PompInputError("the path needs at least 2 waypoints", field="path")
         if self.physics not in PHYSICS:
             raise PompInputError(f"physics={self.physics!r}; expected one of {PHYSICS}", field="physics")
+        if self.controller not in CONTROLLERS:
+            raise PompInputError(f"controller={self.controller!r}; expected one of {CONTROLLERS}", field="controller")
+        if self.controller == "mpc" and (self.physics != "mujoco" or self.kinematic_only or self.characters != 1):
+            raise PompInputError("controller 'mpc' runs one character with C MuJoCo physics (--physics mujoco, "
+                                 "--characters 1, not --kinematic-only)", field="controller")
         if self.video not in VIDEO_KINDS:
             raise PompInputError(f"video={self.video!r}; expected one of {VIDEO_KINDS}", field="video")
         if not (self.walk_speed >= 0 and self.run_speed >= 0 and 0.0 <= self.run_from <= 1.0):
@@ -210,6 +223,8 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
                                  "docs/usage.md, Demo)", path=model_dir)
         raise PompInputError("model folder not found", path=model_dir)
     bundle = load_bundle(model_dir)
+    if opts.controller == "mpc":              # no root assist: the character stands on its joints and the ground
+        bundle = replace(bundle, root_bound=0.0)
     b = opts.characters
     offsets = np.stack([(np.arange(b) - (b - 1) / 2.0) * opts.spacing, np.zeros(b)], -1)
     terrain = make_demo_terrain(opts, offsets)
@@ -237,6 +252,8 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
                                         *[impulse(body, bump_frame, side[i], 1.0 / fps, frames=n) for i in range(b)])
     host_physics = opts.physics == "mujoco" and not opts.kinematic_only
     mode = "kinematic only" if opts.kinematic_only else f"physics on ({'C MuJoCo' if host_physics else 'MJX'})"
+    if opts.controller == "mpc":
+        mode += f", sampling MPC tracking the network committed {DEMO_MPC.horizon} frames ahead, no root assist"
     log(f"[demo] model {model_dir} ({lay.num_joints} joints, {fps:g} fps), {b} character(s), {opts.frames} "
         f"frames, terrain {opts.terrain}, {mode}; compiling")
     keep = ("root_pos", "rotations", "sim_positions", "target_positions", "failed", "impulses")
@@ -255,7 +272,11 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     frame_ms = None
     if host_physics:     # C MuJoCo between the loop's two jitted stages (pomp_jax.realtime)
 
-        host = HostLoop(models, b)
+        if opts.controller == "mpc":
+            host = BufferedLoop(models, controls, DEMO_MPC.horizon, chain_phase="predicted")
+            host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), DEMO_MPC, "buffer", MPC_FAIL_DISTANCE)
+        else:
+            host = HostLoop(models, b)
         state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
                           pushes=pushes)
         ctrl_t = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, t]), controls)  # noqa: E731
@@ -348,6 +369,9 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     metrics.update({
         "model": str(model_dir), "model_source": bundle.source, "physics": not opts.kinematic_only,
         "physics_backend": None if opts.kinematic_only else opts.physics, "frame_ms": frame_ms,
+        "controller": None if opts.kinematic_only else opts.controller,
+        "root_bound": None if opts.kinematic_only else bundle.root_bound,
+        "mpc": {k: getattr(DEMO_MPC, k) for k in DEMO_MPC.__dataclass_fields__} if opts.controller == "mpc" else None,
         "terrain": opts.terrain, "seed": opts.seed, "path": [list(p) for p in opts.path],
         "bump": {"frame": bump_frame, "impulse_ns": opts.bump_impulse, "seconds": opts.bump_seconds,
                  "applied": pushes is not None},

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pomp_jax.demo import DEFAULT_MODEL, PHYSICS, VIDEO_KINDS, DemoOptions, default_compile_cache, run_demo
+from pomp_jax.demo import CONTROLLERS, DEFAULT_MODEL, PHYSICS, VIDEO_KINDS, DemoOptions, default_compile_cache, run_demo
 from pomp_jax.render import BACKENDS
 from pomp_jax.sim.terrain import KINDS
 
@@ -59,6 +59,10 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
                    help="mujoco: C MuJoCo between the loop's jitted network stages (real time, compiles in "
                         "seconds; default); mjx: the whole loop as one jitted lax.scan with MJX (minutes to compile "
                         "on a CPU)")
+    p.add_argument("--controller", choices=CONTROLLERS, default=d.controller,
+                   help="pd: the package PD with the model's residual root force (real time; default); mpc: no root "
+                        "force, the sampling MPC tracking the network's targets committed 0.4 s ahead (about 10 "
+                        "frames/s here; walks hold, the network's run falls: docs/physics.md)")
     p.add_argument("--chunk", type=int, default=d.chunk, help="frames per compiled rollout call (--physics mjx)")
     p.add_argument("--video", choices=VIDEO_KINDS, default=d.video,
                    help="video file: mp4 (needs the video extra), gif, auto (mp4 if possible) or none")
@@ -81,7 +85,7 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
                        action=args.action, action_frame=args.action_frame, action_seconds=args.action_seconds,
                        action_speed=args.action_speed,
                        bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
-                       physics=args.physics,
+                       physics=args.physics, controller=args.controller,
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,
                        video_fps=args.video_fps, stills=args.stills,
                        compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()),

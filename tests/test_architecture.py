@@ -27,7 +27,7 @@ FLOORS: tuple[tuple[str, int], ...] = (
     ("pomp_jax.kinematic", 2), ("pomp_jax.phase", 2), ("pomp_jax.sim", 2), ("pomp_jax.controls", 2),
     ("pomp_jax.eval.metrics", 2), ("pomp_jax.eval.fmd_encoder", 2), ("pomp_jax.eval.fmd_train", 2),
     ("pomp_jax.eval.report", 2), ("pomp_jax.eval.config", 2),
-    ("pomp_jax.loop", 3), ("pomp_jax.realtime", 3),
+    ("pomp_jax.loop", 3), ("pomp_jax.realtime", 3), ("pomp_jax.realtime_mpc", 3),
     ("pomp_jax.eval", 4), ("pomp_jax.bundle", 4), ("pomp_jax.outputs", 4), ("pomp_jax.render", 4),
     ("pomp_jax.export", 4), ("pomp_jax.demo", 4), ("pomp_jax.demo_cli", 4), ("pomp_jax.pipeline", 4),
     ("pomp_jax.model_card", 4), ("pomp_jax.pack_cli", 4), ("pomp_jax.cli", 4),

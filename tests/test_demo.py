@@ -250,3 +250,30 @@ def test_demo_with_c_mujoco_physics(tiny, tmp_path):
     k = ew["steps"] // 8
     assert ew["steps"] == 8 * k and ew["push"]["steps"] == 3 * k and ew["outside_push"]["force_mean"] > 0
     assert m["per_character"][0]["external_wrench"] == ew
+
+
+def test_demo_with_the_mpc_has_no_root_force(tmp_path):
+    """``pomp demo --controller mpc`` (``realtime_mpc``) on the shipped model: the MPC tracks the network's targets
+    committed a horizon ahead with the root bound at 0, so the external wrench on the root is exactly 0 in every
+    physics step, the push's included (the push is the user's force, reported apart); the push reaches the
+    character (its impulse on the pushed body's collider); the character walks forward without a fall; the options
+    are checked."""
+    from pomp_jax.demo import run_demo
+
+    res = run_demo(DemoOptions(out=tmp_path, frames=30, bump_frame=10, bump_impulse=60.0, video="none",
+                               terrain="flat", controller="mpc"), log=lambda *_: None)
+    m = res.metrics
+    assert m["controller"] == "mpc" and m["root_bound"] == 0.0 and m["mpc"]["horizon"] == 24
+    ew = m["external_wrench"]
+    o, p = ew["outside_push"], ew["push"]
+    n = round(0.1 * m["fps"])
+    assert o["steps"] > 0 and p["steps"] == n * (ew["steps"] // 30)
+    for b in (o, p):
+        assert b["force_mean"] == 0.0 and b["torque_mean"] == 0.0 and b["share_above"] == 0.0
+    imp = np.abs(res.arrays["impulses"][0]).sum(-1).sum(-1)                 # (F,) N s over the colliders
+    assert np.all(imp[10:10 + n] >= 0.9 * 60.0 / n), imp                    # the 60 N s push, frame by frame
+    c = m["per_character"][0]
+    assert not c["fell"] and c["distance_travelled_m"] > 0.2, c
+    for bad in ({"characters": 2}, {"physics": "mjx"}, {"kinematic_only": True}, {"controller": "lqr"}):
+        with pytest.raises(PompInputError, match="controller"):
+            DemoOptions(controller=bad.pop("controller", "mpc"), **bad)
