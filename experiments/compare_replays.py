@@ -40,7 +40,8 @@ def simulate_record(path: Path) -> tuple[dict, dict]:
 
 def compare(old: Path, new: Path, splits: tuple[str, ...] | None = None) -> list[dict]:
     """Rows {split, content, clips, frames, old/new mpjpe_mm, old/new clip_success, old/new reset_frames} over the
-    clips both records hold (``splits``: only those splits; None: all)."""
+    clips both records hold (``splits``: only those splits; None: all), per split and content, and per split over
+    every content (content "all")."""
     _, a = simulate_record(old)
     clips, b = simulate_record(new)
     groups: dict[tuple[str, str], list] = {}
@@ -54,15 +55,21 @@ def compare(old: Path, new: Path, splits: tuple[str, ...] | None = None) -> list
         groups.setdefault(key, []).append((a[name]["mpjpe_mm"], rb["mpjpe_mm"], a[name]["failures"],
                                            rb["failures"], rb["frames"]))
     rows = []
-    for (split, content), vals in sorted(groups.items()):
-        r = np.asarray(vals, np.float64)
-        w = r[:, 4]
-        rows.append({"split": split, "content": content, "clips": len(r), "frames": int(w.sum()),
-                     "old_mpjpe_mm": float(np.average(r[:, 0], weights=w)),
-                     "new_mpjpe_mm": float(np.average(r[:, 1], weights=w)),
-                     "old_clip_success": float((r[:, 2] == 0).mean()), "new_clip_success": float((r[:, 3] == 0).mean()),
-                     "old_reset_frames": int(r[:, 2].sum()), "new_reset_frames": int(r[:, 3].sum())})
+    for split in sorted({s for s, _ in groups}):           # each split's contents, then all of them ("all")
+        for content in sorted(c for s, c in groups if s == split):
+            rows.append(_row(split, content, groups[(split, content)]))
+        rows.append(_row(split, "all", [v for (s, _), vals in groups.items() if s == split for v in vals]))
     return rows
+
+
+def _row(split: str, content: str, vals: list) -> dict:
+    """One table row of (old mpjpe, new mpjpe, old failures, new failures, frames) per clip: frame-weighted MPJPE."""
+    r = np.asarray(vals, np.float64)
+    w = r[:, 4]
+    return {"split": split, "content": content, "clips": len(r), "frames": int(w.sum()),
+            "old_mpjpe_mm": float(np.average(r[:, 0], weights=w)), "new_mpjpe_mm": float(np.average(r[:, 1], weights=w)),
+            "old_clip_success": float((r[:, 2] == 0).mean()), "new_clip_success": float((r[:, 3] == 0).mean()),
+            "old_reset_frames": int(r[:, 2].sum()), "new_reset_frames": int(r[:, 3].sum())}
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

@@ -125,7 +125,8 @@ def test_compare_replays_reads_two_simulate_records(tmp_path):
         st = {"simulate": {"clips": {k: {"mpjpe_mm": m, "failures": f, "frames": n} for k, (m, f, n) in rec.items()}}}
         (tmp_path / name / "manifest.json").write_text(json.dumps({"clips": clips, "stages": st}))
     rows = mod.main([str(tmp_path / "old"), str(tmp_path / "new")])
-    assert len(rows) == 1                                   # clip c is not in the new record
+    assert [(r["split"], r["content"]) for r in rows] == [("val", "run"), ("val", "all")]   # c: not in the new record
+    assert {k: v for k, v in rows[1].items() if k != "content"} == {k: v for k, v in rows[0].items() if k != "content"}
     r = rows[0]
     assert (r["split"], r["content"], r["clips"], r["frames"]) == ("val", "run", 2, 400)
     assert r["old_mpjpe_mm"] == pytest.approx((50 * 100 + 20 * 300) / 400)
@@ -136,7 +137,7 @@ def test_compare_replays_reads_two_simulate_records(tmp_path):
     st = {"simulate": {"hash": "h", "clips": {"a": {"mpjpe_mm": 40.0, "failures": 0, "frames": 100, "hash": "h"},
                                              "b": {"mpjpe_mm": 20.0, "failures": 0, "frames": 300, "hash": "x"}}}}
     (tmp_path / "mixed" / "manifest.json").write_text(json.dumps({"clips": clips, "stages": st}))
-    assert [r["clips"] for r in mod.compare(tmp_path / "old", tmp_path / "mixed")] == [1]
+    assert [r["clips"] for r in mod.compare(tmp_path / "old", tmp_path / "mixed")] == [1, 1]
     assert mod.compare(tmp_path / "old", tmp_path / "mixed", ("train",)) == []
     (tmp_path / "bare").mkdir()
     (tmp_path / "bare" / "manifest.json").write_text(json.dumps({"clips": {}, "stages": {}}))
