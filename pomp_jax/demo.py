@@ -33,8 +33,15 @@ from pomp_jax import loop as L
 from pomp_jax.bundle import load_bundle
 from pomp_jax.controls import Controls, stack_controls
 from pomp_jax.errors import PompInputError
-from pomp_jax.outputs import (add_collider_penetration, path_following, rollout_metrics, world_positions,
-                              write_metrics_json, write_motion_bvh)
+from pomp_jax.outputs import (
+    add_collider_penetration,
+    path_following,
+    rollout_metrics,
+    world_positions,
+    write_metrics_json,
+    write_motion_bvh,
+)
+from pomp_jax.provenance import code_state
 from pomp_jax.realtime import HostLoop
 from pomp_jax.realtime_mpc import BufferedLoop, MPCRunner
 from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_png, write_video
@@ -92,6 +99,7 @@ class DemoOptions:
     stills: int = 0
     compile_cache: Path | None = None
     loop_fields: dict = field(default_factory=dict)
+    command: str | None = None           # the command line that asked for this run (recorded in metrics.json)
 
     def __post_init__(self) -> None:
         if self.frames < 1 or self.characters < 1 or self.chunk < 1:
@@ -381,6 +389,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         "timing_s": {"build_models": t_build, "compile": t_compile, "rollout": t_run, "render": t_render,
                      "total": time.perf_counter() - t_start},
         "device": str(jax.devices()[0].device_kind),
+        "command": opts.command, "code": code_state(),
     })
     mpath = write_metrics_json(out_dir / "metrics.json", metrics)
     log(f"[demo] done in {metrics['timing_s']['total']:.1f} s; outputs in {out_dir.resolve()}:")

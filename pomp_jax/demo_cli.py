@@ -89,7 +89,8 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,
                        video_fps=args.video_fps, stills=args.stills,
                        compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()),
-                       loop_fields={} if args.phase_smoothing is None else {"phase_smoothing": args.phase_smoothing})
+                       loop_fields={} if args.phase_smoothing is None else {"phase_smoothing": args.phase_smoothing},
+                       command=getattr(args, "command_line", None))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -88,6 +88,7 @@ def test_shipped_default_model_runs_the_demo(tmp_path):
     assert main(["demo", "--frames", "90", "--video", "none", "--out", str(out), "--no-compile-cache"]) == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["physics_backend"] == "mujoco" and m["frames"] == 90
+    assert m["command"].startswith("pomp demo --frames 90") and set(m["code"]) == {"commit", "dirty", "version"}
     assert m["per_character"][0]["failed_frames"] == 0
     assert m["mean"]["distance_travelled_m"] > 0.5            # 1.5 s of walking at 1.3 m/s asked for
     ew = m["external_wrench"]               # every physics step of the 90 frames; the push's 0.1 s of frames apart
