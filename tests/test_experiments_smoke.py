@@ -294,3 +294,26 @@ def test_kinematic_rollouts_smoke(work):
     for r in saved["rows"].values():
         assert 0.0 <= r["fallen_share"] <= 1.0 and r["phase_fed"] == "predicted phase"
         assert 0.0 <= r["penetration"] <= 1.0
+
+
+def test_demo_table_reads_demo_metrics(tmp_path):
+    """``experiments/demo_table.py``: one row per ``pomp demo`` output, read from its metrics.json; a folder without
+    one is a clear error."""
+    mod = _script("demo_table")
+    from pomp_jax.errors import DatasetError
+    m = {"frames": 480, "seed": 2, "controller": "mpc", "root_bound": 0.0, "frames_per_second": 9.5,
+         "command": "pomp demo --controller mpc --seed 2 --run-from 0.5", "code": {"commit": "abc"},
+         "per_character": [{"fell": True, "first_fall_frame": 250}],
+         "path_following": {"mean": {"progress_m": 12.5, "path_length_m": 19.5, "cross_track_mean_m": 0.3}},
+         "external_wrench": {"outside_push": {"share_above": 0.0}}}
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "metrics.json").write_text(json.dumps(m))
+    rows = mod.main([str(tmp_path / "a"), "--labels", "mpc seed 2", "--out", str(tmp_path / "t.json")])
+    r = rows[0]
+    assert (r["run"], r["run_from"], r["fell"], r["first_fall_frame"], r["progress_m"]) == ("mpc seed 2", 0.5, True,
+                                                                                             250, 12.5)
+    assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["code"] == {"commit": "abc"}
+    assert "yes (250)" in mod.markdown(rows) and "0.0 %" in mod.markdown(rows)
+    (tmp_path / "b").mkdir()
+    with pytest.raises(DatasetError, match="metrics.json"):
+        mod.row(tmp_path / "b")
