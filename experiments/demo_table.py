@@ -1,5 +1,6 @@
 """Several ``pomp demo`` runs side by side, read from their ``metrics.json`` (no simulation): controller, root bound,
-seed, when the run starts, falls, progress along the path, cross-track error, the external wrench outside the push,
+seed, when the run starts, falls (the first frame with the root below half its standing height, and how many such
+frames), progress along the path, cross-track error, the external wrench outside the push,
 frames per second.
 
     .venv/bin/python experiments/demo_table.py RUN_DIR_OR_METRICS_JSON [...] [--labels A B ...] [--out table.json]
@@ -19,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import run_record, write_json  # noqa: E402
 
-HEADER = ("| run | controller | root bound | seed | run from | fell (first frame) | progress (m) | cross-track (m) | "
-          "wrench > 5 % outside the push | frames/s |")
+HEADER = ("| run | controller | root bound | seed | run from | fell (first frame) | fallen frames | progress (m) | "
+          "cross-track (m) | wrench > 5 % outside the push | frames/s |")
 
 
 def row(path: Path, label: str | None = None) -> dict:
@@ -40,6 +41,7 @@ def row(path: Path, label: str | None = None) -> dict:
         run_from = float(words[words.index("--run-from") + 1])
     return {"run": label or f.parent.name, "controller": m.get("controller"), "root_bound": m.get("root_bound"),
             "seed": m.get("seed"), "run_from": run_from, "fell": c["fell"], "first_fall_frame": c["first_fall_frame"],
+            "fallen_frames": c.get("fallen_frames"),
             "frames": m["frames"], "progress_m": follow["progress_m"], "path_length_m": follow["path_length_m"],
             "cross_track_mean_m": follow["cross_track_mean_m"], "wrench_share_above": ew.get("share_above"),
             "frames_per_second": m.get("frames_per_second"), "model": m.get("model"), "command": command,
@@ -53,6 +55,7 @@ def markdown(rows: list[dict]) -> str:
         share = "-" if r["wrench_share_above"] is None else f"{100 * r['wrench_share_above']:.1f} %"
         rf = "default" if r["run_from"] is None else f"{r['run_from']:g}"
         lines.append(f"| {r['run']} | {r['controller']} | {r['root_bound']} | {r['seed']} | {rf} | {fell} | "
+                     f"{r['fallen_frames']} of {r['frames']} | "
                      f"{r['progress_m']:.1f} of {r['path_length_m']:.1f} | {r['cross_track_mean_m']:.2f} | {share} | "
                      f"{r['frames_per_second']:.1f} |")
     return "\n".join(lines)

@@ -303,7 +303,7 @@ def test_demo_table_reads_demo_metrics(tmp_path):
     from pomp_jax.errors import DatasetError
     m = {"frames": 480, "seed": 2, "controller": "mpc", "root_bound": 0.0, "frames_per_second": 9.5,
          "command": "pomp demo --controller mpc --seed 2 --run-from 0.5", "code": {"commit": "abc"},
-         "per_character": [{"fell": True, "first_fall_frame": 250}],
+         "per_character": [{"fell": True, "first_fall_frame": 250, "fallen_frames": 30}],
          "path_following": {"mean": {"progress_m": 12.5, "path_length_m": 19.5, "cross_track_mean_m": 0.3}},
          "external_wrench": {"outside_push": {"share_above": 0.0}}}
     (tmp_path / "a").mkdir()
@@ -313,7 +313,7 @@ def test_demo_table_reads_demo_metrics(tmp_path):
     assert (r["run"], r["run_from"], r["fell"], r["first_fall_frame"], r["progress_m"]) == ("mpc seed 2", 0.5, True,
                                                                                              250, 12.5)
     assert json.loads((tmp_path / "t.json").read_text())["rows"][0]["code"] == {"commit": "abc"}
-    assert "yes (250)" in mod.markdown(rows) and "0.0 %" in mod.markdown(rows)
+    assert "yes (250) | 30 of 480" in mod.markdown(rows) and "0.0 %" in mod.markdown(rows)
     (tmp_path / "b").mkdir()
     with pytest.raises(DatasetError, match="metrics.json"):
         mod.row(tmp_path / "b")
