@@ -81,7 +81,7 @@ def test_refitted_boxes_are_what_mujoco_collides_with(smoke):
 def test_fit_feet_hash_and_command_line():
     cfg = ASSISTED_PD                                          # the PD replay as before the MPC default
     rec = {"version": VERSION, "fps": 60.0, **asdict(cfg)}
-    del rec["fit_feet"], rec["controller"], rec["mpc"]       # off / the PD: as before those options existed
+    del rec["fit_feet"], rec["controller"], rec["mpc"], rec["engine"]   # off / the PD / C: as before those options
     old = hashlib.sha256(json.dumps(rec, sort_keys=True, default=str).encode()).hexdigest()[:16]
     assert config_hash(cfg, 60.0) == old                       # off: datasets replayed before keep their hash
     assert config_hash(replace(cfg, fit_feet=True), 60.0) != old   # on: a resumed run redoes every clip
