@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import run_record, write_json  # noqa: E402
+from common import body_error_mm, run_record, write_json  # noqa: E402
 
 NAME = "bench_mpc"
 
@@ -57,19 +57,14 @@ def clip_targets(dataset: str | None, clip: str | None, frames: int):
     return rep, t, np.asarray(t.runner.controller.kp, np.float64), float(ds.fps), cfg.substeps, cfg.fail_distance, name
 
 
-def tracking(model, body_ids, qpos, ref_world) -> float:
-    """MPJPE (mm) of the tracked bodies of simulated ``qpos`` (F, nq) against ``ref_world`` (F, B, 3) canonical."""
-    import mujoco
+def row(engine: str, batch: int, walls: list[float], frames: int, failed, qpos, t, wrench) -> dict:
+    """One engine's row: wall seconds of its first and last call, ms per character-frame of the last, reset frames,
+    MPJPE (mm) of the tracked bodies over the characters' ``qpos`` (b, F, nq), the external wrench's maximum."""
     import numpy as np
-
-    from pomp_jax.sim.character import C2M
-    d = mujoco.MjData(model)
-    err = []
-    for q, r in zip(qpos, ref_world):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(model, d)
-        err.append(np.linalg.norm(d.xpos[body_ids] @ C2M - r, axis=-1).mean())
-    return float(1000 * np.mean(err))
+    return {"engine": engine, "batch": batch, "first_call_s": walls[0], "second_call_s": walls[-1],
+            "ms_per_character_frame": 1000 * walls[-1] / (batch * (frames - 1)), "reset_frames": int(np.sum(failed)),
+            "mpjpe_mm": float(np.mean([body_error_mm(t.model, q, t.body_ids, t.ref) for q in qpos])),
+            "wrench_max": float(max(np.max(wrench.force, initial=0), np.max(wrench.torque, initial=0)))}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -94,34 +89,22 @@ def main(argv: list[str] | None = None) -> dict:
     rows = []
     t0 = time.perf_counter()
     q, _, failed, wr = rep.track(t.runner, t.body_ids, t.target_qpos, t.ref)     # the plain PD, the same plant
-    wall = time.perf_counter() - t0
-    rows.append({"engine": "pd", "batch": 1, "first_call_s": wall, "second_call_s": wall,
-                 "ms_per_character_frame": 1000 * wall / (F - 1), "reset_frames": int(failed.sum()),
-                 "mpjpe_mm": tracking(t.model, t.body_ids, q, t.ref),
-                 "wrench_max": float(max(np.max(wr.force, initial=0), np.max(wr.torque, initial=0)))})
+    rows.append(row("pd", 1, [time.perf_counter() - t0], F, failed, [q], t, wr))
     print(rows[-1], flush=True)
     if not args.no_c:
         t0 = time.perf_counter()
         q, _, failed, wr, _ = mpc.track_mpc(t.model, kp, t.target_qpos, t.ref, t.body_ids, t.geoms, fps, K, fail,
                                             config)
-        wall = time.perf_counter() - t0
-        rows.append({"engine": "c", "batch": 1, "first_call_s": wall, "second_call_s": wall,
-                     "ms_per_character_frame": 1000 * wall / (F - 1), "reset_frames": int(failed.sum()),
-                     "mpjpe_mm": tracking(t.model, t.body_ids, q, t.ref),
-                     "wrench_max": float(max(np.max(wr.force, initial=0), np.max(wr.torque, initial=0)))})
+        rows.append(row("c", 1, [time.perf_counter() - t0], F, failed, [q], t, wr))
         print(rows[-1], flush=True)
     for b in args.batches:
         qs, refs = np.repeat(t.target_qpos[None], b, 0), np.repeat(t.ref[None], b, 0)
         walls = []
-        for _ in range(2):
+        for _ in range(2):                       # the first call compiles
             t0 = time.perf_counter()
             out = mpc_mjx.track(t.model, kp, qs, refs, t.body_ids, t.geoms, fps, K, fail, config)
             walls.append(time.perf_counter() - t0)
-        rows.append({"engine": "mjx", "batch": b, "first_call_s": walls[0], "second_call_s": walls[1],
-                     "ms_per_character_frame": 1000 * walls[1] / (b * (F - 1)),
-                     "reset_frames": int(out.failed.sum()),
-                     "mpjpe_mm": float(np.mean([tracking(t.model, t.body_ids, q, t.ref) for q in out.qpos])),
-                     "wrench_max": float(max(out.wrench.force.max(), out.wrench.torque.max()))})
+        rows.append(row("mjx", b, walls, F, out.failed, out.qpos, t, out.wrench))
         print(rows[-1], flush=True)
     import jax
     res = {"run": run_record(args, argv, "bench_mpc.py"), "clip": name, "frames": F, "substeps": K,

@@ -54,6 +54,7 @@ from pomp_jax.realtime_mpc import BufferedLoop, MPCRunner, chain_models, ramped_
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.mpc import MPCConfig, plant_pd
+from pomp_jax.sim.perturb import impulse
 from pomp_jax.sim.pose import Pose, qpos_to_poses_np
 from pomp_jax.sim.runner import CState
 from pomp_jax.sim.wrench import Wrench
@@ -125,14 +126,16 @@ def run_arm(bundle, arm: str, frames: int, mpc_cfg: MPCConfig, fail_distance: fl
     if arm.startswith("mpc"):
         host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), mpc_cfg, arm.split("-", 1)[1],
                                 fail_distance, reanchor, relative, fail_core)
-        if push is not None and push[0] > 0:          # (impulse N s, first frame, seconds): MuJoCo +y = canonical +x
-            m0 = host.runner.m
-            chest = next(b for b in range(m0.nbody) if "Chest" in (mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, b)
-                                                                     or ""))
-            n = max(1, int(round(push[2] * cfg.fps)))
-            host.runner.push = (int(push[1]), n, chest, np.array([0.0, push[0] / (n / cfg.fps), 0.0]))
+    pushes = None
+    if arm.startswith("mpc") and push is not None and push[0] > 0:     # (impulse N s, first frame, seconds)
+        m0 = host.runner.m
+        chest = next(b for b in range(m0.nbody) if "Chest" in (mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, b)
+                                                                 or ""))
+        n = max(1, int(round(push[2] * cfg.fps)))
+        one = impulse(chest, int(push[1]), np.array([push[0], 0.0, 0.0]), 1.0 / cfg.fps, frames=n)  # canonical +x
+        pushes = jax.tree_util.tree_map(lambda a: a[None], one)
     keys = jax.random.split(jax.random.PRNGKey(seed), 1)
-    state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((1,), yaw0, jnp.float32))
+    state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((1,), yaw0, jnp.float32), pushes=pushes)
     ctrl_t = lambda t: jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, t]), controls)  # noqa: E731
     host.warmup(state, ctrl_t(0))
     times = np.zeros(frames)

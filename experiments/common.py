@@ -117,6 +117,22 @@ def write_json(res: Any, path: str | Path | None, echo: bool = True) -> str:
     return text
 
 
+def body_error_mm(model, qpos, body_ids, ref) -> float:
+    """Mean distance (mm) of the MuJoCo bodies ``body_ids`` of ``model`` at qpos (F, nq) from ``ref`` (F, K, 3), the
+    same bodies' reference positions in canonical world axes (``sim.character.C2M``)."""
+    import mujoco
+    import numpy as np
+
+    from pomp_jax.sim.character import C2M
+    d = mujoco.MjData(model)
+    errs = []
+    for q, r in zip(qpos, ref):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(model, d)
+        errs.append(np.linalg.norm(d.xpos[body_ids] @ C2M - r, axis=-1).mean())
+    return float(1000 * np.mean(errs))
+
+
 def time_calls(f: Callable[[], Any], repeats: int) -> tuple[float, float]:
     """(first call seconds, incl. compilation; median seconds of the next ``repeats`` calls), each call
     ended by ``jax.block_until_ready``."""

@@ -15,26 +15,13 @@ from __future__ import annotations
 
 import argparse
 
-import mujoco
 import numpy as np
 
-from common import run_record, write_json
+from common import body_error_mm, run_record, write_json
 
 from pomp_jax.motion.dataset import PreparedDataset
-from pomp_jax.sim.character import C2M
 from pomp_jax.sim.dataset_sim import choose_reference_clip
 from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer
-
-
-def body_error_mm(model: mujoco.MjModel, qpos: np.ndarray, body_ids: np.ndarray, ref: np.ndarray) -> float:
-    """Mean distance (mm) of the simulated bodies ``body_ids`` at qpos (F, nq) from ``ref`` (F, K, 3) canonical."""
-    d = mujoco.MjData(model)
-    errs = []
-    for q, r in zip(qpos, ref):
-        d.qpos[:] = q
-        mujoco.mj_kinematics(model, d)
-        errs.append(np.linalg.norm(d.xpos[body_ids] @ C2M - r, axis=-1).mean())
-    return float(1000 * np.mean(errs))
 
 
 def main(argv: list[str] | None = None) -> dict:

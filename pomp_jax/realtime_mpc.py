@@ -181,8 +181,6 @@ class MPCRunner:
         self.plan_s: list[float] = []
         self.log: list[dict] = []
         self.lift: list[float] = []                    # m: the set-point lift of each frame's target (MuJoCo z)
-        self.push: tuple | None = None                 # (first frame, frames, body id, force (3,) MuJoCo world, N)
-        self.frame = 0
 
     @property
     def characters(self) -> int:
@@ -256,15 +254,14 @@ class MPCRunner:
 
     def step(self, state: CState, targets, pushes=None, pull=None, root_scale=None):
         """One frame: plan from the character's state, step it. A user's push or pull (the loop's ``pushes`` /
-        ``pull``, batched over the one character, as ``CRunner`` takes them; or ``self.push``) acts on the
+        ``pull``, batched over the one character, as ``CRunner`` takes them) acts on the
         character's steps only: the rollouts do not know it, the planner meets it in the state it leaves. Pushes
         and pulls count on the collider of the body they act on, as in ``CSim``. ``root_scale`` is ignored: the root
         gets no assist."""
         cs, m, d, K = self.csim, self.m, self.data, self.K
         user_push, user_pull = _take(pushes, 0), _take(pull, 0)
-        pushing = self.push is not None and self.push[0] <= self.frame < self.push[0] + self.push[1]
         user = user_push is not None or user_pull is not None
-        pushing = pushing or (user and user_force_active_np(cs.frame, user_push, user_pull))
+        pushing = user and user_force_active_np(cs.frame, user_push, user_pull)
         ext_sum = np.zeros((m.nbody, 3))
         tq = poses_to_qpos_np(cs.pm, np.asarray(targets.root_pos, np.float64),
                               np.asarray(targets.rotations, np.float64))[0]
@@ -287,18 +284,14 @@ class MPCRunner:
         acc = np.zeros((len(self.geoms), 3))
         for s in range(K):
             self.mpc.apply(d, 0, s, plan[0, s])
-            d.xfrc_applied[:] = 0.0
             if user:
                 d.xfrc_applied[:] = xfrc_np(m.nbody, cs.frame, d.xpos, user_push, user_pull)
-            if self.push is not None and self.push[0] <= self.frame < self.push[0] + self.push[1]:
-                d.xfrc_applied[self.push[2], 0:3] += self.push[3]
-            ext_sum += d.xfrc_applied[:, 0:3]
+                ext_sum += d.xfrc_applied[:, 0:3]
             mujoco.mj_step(m, d)
             force[s], torque[s] = self.measure.ratios_np(m, d)
             if d.ncon:
                 acc += c_geom_contact_forces(m, d)[self.geoms]
         d.xfrc_applied[:] = 0.0
-        self.frame += 1
         ok = bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
         c = cs.data                                     # the loop's CSim: the simulated state, for its readers
         c.qpos[:], c.qvel[:] = d.qpos, d.qvel

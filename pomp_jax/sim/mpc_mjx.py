@@ -41,7 +41,7 @@ from pomp_jax.sim.mpc import (
     spring_model,
     upright_bodies,
 )
-from pomp_jax.sim.sampling import HorizonRef, Rollouts, Scored, candidates, score, select, shift_knots, spline
+from pomp_jax.sim.sampling import HorizonRef, Rollouts, candidates, score, select, shift_knots, spline
 from pomp_jax.sim.wrench import RootWrench, Wrench
 
 
@@ -181,7 +181,7 @@ def horizon(ref: Reference, i: jax.Array, H: int):
 def plan(p: MJXPlanner, model: mjx.Model, d: mjx.Data, nominal: jax.Array, key: jax.Array, ref: Reference,
          i: jax.Array):
     """One update (``SamplingMPC.plan``): (offsets (every, K, D) for frames i .., the next nominal (knots, D),
-    ``Scored``, the best candidate's index) from the character's state ``d`` before frame i."""
+    ``sampling.Scored``, the best candidate's index) from the character's state ``d`` before frame i."""
     c, K = p.config, p.substeps
     L = c.horizon * K
     shifted = shift_knots(jnp, nominal, L, c.every * K)
@@ -204,8 +204,10 @@ def _reset(model: mjx.Model, ref: Reference, i: jax.Array) -> mjx.Data:
 def track_one(p: MJXPlanner, model: mjx.Model, ref: Reference, key: jax.Array):
     """One character's clip (``mpc.track_mpc``'s loop): frame 0 at its target and central velocity; every frame a
     plan when due, K substeps of its first frame, a failure (a tracked body beyond the failure distance, or a
-    non-finite state) reset to that frame's target with the nominal forgotten. Returns (qpos (F, nq), impulses
-    (F, C, 3), failed (F,), force (F - 1, K), torque (F - 1, K))."""
+    non-finite state) reset to that frame's target with the nominal forgotten. A scanned, vmapped frame cannot skip
+    work, so with ``every`` > 1 the plan (and the reset state) are computed every frame and kept only when due or
+    needed: ``every`` saves nothing here. Returns (qpos (F, nq), impulses (F, C, 3), failed (F,), force (F - 1, K),
+    torque (F - 1, K))."""
     c, K = p.config, p.substeps
     F = ref.tq.shape[0]
     dt = model.opt.timestep
@@ -303,7 +305,6 @@ def _track_batch(p: MJXPlanner, per_character: bool, model: mjx.Model, refs: Ref
 __all__ = [
     "MJXPlanner",
     "Reference",
-    "Scored",
     "Tracked",
     "horizon",
     "make_planner",

@@ -94,11 +94,10 @@ def score(xp, roll: Rollouts, ref: HorizonRef, knots, cfg, fail_distance: float,
     reads; ``relative``: bodies about their root's horizontal position (rollout ``root_pos[..., 0:2]``,
     reference ``ref.root_pos[:, 0:2]``). A non-finite rollout fails and costs 1e9 per frame."""
     body, rbody = roll.body, ref.body[None]
-    if relative:
-        body = body - xp.concatenate([roll.root_pos[..., None, 0:2], xp.zeros_like(roll.root_pos[..., None, 2:])],
-                                     axis=-1)
-        rbody = rbody - xp.concatenate([ref.root_pos[None, :, None, 0:2],
-                                        xp.zeros_like(ref.root_pos[None, :, None, 2:])], axis=-1)
+    if relative:                                     # about the root's horizontal position (MuJoCo x, y)
+        horizontal = np.array([1.0, 1.0, 0.0])
+        body = body - (roll.root_pos * horizontal)[..., None, :]
+        rbody = rbody - (ref.root_pos * horizontal)[None, :, None, :]
     dist = xp.sqrt(xp.sum((body - rbody) ** 2, axis=-1))                                 # (N, H, B)
     finite = xp.isfinite(dist)
     mask = xp.asarray(fail_mask, bool)
