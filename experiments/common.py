@@ -80,6 +80,20 @@ def smoke_setup(args: argparse.Namespace, models=("pomp", "pomp-moe", "pfnn"), e
     return ds, paths, enc
 
 
+def tiny_smoke_model(folder: Path) -> Path:
+    """A tiny UNTRAINED model folder (``bundle.write_random_bundle`` on the synthetic humanoid at centimetre
+    scale, 30 fps, walk / run labels) for the scripts' ``--smoke`` runs of ``pomp demo``."""
+    from pomp_jax.bundle import write_random_bundle
+    from pomp_jax.motion.synthetic import synthetic_skeleton
+
+    sk = synthetic_skeleton()
+    sk = sk.replace(offsets=sk.offsets * 0.01, end_sites=tuple((p, tuple(x * 0.01 for x in o)) for p, o in sk.end_sites))
+    return write_random_bundle(folder, sk, fps=30.0, phase_channels=2, trajectory_samples=7, pae_window_seconds=1.0,
+                               n_gait=2, vocab={"content": ["run", "walk"]},
+                               kinematic_changes=dict(n_experts=2, gate_hidden=(8,), expert_hidden=16, d_w=16,
+                                                      den_hidden=16, time_dim=8, n_diffusion=50))
+
+
 def hardware() -> dict[str, Any]:
     """CPU model, core count, JAX version and device kind."""
     import jax

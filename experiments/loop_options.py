@@ -1,5 +1,6 @@
 """How the closed loop's options change steering: the demo's path (walk, then run, around a 19.5 m loop) for
-each variant and seed, C MuJoCo physics (``pomp demo``'s default), no push.
+each variant and seed, C MuJoCo physics with the PD and its residual root force (``pomp demo --controller pd``),
+no push.
 
     .venv/bin/python experiments/loop_options.py [--model DIR] [--seeds 0 1 2] [--terrain flat]
         [--variants 'simulated' 'simulated,clip=2.5' 'kinematic,clip=2.5' 'tracked:0.05,clip=2.5' ...]
@@ -21,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import RESULTS, run_record, write_json  # noqa: E402
+from common import RESULTS, run_record, tiny_smoke_model, write_json  # noqa: E402
 
 from pomp_jax.demo import DEFAULT_MODEL, DemoOptions, run_demo  # noqa: E402
 from pomp_jax.errors import PompInputError  # noqa: E402
@@ -59,7 +60,7 @@ def parse_variant(text: str) -> tuple[dict, bool]:
 def one_run(model: Path, variant: str, seed: int, terrain: str, frames: int, work: Path) -> dict:
     fields, kin = parse_variant(variant)
     r = run_demo(DemoOptions(model=model, out=work / "run", frames=frames, seed=seed, terrain=terrain,
-                             bump_impulse=0.0, kinematic_only=kin, video="none", loop_fields=fields,
+                             bump_impulse=0.0, kinematic_only=kin, video="none", loop_fields=fields, controller="pd",
                              chunk=min(60, frames)), log=lambda *a: None)
     m = r.metrics
     follow = m["path_following"]["mean"]
@@ -84,16 +85,7 @@ def main(argv: list[str] | None = None) -> dict:
     work = Path(tempfile.mkdtemp(prefix="loopopt-"))
     model = Path(args.model)
     if args.smoke:
-        from pomp_jax.bundle import write_random_bundle
-        from pomp_jax.motion.synthetic import synthetic_skeleton
-
-        sk = synthetic_skeleton()
-        sk = sk.replace(offsets=sk.offsets * 0.01,
-                        end_sites=tuple((p, tuple(x * 0.01 for x in o)) for p, o in sk.end_sites))
-        model = write_random_bundle(work / "model", sk, fps=30.0, phase_channels=2, trajectory_samples=7,
-                                    pae_window_seconds=1.0, n_gait=2, vocab={"content": ["run", "walk"]},
-                                    kinematic_changes=dict(n_experts=2, gate_hidden=(8,), expert_hidden=16, d_w=16,
-                                                           den_hidden=16, time_dim=8, n_diffusion=50))
+        model = tiny_smoke_model(work / "model")
         args.variants, args.seeds, args.frames = ["kinematic-only"], [0], 12
     rows = []
     for v in args.variants:

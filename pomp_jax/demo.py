@@ -61,6 +61,9 @@ CONTROLLERS = ("pd", "mpc")
 # compliant plant of the replay falls sooner in this loop, docs/physics.md) and the replay's failure distance
 DEMO_MPC = MPCConfig(leg_kp=0.0, foot_kp=0.0, torso_kp=0.0)
 MPC_FAIL_DISTANCE = 0.5
+MPC_RELATIVE = True     # the planner scores the bodies about their root's horizontal position (``sampling.score``):
+                        # a pushed character is not failed for being off its reference, and the root and centre-of-
+                        # mass terms still pull it back (docs/physics.md, "pomp demo --controller mpc")
 
 
 @dataclass(frozen=True)
@@ -89,7 +92,9 @@ class DemoOptions:
     bump_seconds: float = 0.1
     kinematic_only: bool = False
     physics: str = "mujoco"
-    controller: str = "pd"               # "pd": the PD with the bundle's root assist; "mpc": realtime_mpc, bound 0
+    controller: str = "mpc"              # "mpc": realtime_mpc, no root assist; "pd": the PD with the bundle's assist
+    mpc_resync: float = 0.0              # mpc: restart the network's chain from the simulated pose when the joints
+                                         # stray more than this (m, mean) from the committed target (0: never)
     chunk: int = 60
     video: str = "auto"
     renderer: str = "auto"
@@ -110,9 +115,12 @@ class DemoOptions:
             raise PompInputError(f"physics={self.physics!r}; expected one of {PHYSICS}", field="physics")
         if self.controller not in CONTROLLERS:
             raise PompInputError(f"controller={self.controller!r}; expected one of {CONTROLLERS}", field="controller")
-        if self.controller == "mpc" and (self.physics != "mujoco" or self.kinematic_only or self.characters != 1):
-            raise PompInputError("controller 'mpc' runs one character with C MuJoCo physics (--physics mujoco, "
-                                 "--characters 1, not --kinematic-only)", field="controller")
+        if self.controller == "mpc" and not self.kinematic_only and (self.physics != "mujoco" or self.characters != 1):
+            raise PompInputError("controller 'mpc' (the default) runs one character with C MuJoCo physics; for "
+                                 "several characters or --physics mjx pass --controller pd (the PD with the "
+                                 "model's residual root force)", field="controller")
+        if not self.mpc_resync >= 0:
+            raise PompInputError(f"mpc_resync={self.mpc_resync}; expected >= 0 m (0: never)", field="mpc_resync")
         if self.video not in VIDEO_KINDS:
             raise PompInputError(f"video={self.video!r}; expected one of {VIDEO_KINDS}", field="video")
         if not (self.walk_speed >= 0 and self.run_speed >= 0 and 0.0 <= self.run_from <= 1.0):
@@ -231,7 +239,8 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
                                  "docs/usage.md, Demo)", path=model_dir)
         raise PompInputError("model folder not found", path=model_dir)
     bundle = load_bundle(model_dir)
-    if opts.controller == "mpc":              # no root assist: the character stands on its joints and the ground
+    use_mpc = opts.controller == "mpc" and not opts.kinematic_only
+    if use_mpc:                               # no root assist: the character stands on its joints and the ground
         bundle = replace(bundle, root_bound=0.0)
     b = opts.characters
     offsets = np.stack([(np.arange(b) - (b - 1) / 2.0) * opts.spacing, np.zeros(b)], -1)
@@ -260,7 +269,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
                                         *[impulse(body, bump_frame, side[i], 1.0 / fps, frames=n) for i in range(b)])
     host_physics = opts.physics == "mujoco" and not opts.kinematic_only
     mode = "kinematic only" if opts.kinematic_only else f"physics on ({'C MuJoCo' if host_physics else 'MJX'})"
-    if opts.controller == "mpc":
+    if use_mpc:
         mode += f", sampling MPC tracking the network committed {DEMO_MPC.horizon} frames ahead, no root assist"
     log(f"[demo] model {model_dir} ({lay.num_joints} joints, {fps:g} fps), {b} character(s), {opts.frames} "
         f"frames, terrain {opts.terrain}, {mode}; compiling")
@@ -277,12 +286,14 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         if out.wrench is not None:
             wrench_parts.append(out.wrench)
 
-    frame_ms = None
+    frame_ms, resyncs = None, []
     if host_physics:     # C MuJoCo between the loop's two jitted stages (pomp_jax.realtime)
 
-        if opts.controller == "mpc":
-            host = BufferedLoop(models, controls, DEMO_MPC.horizon, chain_phase="predicted")
-            host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), DEMO_MPC, "buffer", MPC_FAIL_DISTANCE)
+        if use_mpc:
+            host = BufferedLoop(models, controls, DEMO_MPC.horizon, chain_phase="predicted",
+                                resync_distance=opts.mpc_resync)
+            host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), DEMO_MPC, "buffer", MPC_FAIL_DISTANCE,
+                                    relative=MPC_RELATIVE)
         else:
             host = HostLoop(models, b)
         state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
@@ -299,6 +310,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
             times[t] = time.perf_counter() - t1
             collect(jax.tree_util.tree_map(lambda a: np.asarray(a)[:, None], out))
         t_run = time.perf_counter() - t0
+        resyncs = list(getattr(host, "resyncs", []))
         frame_ms = {"median": float(np.median(times) * 1e3), "p95": float(np.percentile(times, 95) * 1e3),
                     "max": float(times.max() * 1e3)}
     else:
@@ -379,7 +391,10 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         "physics_backend": None if opts.kinematic_only else opts.physics, "frame_ms": frame_ms,
         "controller": None if opts.kinematic_only else opts.controller,
         "root_bound": None if opts.kinematic_only else bundle.root_bound,
-        "mpc": {k: getattr(DEMO_MPC, k) for k in DEMO_MPC.__dataclass_fields__} if opts.controller == "mpc" else None,
+        "mpc": None if not use_mpc else {
+            **{k: getattr(DEMO_MPC, k) for k in DEMO_MPC.__dataclass_fields__}, "fail_distance_m": MPC_FAIL_DISTANCE, "relative": MPC_RELATIVE,
+            "resync_m": opts.mpc_resync,
+            "resync_frames": resyncs},
         "terrain": opts.terrain, "seed": opts.seed, "path": [list(p) for p in opts.path],
         "bump": {"frame": bump_frame, "impulse_ns": opts.bump_impulse, "seconds": opts.bump_seconds,
                  "applied": pushes is not None},

@@ -60,9 +60,13 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
                         "seconds; default); mjx: the whole loop as one jitted lax.scan with MJX (minutes to compile "
                         "on a CPU)")
     p.add_argument("--controller", choices=CONTROLLERS, default=d.controller,
-                   help="pd: the package PD with the model's residual root force (real time; default); mpc: no root "
-                        "force, the sampling MPC tracking the network's targets committed 0.4 s ahead (about 10 "
-                        "frames/s here; walks hold, the network's run falls: docs/physics.md)")
+                   help="mpc (default): no force on the character but its joint torques, the ground's contacts and "
+                        "the push; the sampling MPC tracks the network's targets committed 0.4 s ahead (one "
+                        "character, C MuJoCo, about 10 frames/s on a 2-core CPU; docs/physics.md); pd: the package PD "
+                        "with the model's residual root force (an ablation: real time, several characters, MJX)")
+    p.add_argument("--mpc-resync", type=float, default=d.mpc_resync, metavar="M",
+                   help="--controller mpc: restart the network's committed chain from the simulated pose when its "
+                        "joints are on average more than M metres from the committed target (0: never)")
     p.add_argument("--chunk", type=int, default=d.chunk, help="frames per compiled rollout call (--physics mjx)")
     p.add_argument("--video", choices=VIDEO_KINDS, default=d.video,
                    help="video file: mp4 (needs the video extra), gif, auto (mp4 if possible) or none")
@@ -85,7 +89,7 @@ def options_from_args(args: argparse.Namespace) -> DemoOptions:
                        action=args.action, action_frame=args.action_frame, action_seconds=args.action_seconds,
                        action_speed=args.action_speed,
                        bump_impulse=args.bump_impulse, kinematic_only=args.kinematic_only, chunk=args.chunk,
-                       physics=args.physics, controller=args.controller,
+                       physics=args.physics, controller=args.controller, mpc_resync=args.mpc_resync,
                        video=args.video, renderer=args.renderer, width=args.width, height=args.height,
                        video_fps=args.video_fps, stills=args.stills,
                        compile_cache=None if args.no_compile_cache else (args.compile_cache or default_compile_cache()),

@@ -65,8 +65,10 @@ class BufferedLoop(HostLoop):
     ``_simulate`` does."""
 
     def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0,
-                 ground_feedback: bool = False, chain_phase: str = "module"):
+                 ground_feedback: bool = False, chain_phase: str = "module", resync_distance: float = 0.0,
+                 resync_cooldown: int | None = None, resync_phase: str = "module"):
         super().__init__(models, 1)
+        self._sync_models = chain_models(self._stage_models, resync_phase)
         self._stage_models = chain_models(self._stage_models, chain_phase)
         self.chain_phase = chain_phase
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
@@ -75,6 +77,11 @@ class BufferedLoop(HostLoop):
         self.predicted, self.prewarm, self.ground_feedback = bool(predicted), int(prewarm), bool(ground_feedback)
         self.queue: list | None = None              # [(chain state before, kinematic stage output)] per frame
         self.chain = None
+        if resync_distance < 0:
+            raise ValueError(f"BufferedLoop: resync_distance={resync_distance}; expected >= 0 (0: never)")
+        self.resync_distance = float(resync_distance)
+        self.resync_cooldown = self.horizon if resync_cooldown is None else int(resync_cooldown)
+        self.resyncs: list[int] = []                # the frames whose simulated pose restarted the chain
 
     def _kinematic(self, t: int):
         F = self.controls.velocity.shape[1]
@@ -133,7 +140,10 @@ class BufferedLoop(HostLoop):
         roots, rots = np.asarray(ks.target.root_pos, np.float64), np.asarray(ks.target.rotations, np.float64)
         o = self._simulate(self.runner, self.cstate, state, np.asarray(state.frame), roots, rots)
         self._record(self.last_targets)
-        _, out = self._feedback(before, ks, o)       # this frame's outputs
+        synced, out = self._feedback(before, ks, o)  # this frame's outputs
+        if self._deviates(out, t):                   # the network sees the simulated pose: the chain restarts there
+            self._resync(before, ks, o, t)
+            return state._replace(frame=state.frame + 1), out
         if self.predicted:                           # the last queued frame fed back with the MPC's prediction
             d = self.runner.mpc.predicted
             pose = Pose(*qpos_to_poses_np(self.models.sim.meta.pose_map, np.array(d.qpos)[None]))
@@ -144,6 +154,27 @@ class BufferedLoop(HostLoop):
             self._feed()
         self._kinematic(t + self.horizon)
         return state._replace(frame=state.frame + 1), out
+
+    def _deviates(self, out, t: int) -> bool:
+        """Whether frame t's simulated joints are on average more than ``resync_distance`` (m) from the committed
+        target's, and the last restart is ``resync_cooldown`` frames back (never with ``resync_distance`` 0)."""
+        if not self.resync_distance or (self.resyncs and t - self.resyncs[-1] < self.resync_cooldown):
+            return False
+        gap = np.linalg.norm(np.asarray(out.sim_positions) - np.asarray(out.target_positions), axis=-1).mean()
+        return bool(gap > self.resync_distance)
+
+    def _resync(self, before, ks, o: SimOutput, t: int) -> None:
+        """Restart the chain from frame t's simulated pose and impulses (the feedback stage of ``resync_phase``'s
+        models: "module" projects the simulated pose onto the phase manifold, as the paper's loop does every
+        frame) and commit the next ``horizon`` frames from there."""
+        root, rot, imps = (jnp.asarray(a, jnp.float32) for a in (o.pose.root_pos, o.pose.rotations, o.impulses))
+        self.chain, _ = _feedback_batch(self._sync_models, before, ks, Pose(root, rot), imps, jnp.zeros((1,), bool),
+                                        None)
+        self.queue = []
+        for f in range(t + 1, t + self.horizon):
+            self._advance(f)
+        self._kinematic(t + self.horizon)
+        self.resyncs.append(t)
 
 
 class MPCRunner:

@@ -94,7 +94,10 @@ def test_shipped_default_model_runs_the_demo(tmp_path):
     ew = m["external_wrench"]               # every physics step of the 90 frames; the push's 0.1 s of frames apart
     k, n = ew["steps"] // 90, round(0.1 * m["fps"])
     assert ew["steps"] == 90 * k and k >= 1 and ew["push"]["steps"] == n * k
-    assert ew["outside_push"]["steps"] == (90 - n) * k and ew["outside_push"]["force_mean"] > 0.0  # residual on
+    assert ew["outside_push"]["steps"] == (90 - n) * k
+    for part in ("outside_push", "push"):  # the default controller (the MPC): no force on the root but contacts
+        assert ew[part]["force_mean"] == 0.0 and ew[part]["torque_mean"] == 0.0 and ew[part]["share_above"] == 0.0
+    assert m["controller"] == "mpc" and m["root_bound"] == 0.0 and m["mpc"]["relative"] is True
 
 
 def test_path_controls_walk_then_run(tiny):
@@ -102,7 +105,7 @@ def test_path_controls_walk_then_run(tiny):
     m = b.models(None, use_dynamics=False)
     lay = m.config.layout
     opts = DemoOptions(model=tiny, frames=90, path=((0.0, 0.0), (0.0, 2.0), (2.0, 2.0)), walk_speed=1.0,
-                       run_speed=3.0, run_from=0.5, characters=2, spacing=1.5)
+                       run_speed=3.0, run_from=0.5, characters=2, spacing=1.5, controller="pd")
     offsets = np.array([[-0.75, 0.0], [0.75, 0.0]])
     c = demo_controls(opts, lay, FPS, b, offsets)
     assert c.velocity.shape == (2, 90, 2) and c.gait.shape == (2, 90, 2)
@@ -233,7 +236,7 @@ def test_demo_with_c_mujoco_physics(tiny, tmp_path):
 
     logs = []
     res = run_demo(DemoOptions(model=tiny, out=tmp_path, frames=8, bump_frame=2, bump_impulse=30.0,
-                               video="none", terrain="bumps"), log=logs.append)
+                               video="none", terrain="bumps", controller="pd"), log=logs.append)
     m = res.metrics
     assert m["physics"] is True and m["physics_backend"] == "mujoco" and m["bump"]["applied"] is True
     assert 0.0 <= m["per_character"][0]["collider_penetration_ratio"] <= 1.0
@@ -275,6 +278,10 @@ def test_demo_with_the_mpc_has_no_root_force(tmp_path):
     assert np.all(imp[10:10 + n] >= 0.9 * 60.0 / n), imp                    # the 60 N s push, frame by frame
     c = m["per_character"][0]
     assert not c["fell"] and c["distance_travelled_m"] > 0.2, c
-    for bad in ({"characters": 2}, {"physics": "mjx"}, {"kinematic_only": True}, {"controller": "lqr"}):
+    for bad in ({"characters": 2}, {"physics": "mjx"}, {"controller": "lqr"}):
         with pytest.raises(PompInputError, match="controller"):
-            DemoOptions(controller=bad.pop("controller", "mpc"), **bad)
+            DemoOptions(**bad)
+    DemoOptions(characters=2, kinematic_only=True)      # no simulator: the controller does not apply
+    DemoOptions(characters=2, controller="pd")
+    with pytest.raises(PompInputError, match="mpc_resync"):
+        DemoOptions(mpc_resync=-0.1)
