@@ -50,10 +50,11 @@ from pomp_jax.eval.generators import mask_impulse_inputs
 from pomp_jax.provenance import code_state
 from pomp_jax.outputs import path_following, rollout_metrics, world_positions
 from pomp_jax.realtime import HostLoop
-from pomp_jax.realtime_mpc import BufferedLoop, MPCRunner, chain_models, ramped_qpos
+from pomp_jax.realtime_mpc import BufferedLoop, chain_models, ramped_qpos
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.controller import SetPoint
 from pomp_jax.sim.mpc import MPCConfig, plant_pd
+from pomp_jax.sim.mpc_runner import MPCRunner
 from pomp_jax.sim.perturb import impulse
 from pomp_jax.sim.pose import Pose, qpos_to_poses_np
 from pomp_jax.sim.runner import CState

@@ -43,7 +43,8 @@ from pomp_jax.outputs import (
 )
 from pomp_jax.provenance import code_state
 from pomp_jax.realtime import HostLoop
-from pomp_jax.realtime_mpc import BufferedLoop, MPCRunner
+from pomp_jax.realtime_mpc import BufferedLoop
+from pomp_jax.sim.mpc_runner import MPCRunner
 from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_png, write_video
 from pomp_jax.sim.mpc import MPCConfig
 from pomp_jax.sim.perturb import impulse

@@ -93,9 +93,8 @@ def stage_commands(args: argparse.Namespace) -> list[tuple[str, list[str]]]:
     if args.terrain_data:
         cmds.append(("terrain-data", ["terrain", args.out, "--config", args.terrain_data, *quiet]))
     cmds.append(("simulate", [*sim, *replay]))
-    if args.perturb:
-        # the episodes run the assisted PD (the MPC does not run them yet; docs/physics.md), said in the command
-        cmds.append(("perturb", [*sim, *ASSISTED_FLAGS, "--perturb", args.perturb]))
+    if args.perturb:                   # the episodes with the replay's controller
+        cmds.append(("perturb", [*sim, *replay, "--perturb", args.perturb]))
     cmds += [
         ("train-pae", ["train-pae", args.out, *pae]),
         ("align", ["train-pae", args.out, "--align", *pae]),

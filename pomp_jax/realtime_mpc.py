@@ -5,18 +5,14 @@ ahead and ``sim.mpc.SamplingMPC`` tracks that committed future in C MuJoCo, no r
 ahead of the simulator (the kinematic stage; the feedback stage fed the chain's own target as if tracked, or, with
 ``predicted``, the MPC's best rollout at the horizon's end: the simulated pose and contact impulses H frames ahead);
 frame t's simulator target is the one the chain made ``horizon`` frames earlier, and ``runner.future`` holds the
-next ``horizon`` committed targets. ``MPCRunner`` duck-types ``runner.CRunner`` for one character: each ``step``
-builds the horizon's reference (the committed targets, lifted out of the ground as the PD's set points are),
-plans with ``SamplingMPC`` and steps the MPC's plant (the package PD with its kp as joint stiffness; the root's 6
-dofs get exactly 0); the wrapped runner's ``CSim`` is kept in the simulated state for the loop's readers. A user's
-push or pull reaches the character's steps, never the rollouts. ``pomp demo --controller mpc`` runs these;
+next ``horizon`` committed targets, which ``sim.mpc_runner.MPCRunner`` tracks (the root's 6 dofs get exactly 0; a
+user's push or pull reaches the character's steps, never the rollouts). ``pomp demo`` runs these by default;
 ``experiments/closed_loop_mpc.py`` runs them with its research arms. Measured in docs/physics.md ("The MPC in the
 closed loop"): about 10 frames/s here, so not real time.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 import jax
@@ -24,15 +20,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from pomp_jax.realtime import HostLoop, _feedback_batch, _kinematic_batch, _take
+from pomp_jax.realtime import HostLoop, _feedback_batch, _kinematic_batch
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.clearance import blend_poses
 from pomp_jax.sim.contacts import c_geom_contact_forces
-from pomp_jax.sim.mpc import MPCConfig, SamplingMPC, references
-from pomp_jax.sim.perturb import xfrc_np
+from pomp_jax.sim.mpc_runner import MPCRunner
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
-from pomp_jax.sim.runner import CState, SimOutput
-from pomp_jax.sim.wrench import RootWrench, Wrench, user_force_active_np
+from pomp_jax.sim.runner import SimOutput
 
 
 def ramped_qpos(loop: HostLoop, current: Pose, frame: int, target: Pose) -> np.ndarray:
@@ -140,7 +134,7 @@ class BufferedLoop(HostLoop):
         roots, rots = np.asarray(ks.target.root_pos, np.float64), np.asarray(ks.target.rotations, np.float64)
         o = self._simulate(self.runner, self.cstate, state, np.asarray(state.frame), roots, rots)
         self._record(self.last_targets)
-        synced, out = self._feedback(before, ks, o)  # this frame's outputs
+        _, out = self._feedback(before, ks, o)       # this frame's outputs
         if self._deviates(out, t):                   # the network sees the simulated pose: the chain restarts there
             self._resync(before, ks, o, t)
             return state._replace(frame=state.frame + 1), out
@@ -177,163 +171,4 @@ class BufferedLoop(HostLoop):
         self.resyncs.append(t)
 
 
-class MPCRunner:
-    """Duck-types ``CRunner`` (``reset``, ``step``, ``characters``, ``close``) for ONE character: each ``step``
-    builds the horizon's reference from the target (module doc), plans with ``SamplingMPC`` and steps the MPC's
-    plant; the wrapped runner's ``CSim`` is kept in the simulated state."""
-
-    def __init__(self, runner, kp: np.ndarray, config: MPCConfig, reference: str, fail_distance: float,
-                 reanchor: bool = False, relative: bool = False, fail_core: bool = False):
-        self.reanchor = bool(reanchor)
-        if runner.characters != 1:
-            raise ValueError("MPCRunner: one character")
-        self.inner, self.csim = runner, runner._sims[0]
-        self.reference, self.cfg = reference, config
-        m0 = self.csim.model
-        self.K = self.csim.controller.substeps
-        self.dt = self.csim.controller.frame_dt
-        self.ids = np.array([b for b in range(1, m0.nbody) if m0.body_rootid[b] == 1])   # the character's bodies
-        H, K = config.horizon, self.K
-        names = [mujoco.mj_id2name(m0, mujoco.mjtObj.mjOBJ_BODY, int(b)) or "" for b in self.ids]
-        core = np.array([not any(k in n for k in ("Leg", "Foot", "Toes", "Arm", "Hand", "Shoulder")) for n in names])
-        fail_mask = core if fail_core else None
-        tq = np.tile(m0.qpos0, (H, 1))
-        self.mpc = SamplingMPC(m0, np.asarray(kp, np.float64), np.tile(m0.qpos0, (H, K, 1)),
-                               np.zeros((H, K, m0.nv)), tq, np.zeros((H, len(self.ids), 3)), self.ids,
-                               fail_distance, config, relative=relative, fail_mask=fail_mask)
-        self.m = self.mpc.model
-        self.data = mujoco.MjData(self.m)
-        self._kin = mujoco.MjData(self.m)
-        self.measure = RootWrench.of(self.m)
-        self.geoms = np.asarray(self.csim._geoms)
-        self.prev: np.ndarray | None = None
-        self.prev_before: np.ndarray | None = None
-        self.future: np.ndarray | None = None          # (H, nq) predicted targets (``LookaheadLoop``)
-        self.plan_s: list[float] = []
-        self.log: list[dict] = []
-        self.lift: list[float] = []                    # m: the set-point lift of each frame's target (MuJoCo z)
-
-    @property
-    def characters(self) -> int:
-        return 1
-
-    def close(self) -> None:
-        self.inner.close()
-
-    def _sync_in(self) -> None:
-        d = self.csim.data
-        mujoco.mj_resetData(self.m, self.data)
-        self.data.qpos[:], self.data.qvel[:] = d.qpos, d.qvel
-        mujoco.mj_forward(self.m, self.data)
-
-    def reset(self, poses, qvel=None) -> CState:
-        st = self.inner.reset(poses, qvel)
-        self._sync_in()
-        self.prev = None
-        self.mpc.reset()
-        return st
-
-    def horizon(self, tq: np.ndarray, tqs, v: np.ndarray):
-        """(sp (H, K, nq), vref (H, K, nv), tq (H, nq), ref_body (H, B, 3)) from the frame's lifted target
-        ``tq``, its substep set points ``tqs`` (K, nq) and velocity ``v`` (nv,)."""
-        m, H, K, dt = self.m, self.cfg.horizon, self.K, self.dt
-        if self.reference in ("lookahead", "buffer", "predicted"):  # the predicted / committed targets, lifted
-            seq = np.stack([self.prev_before if self.prev_before is not None else tq, tq]
-                           + [self.csim._lift(q.copy()) for q in self.future[1:H]])
-            sp, vref, _ = references(m, seq, 1.0 / dt, K)
-            sp, vref, tqh = sp[1:], vref[1:], seq[1:]
-            sp[0] = np.asarray(tqs)
-            return sp, vref, tqh, self._bodies(tqh)
-        ve = v.copy()
-        if self.reference == "hold":
-            ve[:] = 0.0
-        elif self.reference == "root":
-            ve[2] = 0.0
-            ve[6:] = 0.0
-        sp, vref, tqh = np.zeros((H, K, m.nq)), np.zeros((H, K, m.nv)), np.zeros((H, m.nq))
-        sp[0], vref[0], tqh[0] = np.asarray(tqs), v, tq
-        for h in range(1, H):
-            tqh[h] = tq
-            mujoco.mj_integratePos(m, tqh[h], ve, h * dt)
-            for s in range(K):
-                sp[h, s] = tq
-                mujoco.mj_integratePos(m, sp[h, s], ve, (h - 1 + (s + 1) / K) * dt)
-            vref[h] = ve
-        return sp, vref, tqh, self._bodies(tqh)
-
-    def _reanchored(self, sp, vref, tqh, ref_body):
-        """The horizon's reference moved horizontally so that its first frame's root is over the character's
-        root (MuJoCo x, y; canonical z, x): the cost and the failure rule then score the motion relative to where
-        the character is, and a fall (vertical) still fails. The joints' set points are rotations: unchanged; at
-        root bound 0 the root's set point acts on nothing but the cost."""
-        delta = self.data.qpos[0:2] - tqh[0, 0:2]
-        sp, tqh, ref_body = sp.copy(), tqh.copy(), ref_body.copy()
-        sp[..., 0:2] += delta
-        tqh[:, 0:2] += delta
-        ref_body[..., 2] += delta[0]
-        ref_body[..., 0] += delta[1]
-        return sp, vref, tqh, ref_body
-
-    def _bodies(self, tqh: np.ndarray) -> np.ndarray:
-        """(H, B, 3) canonical world positions of the tracked bodies in the poses ``tqh`` (H, nq)."""
-        ref = np.zeros((len(tqh), len(self.ids), 3))
-        for h, q in enumerate(tqh):
-            self._kin.qpos[:] = q
-            mujoco.mj_kinematics(self.m, self._kin)
-            ref[h] = self._kin.xpos[self.ids] @ C2M
-        return ref
-
-    def step(self, state: CState, targets, pushes=None, pull=None, root_scale=None):
-        """One frame: plan from the character's state, step it. A user's push or pull (the loop's ``pushes`` /
-        ``pull``, batched over the one character, as ``CRunner`` takes them) acts on the
-        character's steps only: the rollouts do not know it, the planner meets it in the state it leaves. Pushes
-        and pulls count on the collider of the body they act on, as in ``CSim``. ``root_scale`` is ignored: the root
-        gets no assist."""
-        cs, m, d, K = self.csim, self.m, self.data, self.K
-        user_push, user_pull = _take(pushes, 0), _take(pull, 0)
-        user = user_push is not None or user_pull is not None
-        pushing = user and user_force_active_np(cs.frame, user_push, user_pull)
-        ext_sum = np.zeros((m.nbody, 3))
-        tq = poses_to_qpos_np(cs.pm, np.asarray(targets.root_pos, np.float64),
-                              np.asarray(targets.rotations, np.float64))[0]
-        raw_z = float(tq[2])
-        tq, tqs, _ = cs.controller.set_points_np(tq, self.prev, cs._lift, "none")
-        self.lift.append(float(tq[2]) - raw_z)
-        v = np.zeros(m.nv)
-        if self.prev is not None:
-            mujoco.mj_differentiatePos(m, v, self.dt, self.prev, tq)
-        self.prev_before, self.prev = self.prev, tq.copy()
-        ref = self.horizon(tq, tqs, v)
-        if self.reanchor:
-            ref = self._reanchored(*ref)
-        self.mpc.set_reference(*ref)
-        t0 = time.perf_counter()
-        plan = self.mpc.plan(d, 0)
-        self.plan_s.append(time.perf_counter() - t0)
-        self.log.append(dict(self.mpc.last))
-        force, torque = np.zeros(K), np.zeros(K)
-        acc = np.zeros((len(self.geoms), 3))
-        for s in range(K):
-            self.mpc.apply(d, 0, s, plan[0, s])
-            if user:
-                d.xfrc_applied[:] = xfrc_np(m.nbody, cs.frame, d.xpos, user_push, user_pull)
-                ext_sum += d.xfrc_applied[:, 0:3]
-            mujoco.mj_step(m, d)
-            force[s], torque[s] = self.measure.ratios_np(m, d)
-            if d.ncon:
-                acc += c_geom_contact_forces(m, d)[self.geoms]
-        d.xfrc_applied[:] = 0.0
-        ok = bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
-        c = cs.data                                     # the loop's CSim: the simulated state, for its readers
-        c.qpos[:], c.qvel[:] = d.qpos, d.qvel
-        mujoco.mj_forward(cs.model, c)
-        cs.frame += 1
-        cs.prev_target = tq
-        cs.wrench = Wrench(force, torque, np.full(K, pushing))
-        acc = acc + cs._onto @ ext_sum                  # a push counts on the collider of its body (as CSim)
-        imp = (acc * m.opt.timestep) @ C2M
-        return state, SimOutput(state.poses(), imp[None], np.array([not ok]), Wrench(force[None], torque[None],
-                                                                                  np.full((1, K), pushing)))
-
-
-__all__ = ["BufferedLoop", "MPCRunner", "chain_models", "ramped_qpos"]
+__all__ = ["BufferedLoop", "chain_models", "ramped_qpos"]

@@ -65,8 +65,10 @@ def test_pipeline_optional_stages_onto_and_perturb():
     assert cmds["prepare-onto"] == ["prepare", "g1.txt", "g2.txt", "out", "--onto", "out"]
     assert cmds["perturb"][-2:] == ["--perturb", "p.json"] and "--workers" in cmds["simulate"]
     assert "--controller" not in cmds["simulate"]                       # the replay: pomp simulate's default, the MPC
-    assert cmds["perturb"][cmds["perturb"].index("--controller") + 1] == "pd"    # the episodes: the assisted PD
-    pd = dict(stage_commands(p.parse_args(["a", "out", "--replay", "pd"])))["simulate"]
-    assert pd[pd.index("--controller"):] == ["--controller", "pd", "--root-bound", "1", "--no-fit-feet"]
+    assert "--controller" not in cmds["perturb"]                        # the episodes: the replay's controller
+    pd = dict(stage_commands(p.parse_args(["a", "out", "--replay", "pd", "--perturb", "p.json"])))
+    for stage in ("simulate", "perturb"):
+        c = pd[stage]
+        assert c[c.index("--controller"):][:5] == ["--controller", "pd", "--root-bound", "1", "--no-fit-feet"]
     t = cmds["train"]
     assert t[t.index("--perturbed-share") + 1] == "0.25" and float(t[t.index("--lr") + 1]) == 5e-4

@@ -96,6 +96,21 @@ def test_fig3_fig4_and_results_page(tables, work):
     assert row and abs(float(row.group(1)) - 29.8) <= 3.0, row
 
 
+def test_closed_loop_push_smoke_and_grading(tmp_path):
+    """``experiments/closed_loop_push.py --smoke``: two pushed demo runs of a tiny model; each row says whether it fell
+    after the push and how far the joints are from the target; the grading counts falls per controller and
+    impulse."""
+    mod = _script("closed_loop_push")
+    res = mod.main(["--smoke", "--workers", "1", "--out", str(tmp_path / "push.json")])
+    assert res["smoke"] and [r["impulse_ns"] for r in res["rows"]] == [0.0, 30.0]
+    for r in res["rows"]:
+        assert r["controller"] == "pd" and r["gap_end_m"] >= 0.0 and r["gap_peak_after_push_m"] >= r["gap_end_m"] - 1e-9
+    assert set(res["summary"]["pd"]) == {"0", "30"} and res["summary"]["pd"]["30"]["runs"] == 1
+    g = mod.grade([{"controller": "mpc", "impulse_ns": 60.0, "fell_after_push": f, "gap_end_m": 0.1} for f in
+                   (True, False, False, True)])
+    assert g["mpc"]["60"] == {"runs": 4, "fell": 2, "fell_share": 0.5, "gap_end_m_mean": 0.1}
+
+
 def test_loop_options_smoke_and_variant_parsing():
     mod = _script("loop_options")
     assert mod.parse_variant("tracked:0.2,clip=2.5") == ({"anchor": "tracked", "anchor_gain": 0.2, "input_clip": 2.5},

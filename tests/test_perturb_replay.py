@@ -42,10 +42,10 @@ def dataset(tmp_path_factory):
     return root / "ds"
 
 
-def _targets(dataset, name):
+def _targets(dataset, name, sim_cfg=FAST):
     ds = PreparedDataset(dataset)
     ref = ds.clip(choose_reference_clip(ds), ["local_rotations"])["local_rotations"][0]
-    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, FAST)
+    rep = ClipReplayer(ds.skeleton(), ds.fps, ref, sim_cfg)
     a = ds.clip(name, ["local_rotations", "local_translations", "contacts"])
     return rep, rep.targets(name, a["local_rotations"], a["local_translations"], a["contacts"])
 
@@ -97,6 +97,30 @@ def test_a_strong_push_knocks_a_standing_character_down(dataset):
     assert ep2.qpos[:, 2].min() > cfg.fall_height * stand
 
 
+def test_the_mpc_runs_episodes_with_no_external_wrench(dataset):
+    """Perturbed episodes with the sampling MPC (``SimulateConfig.controller`` "mpc", its default planner; about 45 s):
+    no assist in any phase, so the external wrench on the root is exactly 0 in every physics step, the push's
+    included (the push is the user's force, flagged apart); a strong push knocks the standing character down and a
+    nudge does not."""
+    mpc = replace(FAST, controller="mpc", root_bound=0.0, fit_feet=False)
+    rep, t = _targets(dataset, "stand_normal_000", mpc)
+    cfg = PerturbConfig(bump=BumpDistribution(bodies=(("chest", 1.0),), impulse_ns=(250.0, 250.0),
+                                              vertical=(0.0, 0.0), time=(0.2, 0.2)),
+                        pull=PullDistribution(probability=0.0), getup=False, max_seconds=3.0)
+    stand = np.median(t.target_qpos[:, 2])
+    for impulse, outcome in ((250.0, "fell"), (5.0, "recovered")):
+        ep = run_episode(rep, t, cfg, np.random.default_rng(0), {}, impulse_ns=impulse)
+        assert ep.outcome == outcome, (impulse, ep.record)
+        assert ep.record["controller"] == "mpc" and ep.record["root_bound"] == 0.0
+        ew = ep.record["external_wrench"]
+        assert ew["push"]["steps"] == ep.record["bump"]["frames"] * 4 and ew["outside_push"]["steps"] > 0
+        for part in ("push", "outside_push"):
+            assert ew[part]["force_mean"] == 0.0 and ew[part]["torque_mean"] == 0.0, ew
+        assert ep.wrench.force.shape == (len(ep.qpos) - 1, 4) and not ep.failed.any()
+        if outcome == "recovered":
+            assert ep.qpos[:, 2].min() > cfg.fall_height * stand
+
+
 def test_episodes_become_dataset_clips_with_state_labels_and_resume(dataset, tmp_path):
     cfg_path = tmp_path / "perturb.json"
     cfg_path.write_text(json.dumps({"seed": 7, "episodes": 2, "contents": ["walk", "stand"], "getup": False,
@@ -104,8 +128,6 @@ def test_episodes_become_dataset_clips_with_state_labels_and_resume(dataset, tmp
                                                                  "impulse_ns": [30.0, 300.0]}}))
     p = argparse.ArgumentParser()
     add_simulate_arguments(p)
-    with pytest.raises(PompInputError, match="--controller pd"):      # the default, the MPC, runs no episodes
-        cmd_simulate(p.parse_args([str(dataset), "--perturb", str(cfg_path)]))
     args = p.parse_args([str(dataset), "--retarget-steps", "0", "--no-progress", "--controller", "pd", "--root-bound",
                          "1", "--no-fit-feet", "--perturb", str(cfg_path)])
     assert cmd_simulate(args) == 0
@@ -115,6 +137,9 @@ def test_episodes_become_dataset_clips_with_state_labels_and_resume(dataset, tmp
     assert set(STATES) <= set(ds.vocab["content"])
     stage = ds.manifest["stages"]["perturb"]
     assert stage["episodes_done"] == 2 and sum(stage["outcomes"].values()) == 2
+    ew = stage["external_wrench"]                  # the assisted PD's residual, pooled over both episodes' steps
+    assert ew["clips"] == 2 and ew["outside_push"]["steps"] > 0 and ew["outside_push"]["force_mean"] > 0.0
+    assert ew["steps"] == sum(ds.clip(n)["external_wrench"][1:].shape[0] for n in added) * 4
     for n in added:
         c = ds.clip(n)
         F = ds.manifest["clips"][n]["frames"]

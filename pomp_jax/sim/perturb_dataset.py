@@ -22,10 +22,11 @@ from pomp_jax.errors import DatasetError, PompInputError
 from pomp_jax.motion.dataset import PreparedDataset, clip_features
 from pomp_jax.motion.shards import Shard, fold_clips, remove_records, write_record
 from pomp_jax.sim.contacts import impulses_in_root_frame
-from pomp_jax.sim.dataset_sim import choose_reference_clip, clip_terrain, clip_terrains, prepare_config
+from pomp_jax.sim.dataset_sim import choose_reference_clip, clip_terrain, clip_terrains, prepare_config, stage_wrench
 from pomp_jax.sim.perturb_replay import STATES, PerturbConfig, perturb_hash, run_episode
 from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig
 from pomp_jax.sim.terrain import ground_fn
+from pomp_jax.sim.wrench import wrench_array
 
 
 @dataclass
@@ -78,11 +79,12 @@ def getup_targets(ds, name: str, ref: np.ndarray, sim_cfg: SimulateConfig, terra
 def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfig = ASSISTED_PD, *,
                     progress: bool = True, shard: Shard | None = None) -> PerturbSummary:
     """Run ``cfg.episodes`` perturbed episodes (``shard``: its share of them) and store each as an extra clip
-    (module doc). The episodes run the PD (``sim_cfg.controller`` "pd"; default ``ASSISTED_PD``, the residual
-    root bound of one body weight outside the bump): the MPC does not run them yet."""
-    if sim_cfg.controller != "pd":
-        raise PompInputError(f"the perturbed episodes run the PD; got controller {sim_cfg.controller!r} "
-                             "(use replayer.ASSISTED_PD or --controller pd --root-bound 1)", field="controller")
+    (module doc). ``sim_cfg`` (default ``ASSISTED_PD``): the PD with its residual root bounds per phase
+    (``PerturbConfig``), or ``controller`` "mpc": the sampling MPC with no assist in any phase (C MuJoCo only).
+    Every episode's external wrench on the root is stored (clip slot and record ``external_wrench``) and pooled
+    in the stage record."""
+    if sim_cfg.controller == "mpc" and sim_cfg.engine != "c":
+        raise PompInputError(f"the perturbed episodes run C MuJoCo; got engine {sim_cfg.engine!r}", field="engine")
     ds = PreparedDataset(path)
     bases = base_clips(ds, cfg)
     if not bases:
@@ -112,6 +114,8 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
     if progress:
         bar = tqdm(total=cfg.episodes, desc="perturb", unit="episode")
 
+    wrenches: dict = {}                                  # episode -> Wrench (stage_wrench reads the rest)
+
     def record() -> None:
         outcomes: dict[str, int] = {}
         frames: dict[str, int] = {}
@@ -127,7 +131,8 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
             return
         ds.record_stage("perturb", {"hash": h, "config": json.loads(json.dumps(asdict(cfg), default=str)),
                                     "getup_clips": getup_names, "episodes_done": len(done), "outcomes": outcomes,
-                                    "frames_by_state": frames, "errors": dict(summary.errors), "episodes": done})
+                                    "frames_by_state": frames, "errors": dict(summary.errors),
+                                    "external_wrench": stage_wrench(ds, list(done), wrenches), "episodes": done})
 
     try:
         # episode k's draws depend on (seed, k) only; running them grouped by base clip retargets each clip once
@@ -171,7 +176,9 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
             arrays = dict(feats)
             arrays.update({"sim_positions": feats["positions"], "sim_velocities": feats["velocities"],
                            "impulses": impulses_in_root_frame(ep.impulses, yaw).astype(np.float32),
-                           "sim_failed": ep.failed, "state": ep.state, "content": content.astype(np.int32)})
+                           "sim_failed": ep.failed, "state": ep.state, "content": content.astype(np.int32),
+                           "external_wrench": np.concatenate([np.zeros((1, sim_cfg.substeps, 3), np.float32),
+                                                              wrench_array(ep.wrench)])})
             file = f"clips/{name}.npz"
             atomic_write_npz(ds.path / file, arrays)
             by_state = {("own" if s < 0 else STATES[s]): int(np.sum(ep.state == s)) for s in (-1, 0, 1, 2)}
@@ -180,6 +187,7 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
                            "mirrored": False, "origin": "perturb", "base": base, "seed": [cfg.seed, k]}
             done[name] = {**ep.record, "base": base, "frames": int(len(ep.qpos)), "frames_by_state": by_state,
                           "seconds": round(time.perf_counter() - t0, 2)}
+            wrenches[name] = ep.wrench
             summary.written += 1
             record()
             if bar:

@@ -45,8 +45,10 @@ import numpy as np
 from pomp_jax.errors import PompInputError, read_json_object
 from pomp_jax.motion.features import left_right_pairs
 from pomp_jax.sim.character import C2M
+from pomp_jax.sim.mpc_runner import MPCRunner
 from pomp_jax.sim.perturb import Pushes
 from pomp_jax.sim.replayer import ClipReplayer, SimulateConfig, Targets
+from pomp_jax.sim.wrench import Wrench, external_wrench_summary
 
 STATES = ("bumping", "lying", "getting-up")
 VERSION = 1
@@ -204,6 +206,7 @@ class Episode(NamedTuple):
     outcome: str                # "recovered" | "fell" (no get-up clip) | "got-up" | "stayed-down" | "unperturbed"
     face: str | None            # "up" | "down" for falls
     record: dict
+    wrench: Wrench              # (F - 1, K) fields: the external wrench on the root in every physics step
 
 
 def draw_bump(rng: np.random.Generator, cfg: BumpDistribution, model, frames: int, fps: float,
@@ -315,11 +318,17 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
     F = t.target_qpos.shape[0]
     bump = draw_bump(rng, cfg.bump, model, F, fps, impulse_ns)
     pull = draw_pull(rng, cfg.pull, model, F, fps)
-    # one runner; the phases' residual root bounds are root_scale multiples of its bound
-    base = rep.cfg.root_bound if rep.cfg.root_bound > 0 else 1.0
-    runner = t.runner if base == rep.cfg.root_bound else rep.make_runner(ch, model, base)
-    scale_track, scale_free, scale_getup = (rep.cfg.root_bound / base, cfg.free_root_bound / base,
-                                            cfg.getup_root_bound / base)
+    use_mpc = rep.cfg.controller == "mpc"
+    if use_mpc:      # no assist in any phase (the root gets exactly 0); the bodies scored about their root, so a
+        # bumped character is not failed for being off its reference (the demo's MPC_RELATIVE)
+        runner = MPCRunner(t.runner, np.asarray(t.runner.controller.kp, np.float64), rep.cfg.mpc, "buffer",
+                           rep.cfg.fail_distance, relative=True)
+        scale_track = scale_free = scale_getup = 0.0
+    else:            # one runner; the phases' residual root bounds are root_scale multiples of its bound
+        base = rep.cfg.root_bound if rep.cfg.root_bound > 0 else 1.0
+        runner = t.runner if base == rep.cfg.root_bound else rep.make_runner(ch, model, base)
+        scale_track, scale_free, scale_getup = (rep.cfg.root_bound / base, cfg.free_root_bound / base,
+                                                cfg.getup_root_bound / base)
     frame_dt = 1.0 / fps
     ref_vel = np.zeros((F, model.nv))
     for i in range(1, F):
@@ -334,10 +343,26 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
     max_frames = int(cfg.max_seconds * fps)
     force = bump.direction * (bump.impulse_ns / (bump.frames * frame_dt))              # canonical, N
     qs, imps, states, fails = [d.qpos.copy()], [np.zeros((len(t.geoms), 3))], [-1], [False]
+    steps: list[Wrench] = []                            # per stepped frame, (1, K) fields
     phase, since, face, outcome = "track", 0, None, "recovered"
     frozen = None
     getup_q = None
     pull_target = None
+    nb = max(1, int(cfg.blend_s * fps))
+
+    def target(phase: str, i: int, since: int):
+        """(target qpos (nq,), velocity mode, root scale, state label) of frame i, ``since`` frames into
+        ``phase`` (the clip's frames while tracking, the frozen pose while lying, the blend into the get-up clip
+        and the clip, its last frame held, while getting up)."""
+        if phase in ("track", "bumped", "recovered"):    # toward the clip's velocity (zero once it has ended)
+            return (t.target_qpos[min(i, F - 1)], "all", scale_free if phase == "bumped" else scale_track,
+                    0 if phase == "bumped" else -1)
+        if phase == "lying":
+            return frozen, "none", scale_free, 1
+        if since < nb:
+            return blend_qpos(model, blend_from, getup_q[0], (since + 1) / nb), "none", scale_getup, 2
+        return getup_q[min(since - nb, len(getup_q) - 1)], "none", scale_getup, 2
+
     i = 0
     while True:
         i += 1
@@ -367,27 +392,15 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
             outcome = "recovered" if phase == "recovered" else "unperturbed"
             break
         # --- target and PD of this frame
-        if phase in ("track", "bumped", "recovered"):
-            k = min(i, F - 1)
-            tq, tv = t.target_qpos[k], "all"          # toward the clip's velocity (zero once it has ended)
-            scale = scale_free if phase == "bumped" else scale_track
-            label = 0 if phase == "bumped" else -1
-        elif phase == "lying":
-            if frozen is None:
-                frozen = d.qpos.copy()
-            tq, tv, scale, label = frozen, "none", scale_free, 1
-        else:
-            nb = max(1, int(cfg.blend_s * fps))
-            G = len(getup_q)
-            if since < nb:
-                tq = blend_qpos(model, blend_from, getup_q[0], (since + 1) / nb)
-            else:
-                tq = getup_q[min(since - nb, G - 1)]
-            tv, scale, label = "none", scale_getup, 2
-            if since - nb >= G - 1 + int(cfg.tail_s * fps):
-                ok = float(d.xpos[root_body, 2]) > 0.8 * stand_h and d.xpos[head, 2] > d.xpos[root_body, 2]
-                outcome = "got-up" if ok else "stayed-down"
-                break
+        if phase == "lying" and frozen is None:
+            frozen = d.qpos.copy()
+        if phase == "getup" and since - nb >= len(getup_q) - 1 + int(cfg.tail_s * fps):
+            ok = float(d.xpos[root_body, 2]) > 0.8 * stand_h and d.xpos[head, 2] > d.xpos[root_body, 2]
+            outcome = "got-up" if ok else "stayed-down"
+            break
+        tq, tv, scale, label = target(phase, i, since)
+        if use_mpc:                                      # the horizon: this phase's next targets
+            runner.future = np.stack([target(phase, i + h, since + h)[0] for h in range(rep.cfg.mpc.horizon)])
         # --- external forces (pushes of this frame): their impulse is recorded on the collider they act on, as a
         # contact with the object that bumps / pulls the character would be
         bodies, forces = [], []
@@ -413,17 +426,25 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
             mujoco.mj_forward(model, d)
             imp[:] = 0.0
         since += 1
+        steps.append(st.wrench)
         qs.append(d.qpos.copy())
         imps.append(imp[0])
         states.append(label)
         fails.append(bool(bad[0]))
+    K = rep.cfg.substeps
+    wrench = Wrench(*(np.concatenate([getattr(w, f) for w in steps]) if steps else np.zeros((0, K), dt)
+                      for f, dt in (("force", float), ("torque", float), ("pushed", bool))))
     rec = {"bump": {"collider": bump.collider, "frame": bump.start, "frames": bump.frames,
                     "impulse_ns": round(bump.impulse_ns, 3), "direction": [round(float(x), 4) for x in bump.direction]},
            "pull": None if pull is None else {"collider": pull.collider, "frame": pull.start, "frames": pull.frames,
                                               "offset_m": [round(float(x), 4) for x in pull.offset]},
-           "outcome": outcome, "face": face}
+           "outcome": outcome, "face": face, "controller": rep.cfg.controller,
+           "external_wrench": external_wrench_summary(*wrench),
+           "root_bound": 0.0 if use_mpc else {"track": rep.cfg.root_bound, "bumped": cfg.free_root_bound,
+                                               "getup": cfg.getup_root_bound}}
     imps[0] = imps[1] if len(imps) > 1 else imps[0]
-    return Episode(np.array(qs), np.array(imps), np.array(states, np.int8), np.array(fails), outcome, face, rec)
+    return Episode(np.array(qs), np.array(imps), np.array(states, np.int8), np.array(fails), outcome, face, rec,
+                   wrench)
 
 
 __all__ = ["STATES", "PerturbConfig", "BumpDistribution", "PullDistribution", "load_perturb_config", "perturb_hash",

@@ -62,10 +62,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise PompInputError(f"--substeps must be >= 1, got {args.substeps}", field="substeps")
     cfg = simulate_config(args)
     if getattr(args, "perturb", None):
-        if cfg.controller != "pd":
-            raise PompInputError("--perturb runs its episodes with the PD (the MPC does not run them yet): pass "
-                                 "--controller pd --root-bound 1 --no-fit-feet, the assisted PD the pipeline's "
-                                 "perturb stage uses (docs/physics.md)", field="controller")
         return _simulate_perturbed(args, cfg)
     s = simulate_dataset(args.dataset, cfg, split=args.split, limit=args.limit, workers=max(1, args.workers),
                          progress=not args.no_progress, shard=args.shard)
