@@ -43,10 +43,8 @@ from pomp_jax.outputs import (
 )
 from pomp_jax.provenance import code_state
 from pomp_jax.realtime import HostLoop
-from pomp_jax.realtime_mpc import BufferedLoop
-from pomp_jax.sim.mpc_runner import MPCRunner
+from pomp_jax.realtime_mpc import CLOSED_LOOP_MPC, mpc_loop, mpc_loop_record
 from pomp_jax.render import RenderScene, VideoConfig, mp4_available, render_frames, write_png, write_video
-from pomp_jax.sim.mpc import MPCConfig
 from pomp_jax.sim.perturb import impulse
 from pomp_jax.sim.pose import make_pose_map, poses_to_qpos_np
 from pomp_jax.sim.scene import build_model
@@ -58,14 +56,6 @@ DEFAULT_PATH = ((0.0, 0.0), (0.0, 5.0), (3.0, 8.0), (6.0, 5.0), (6.0, -1.0))
 VIDEO_KINDS = ("auto", "gif", "mp4", "none")
 PHYSICS = ("mujoco", "mjx")
 CONTROLLERS = ("pd", "mpc")
-# the closed-loop MPC (``realtime_mpc``): the replay's planner with the package PD's own gains as its plant (the
-# compliant plant of the replay falls sooner in this loop, docs/physics.md) and the replay's failure distance
-DEMO_MPC = MPCConfig(leg_kp=0.0, foot_kp=0.0, torso_kp=0.0)
-MPC_FAIL_DISTANCE = 0.5
-MPC_RELATIVE = True     # the planner scores the bodies about their root's horizontal position (``sampling.score``):
-                        # a pushed character is not failed for being off its reference, and the root and centre-of-
-                        # mass terms still pull it back (docs/physics.md, "pomp demo --controller mpc")
-
 
 @dataclass(frozen=True)
 class DemoOptions:
@@ -271,7 +261,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     host_physics = opts.physics == "mujoco" and not opts.kinematic_only
     mode = "kinematic only" if opts.kinematic_only else f"physics on ({'C MuJoCo' if host_physics else 'MJX'})"
     if use_mpc:
-        mode += f", sampling MPC tracking the network committed {DEMO_MPC.horizon} frames ahead, no root assist"
+        mode += f", sampling MPC tracking the network committed {CLOSED_LOOP_MPC.horizon} frames ahead, no root assist"
     log(f"[demo] model {model_dir} ({lay.num_joints} joints, {fps:g} fps), {b} character(s), {opts.frames} "
         f"frames, terrain {opts.terrain}, {mode}; compiling")
     keep = ("root_pos", "rotations", "sim_positions", "target_positions", "failed", "impulses")
@@ -291,10 +281,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
     if host_physics:     # C MuJoCo between the loop's two jitted stages (pomp_jax.realtime)
 
         if use_mpc:
-            host = BufferedLoop(models, controls, DEMO_MPC.horizon, chain_phase="predicted",
-                                resync_distance=opts.mpc_resync)
-            host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), DEMO_MPC, "buffer", MPC_FAIL_DISTANCE,
-                                    relative=MPC_RELATIVE)
+            host = mpc_loop(models, controls, resync_distance=opts.mpc_resync)
         else:
             host = HostLoop(models, b)
         state = host.init(keys, jnp.asarray(starts, jnp.float32), jnp.full((b,), yaw0, jnp.float32),
@@ -393,7 +380,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
         "controller": None if opts.kinematic_only else opts.controller,
         "root_bound": None if opts.kinematic_only else bundle.root_bound,
         "mpc": None if not use_mpc else {
-            **{k: getattr(DEMO_MPC, k) for k in DEMO_MPC.__dataclass_fields__}, "fail_distance_m": MPC_FAIL_DISTANCE, "relative": MPC_RELATIVE,
+            **mpc_loop_record(),
             "resync_m": opts.mpc_resync,
             "resync_frames": resyncs},
         "terrain": opts.terrain, "seed": opts.seed, "path": [list(p) for p in opts.path],

@@ -24,9 +24,37 @@ from pomp_jax.realtime import HostLoop, _feedback_batch, _kinematic_batch
 from pomp_jax.sim.character import C2M
 from pomp_jax.sim.clearance import blend_poses
 from pomp_jax.sim.contacts import c_geom_contact_forces
+from pomp_jax.sim.mpc import MPCConfig
 from pomp_jax.sim.mpc_runner import MPCRunner
 from pomp_jax.sim.pose import Pose, poses_to_qpos_np, qpos_to_poses_np
 from pomp_jax.sim.runner import SimOutput
+
+
+# the closed loop's MPC: the replay's planner with the package PD's own gains as its plant (the compliant plant of
+# the replay falls sooner in this loop), the replay's failure distance, and the bodies scored about their root's
+# horizontal position (``sampling.score``'s relative): a pushed character is not failed for being off its reference,
+# and the root and centre-of-mass terms still pull it back (docs/physics.md, "The closed loop at root bound 0")
+CLOSED_LOOP_MPC = MPCConfig(leg_kp=0.0, foot_kp=0.0, torso_kp=0.0)
+CLOSED_LOOP_FAIL_DISTANCE = 0.5
+CLOSED_LOOP_RELATIVE = True
+
+
+def mpc_loop(models, controls, resync_distance: float = 0.0) -> BufferedLoop:
+    """The closed loop at root bound 0 for ONE character (``pomp demo``'s default, ``pomp eval --controller mpc``):
+    a ``BufferedLoop`` whose chain feeds back its predicted phase, ``CLOSED_LOOP_MPC.horizon`` frames ahead, and
+    whose runner is ``MPCRunner`` with the settings above. ``controls`` (1, F, ...): the whole run's (the chain
+    runs ahead of the simulator)."""
+    host = BufferedLoop(models, controls, CLOSED_LOOP_MPC.horizon, chain_phase="predicted",
+                        resync_distance=resync_distance)
+    host.runner = MPCRunner(host.runner, np.asarray(models.sim.kp), CLOSED_LOOP_MPC, "buffer",
+                            CLOSED_LOOP_FAIL_DISTANCE, relative=CLOSED_LOOP_RELATIVE)
+    return host
+
+
+def mpc_loop_record() -> dict:
+    """What a metrics JSON records of ``mpc_loop``'s settings."""
+    return {**{k: getattr(CLOSED_LOOP_MPC, k) for k in CLOSED_LOOP_MPC.__dataclass_fields__},
+            "fail_distance_m": CLOSED_LOOP_FAIL_DISTANCE, "relative": CLOSED_LOOP_RELATIVE}
 
 
 def ramped_qpos(loop: HostLoop, current: Pose, frame: int, target: Pose) -> np.ndarray:
@@ -171,4 +199,5 @@ class BufferedLoop(HostLoop):
         self.resyncs.append(t)
 
 
-__all__ = ["BufferedLoop", "chain_models", "ramped_qpos"]
+__all__ = ["CLOSED_LOOP_FAIL_DISTANCE", "CLOSED_LOOP_MPC", "CLOSED_LOOP_RELATIVE", "BufferedLoop", "chain_models",
+           "mpc_loop", "mpc_loop_record", "ramped_qpos"]

@@ -320,7 +320,7 @@ def run_episode(rep: ClipReplayer, t: Targets, cfg: PerturbConfig, rng: np.rando
     pull = draw_pull(rng, cfg.pull, model, F, fps)
     use_mpc = rep.cfg.controller == "mpc"
     if use_mpc:      # no assist in any phase (the root gets exactly 0); the bodies scored about their root, so a
-        # bumped character is not failed for being off its reference (the demo's MPC_RELATIVE)
+        # bumped character is not failed for being off its reference (realtime_mpc.CLOSED_LOOP_RELATIVE)
         runner = MPCRunner(t.runner, np.asarray(t.runner.controller.kp, np.float64), rep.cfg.mpc, "buffer",
                            rep.cfg.fail_distance, relative=True)
         scale_track = scale_free = scale_getup = 0.0
