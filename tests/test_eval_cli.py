@@ -180,6 +180,28 @@ def test_cli_pomp_with_dynamics_on_the_host_loop(smoke, tmp_path, capsys):
     assert ew["outside_push"]["force_mean"] >= 0.0 and 0.0 <= ew["outside_push"]["share_above"] <= 1.0
 
 
+def test_cli_pomp_with_the_mpc_has_no_external_wrench(smoke, tmp_path):
+    """``--dynamics --controller mpc``: the closed loop at root bound 0 (``realtime_mpc.mpc_loop``), one character
+    after another; the external wrench on the root is exactly 0 in every physics step, and the rollout setting says
+    which controller ran; the MPC needs C MuJoCo."""
+    from pomp_jax.cli import main
+
+    ds, paths, enc = smoke
+    out = tmp_path / "eval_mpc.json"
+    rc = main(["eval", str(paths["pomp"]), str(ds.path), "--dynamics", "--controller", "mpc", "--characters", "2",
+               "--frames", "12", "--warmup", "0.1", "--out", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["use_dynamics"] is True and res["clips"] == 2
+    ew = res["external_wrench"]
+    assert ew["outside_push"]["steps"] == ew["steps"] > 0
+    assert ew["outside_push"]["force_mean"] == 0.0 and ew["outside_push"]["torque_mean"] == 0.0
+    assert ew["outside_push"]["share_above"] == 0.0
+    assert json.dumps(res).count('"controller": "mpc"') >= 1
+    with pytest.raises(PompInputError, match="controller"):
+        EvalConfig(use_dynamics=True, controller="mpc", physics="mjx")
+
+
 def test_eval_config_sets_the_loops_phase_filter(smoke):
     """``EvalConfig.phase_smoothing`` (``pomp eval --phase-smoothing``) reaches the loop; None keeps the loop's
     default; out of [0, 1) is refused by name."""

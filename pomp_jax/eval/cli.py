@@ -22,6 +22,10 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--physics", choices=("mujoco", "mjx"), default="mujoco",
                    help="with --dynamics: C MuJoCo between the jitted network stages (default; compiles in "
                         "seconds) or the all-MJX jitted loop (minutes of compile on a CPU)")
+    p.add_argument("--controller", choices=("pd", "mpc"), default=EvalConfig.controller,
+                   help="with --dynamics: the PD with the closed loop's residual root force (default) or the sampling "
+                        "MPC at root bound 0 (pomp demo's default: no external force; one character after another, "
+                        "about 10 frames/s each on a CPU)")
     p.add_argument("--no-phase-module", action="store_true", help="feed the predicted phase back (ablation)")
     p.add_argument("--phase-smoothing", type=float, default=None,
                    help="the loop's phase filter beta in [0, 1) (default: the loop's, 0.75; 0: the paper's "
@@ -53,7 +57,7 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, use_dynamics=args.dynamics,
                      use_phase_module=not args.no_phase_module, seed=args.seed, warmup_s=args.warmup,
-                     physics=args.physics, terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats,
+                     physics=args.physics, controller=args.controller, terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats,
                      phase_smoothing=args.phase_smoothing, window_mode=args.window_mode,
                      input_clip=None if args.no_input_clip else args.input_clip,
                      kinematic_impulses=args.kinematic_impulses, kinematic_phase=args.kinematic_phase)

@@ -19,7 +19,9 @@ class EvalConfig:
     (s). terrain: a ``sim.terrain`` kind ("flat" = no terrain). repeats: timed rollouts for the runtime.
     substeps: simulator substeps per frame (None: the dataset's simulate stage's). style / content: force every
     character's style / content label (index into the dataset's vocabulary). physics: with use_dynamics,
-    "mujoco" (``realtime.HostLoop``) or "mjx" (jitted scan). phase_smoothing: the loop's
+    "mujoco" (``realtime.HostLoop``) or "mjx" (jitted scan). controller: with use_dynamics, "pd" (the PD with the
+    closed loop's residual root force, ``dataset_sim.closed_loop_root_bound``) or "mpc" (``realtime_mpc.mpc_loop``:
+    root bound 0, the characters one after another; physics "mujoco"). phase_smoothing: the loop's
     ``LoopConfig.phase_smoothing`` for POMP / POMP-MoE (None: the loop's default; 0: the paper's unfiltered phase
     encoding module). window_mode: the phase module's inference
     window (``phase.window.InferenceWindowConfig.mode``: "fade" or the paper's "hold"; None: the loop's).
@@ -52,6 +54,7 @@ class EvalConfig:
     style: int | None = None
     content: int | None = None
     physics: str = "mujoco"
+    controller: str = "pd"
     phase_smoothing: float | None = None
     window_mode: str | None = None
     input_clip: float | None = 2.0
@@ -65,6 +68,10 @@ class EvalConfig:
             raise PompInputError(f"characters={self.characters}; expected >= 1", field="characters")
         if self.physics not in ("mujoco", "mjx"):
             raise PompInputError(f"physics={self.physics!r}; expected 'mujoco' or 'mjx'", field="physics")
+        if self.controller not in ("pd", "mpc"):
+            raise PompInputError(f"controller={self.controller!r}; expected 'pd' or 'mpc'", field="controller")
+        if self.controller == "mpc" and self.physics != "mujoco":
+            raise PompInputError("controller 'mpc' runs on C MuJoCo (physics 'mujoco')", field="controller")
         if self.horizon_s < 0 or self.warmup_s < 0 or self.repeats < 1:
             raise PompInputError("horizon_s and warmup_s must be >= 0, repeats >= 1", field="horizon_s")
         if self.phase_smoothing is not None and not 0.0 <= self.phase_smoothing < 1.0:

@@ -141,6 +141,7 @@ def rollout_setting(gen: Generator, cfg: EvalConfig) -> dict:
             "impulses_trained": pairs.get("impulses"), "impulses_fed": gen.impulses_fed,
             "phase_trained": pairs.get("phase"), "phase_fed": phase_fed,
             "dynamics": bool(lc.use_dynamics), "physics": cfg.physics if lc.use_dynamics else None,
+            "controller": cfg.controller if lc.use_dynamics else None,
             "phase_smoothing": lc.phase_smoothing if lc.use_phase_module else None,
             "window_mode": lc.window.mode if lc.use_phase_module and lc.window is not None else None,
             "anchor": lc.anchor if gen.kind in MODELS_WITH_LOOP else None, "sampler_seed": cfg.seed}
@@ -164,7 +165,7 @@ def load_generator(checkpoint_path, ds, cfg: EvalConfig = EvalConfig(), *, pae_p
                              f"{sk.num_joints}", path=checkpoint_path)
     if kind in MODELS_WITH_LOOP:
         if cfg.use_dynamics and sim is None:
-            sim = dataset_sim(ds, terrain, cfg.substeps)
+            sim = dataset_sim(ds, terrain, cfg.substeps, root_bound=0.0 if cfg.controller == "mpc" else None)
         wants_pem = cfg.use_phase_module and runs_phase_module(cfg.use_dynamics, cfg.kinematic_phase)
         if pae_path is None and wants_pem:
             cand = default_model_path(ds.path, True)

@@ -28,6 +28,7 @@ from pomp_jax.motion.features import FeatureConfig
 from pomp_jax.motion.layout import split
 from pomp_jax.motion.rotations import TWO_PI
 from pomp_jax.realtime import HostLoop
+from pomp_jax.realtime_mpc import mpc_loop
 from pomp_jax.sim.wrench import Wrench
 
 Array = jax.Array
@@ -162,12 +163,28 @@ def _host_rollout(models, keys, start, yaw, controls) -> Rollout:
                    out.sim_pose.root_pos, out.sim_pose.rotations, out.wrench)
 
 
-def make_rollout_fn(gen: Generator, physics: str = "mujoco"):
+def _mpc_rollout(models, keys, start, yaw, controls) -> Rollout:
+    """``_host_rollout`` with the closed loop at root bound 0 (``realtime_mpc.mpc_loop``), one character after
+    another (the loop runs one)."""
+    outs = []
+    for i in range(int(keys.shape[0])):
+        ctrl = jax.tree_util.tree_map(lambda a: a[i:i + 1], controls)
+        host = mpc_loop(models, ctrl)
+        _, out = host.rollout(host.init(keys[i:i + 1], start[i:i + 1], yaw[i:i + 1]), ctrl)
+        host.close()
+        outs.append(out)
+    out = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *outs)
+    return Rollout(out.sim_positions, out.target_positions, out.root_pos, out.root_yaw, out.failed,
+                   out.sim_pose.root_pos, out.sim_pose.rotations, out.wrench)
+
+
+def make_rollout_fn(gen: Generator, physics: str = "mujoco", controller: str = "pd"):
     """``f(models, keys (B, 2), start_xz (B, 2), yaw (B,), controls (B, F, ...)) -> Rollout`` (jitted; with the
-    dynamic module and ``physics="mujoco"`` the host loop of ``pomp_jax.realtime``)."""
+    dynamic module and ``physics="mujoco"`` the host loop of ``pomp_jax.realtime``, with ``controller`` "mpc" the
+    closed loop at root bound 0 of ``pomp_jax.realtime_mpc``)."""
     if gen.kind in MODELS_WITH_LOOP:
         if gen.models.config.use_dynamics and physics == "mujoco":
-            return _host_rollout
+            return _mpc_rollout if controller == "mpc" else _host_rollout
         return loop_rollout_jit
     return lambda *a: pfnn_rollout_jit(gen.pfnn, *a)
 
@@ -184,7 +201,7 @@ def run_generation(gen: Generator, batch: ClipBatch, cfg: EvalConfig) -> tuple[R
     start = jnp.zeros((b, 2), jnp.float32)
     yaw = jnp.asarray(batch.yaw0 - rest_yaw, jnp.float32)
     controls = jax.tree_util.tree_map(jnp.asarray, batch.controls)
-    fn = make_rollout_fn(gen, cfg.physics)
+    fn = make_rollout_fn(gen, cfg.physics, cfg.controller)
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(models, keys, start, yaw, controls))
     first = time.perf_counter() - t0
