@@ -9,7 +9,8 @@ styles stand in for 100STYLE). Reference rows: the clips' mocap, and (when the d
 slots) the replay of the same clips, the simulator tracking the mocap: what physics alone does to both metrics.
 
     .venv/bin/python experiments/table1_quality.py DATASET [--checkpoints pomp=P pomp-moe=P pfnn=P]
-        [--fmd-encoder ENC] [--characters 32] [--frames 300] [--dynamics] [--out JSON] [--figure PNG]
+        [--fmd-encoder ENC] [--characters 32] [--frames 300] [--dynamics [--controller mpc]] [--out JSON]
+        [--figure PNG]
     .venv/bin/python experiments/table1_quality.py --smoke
 """
 
@@ -76,7 +77,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--release", default=None,
                     help="the git tag this run is a release of; --split test needs clean code at a tag")
     ap.add_argument("--models", default=",".join(MODELS))
-    ap.add_argument("--dynamics", action="store_true", help="POMP rows with the dynamic module (MJX compile)")
+    ap.add_argument("--dynamics", action="store_true", help="POMP rows with the dynamic module (C MuJoCo)")
+    ap.add_argument("--controller", choices=("pd", "mpc"), default="pd",
+                    help="with --dynamics: the PD with the residual root force (default) or the sampling MPC at root "
+                         "bound 0 (pomp eval --controller; one character after another, about 10 frames/s each)")
     ap.add_argument("--no-styles", action="store_true", help="skip the style count")
     ap.add_argument("--more-fmd-encoders", nargs="*", default=[], metavar="ENC",
                     help="more FMD encoders (e.g. other seeds of `pomp fmd-encoder`) scoring the same windows: "
@@ -91,7 +95,8 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         ds, paths, enc = dataset_and_checkpoints(args, models)
     out, fig = output_paths(args, NAME)
-    base = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, seed=args.seed)
+    base = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, seed=args.seed,
+                      controller=args.controller)
     scorer = load_fmd_scorer(enc, ds, args.split) if enc is not None else None
     more = [load_fmd_scorer(Path(e), ds, args.split) for e in args.more_fmd_encoders] if scorer is not None else []
     for sc in more:
