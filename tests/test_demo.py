@@ -9,7 +9,10 @@ rollout, the BVH, the video and the metrics JSON. The physics path of the same c
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -285,3 +288,32 @@ def test_demo_with_the_mpc_has_no_root_force(tmp_path):
     DemoOptions(characters=2, controller="pd")
     with pytest.raises(PompInputError, match="mpc_resync"):
         DemoOptions(mpc_resync=-0.1)
+
+
+def test_the_closed_loop_mpc_holds_a_character_through_bad_targets(tiny):
+    """``sim.mpc_runner.MPCRunner`` (``realtime_mpc.mpc_loop``'s runner) given a NaN target pose and NaN rows in its
+    horizon: the frame is flagged failed, the target held at the last one, the state stays finite, no force acts
+    on the root, and the next good frame steps as usual."""
+    from pomp_jax.realtime_mpc import mpc_loop
+    from pomp_jax.sim.pose import Pose
+
+    b = load_bundle(tiny)
+    models = replace(b, root_bound=0.0).models(None, use_dynamics=True)
+    opts = DemoOptions(model=tiny, frames=6, terrain="flat")
+    controls = demo_controls(opts, models.config.layout, FPS, b, np.zeros((1, 2)))
+    host = mpc_loop(models, controls)
+    host.init(jax.random.PRNGKey(0)[None], jnp.zeros((1, 2)), jnp.zeros((1,)))
+    runner, cs = host.runner, host.cstate
+    start = cs.poses()
+    good = Pose(np.asarray(start.root_pos, np.float64), np.asarray(start.rotations, np.float64))
+    runner.future = np.tile(runner.csim.data.qpos, (runner.cfg.horizon, 1))
+    _, out = runner.step(cs, good)
+    assert not out.failed[0]
+    runner.future[3:] = np.nan
+    bad = Pose(np.full_like(good.root_pos, np.nan), good.rotations)
+    _, out = runner.step(cs, bad)
+    assert out.failed[0] and np.isfinite(runner.future).all()
+    assert np.isfinite(runner.data.qpos).all() and np.isfinite(runner.csim.data.qpos).all()
+    assert np.all(out.wrench.force == 0.0) and np.all(out.wrench.torque == 0.0)
+    _, out = runner.step(cs, good)
+    assert not out.failed[0] and np.isfinite(np.asarray(out.pose.root_pos)).all()

@@ -147,22 +147,38 @@ class MPCRunner:
 
     def step(self, state: CState, targets, pushes=None, pull=None, root_scale=None):
         """One frame toward the target pose ``targets`` (batched over the one character): plan from the
-        character's state, step it (module doc). ``root_scale`` is ignored: the root gets no assist."""
+        character's state, step it (module doc; a bad frame as ``step_qpos``). ``root_scale`` is ignored: the root
+        gets no assist."""
         tq = poses_to_qpos_np(self.csim.pm, np.asarray(targets.root_pos, np.float64),
                               np.asarray(targets.rotations, np.float64))[0]
-        imp, ok, wrench = self._frame(tq, _take(pushes, 0), _take(pull, 0))
-        return state, SimOutput(state.poses(), imp[None], np.array([not ok]),
-                                Wrench(*(np.asarray(a)[None] for a in wrench)))
+        imp, failed = self._guarded_frame(tq, _take(pushes, 0), _take(pull, 0))
+        w = self.csim.wrench
+        return state, SimOutput(state.poses(), imp[None], np.array([failed]),
+                                Wrench(*(np.asarray(a)[None] for a in w)))
 
     def step_qpos(self, state: CState, target_qpos: np.ndarray, pushes=None, pull=None, root_scale=None,
                   track_velocity: str | None = None) -> tuple[CState, np.ndarray, np.ndarray]:
         """``CRunner.step_qpos`` for the one character: toward target qpos (1, nq), the horizon from ``future``;
-        returns (state, impulses (1, C, 3), failed (1,)). A frame that leaves the state non-finite is undone: the
-        character is put back where it was, at rest, the nominal forgotten, its impulses 0, and it is flagged.
-        ``root_scale`` and ``track_velocity`` are ignored (no root assist; the set points are the MPC's)."""
+        returns (state, impulses (1, C, 3), failed (1,)). ``root_scale`` and ``track_velocity`` are ignored (no
+        root assist; the set points are the MPC's)."""
+        imp, failed = self._guarded_frame(np.asarray(target_qpos, np.float64)[0], _take(pushes, 0), _take(pull, 0))
+        return state, imp[None], np.array([failed])
+
+    def _guarded_frame(self, target_qpos: np.ndarray, user_push, user_pull) -> tuple[np.ndarray, bool]:
+        """``_frame`` with the fallbacks of bad input, flagged (``failed`` True), never a NaN in the state: a
+        non-finite target is replaced by the last one (the character's own pose before any), non-finite rows of
+        ``future`` by this frame's target; a frame that leaves the state non-finite is undone (the character put
+        back where it was, at rest, the nominal forgotten, its impulses 0). Returns (impulses (C, 3), failed)."""
         d = self.data
+        bad = not np.isfinite(target_qpos).all()
+        if bad:
+            target_qpos = (self.prev if self.prev is not None else d.qpos).copy()
+        if self.future is not None:
+            rows = ~np.isfinite(self.future).all(axis=1)
+            if rows.any():
+                self.future = np.where(rows[:, None], target_qpos[None], self.future)
         qpos0 = d.qpos.copy()
-        imp, ok, _ = self._frame(np.asarray(target_qpos, np.float64)[0], _take(pushes, 0), _take(pull, 0))
+        imp, ok, _ = self._frame(target_qpos, user_push, user_pull)
         if not ok:
             mujoco.mj_resetData(self.m, d)
             d.qpos[:] = qpos0
@@ -170,7 +186,7 @@ class MPCRunner:
             self.mpc.reset()
             self._sync_out()
             imp = np.zeros_like(imp)
-        return state, imp[None], np.array([not ok])
+        return imp, bad or not ok
 
     def _frame(self, target_qpos: np.ndarray, user_push, user_pull) -> tuple[np.ndarray, bool, Wrench]:
         """One frame toward ``target_qpos`` (nq,): the set points (lifted as the PD's), the horizon's reference,
