@@ -5,7 +5,9 @@
 A character-step is one physics substep of one character; a frame is ``--substeps`` of them. MJX runs
 ``jit(vmap(scan(sim_step)))`` over ``--frames`` frames. C MuJoCo runs (a) ``CSim`` (same MJCF and PD; the PD
 law is the JAX function, called once per substep, so this includes dispatch overhead) for one character and
-(b) ``mujoco.rollout`` of the same model, uncontrolled, with 2 threads for each batch size (an upper bound).
+(b) ``mujoco.rollout`` of the same model, uncontrolled, with 2 threads for each batch size (an upper bound), and
+(c) the controllers' cost: the closed loop's sampling MPC (``pomp demo``'s default) beside the PD, per frame and
+per physics step, one character holding its standing pose (``--mpc-frames``).
 Uses the first Bandai clip as the character when the data is present, else a tiny built-in skeleton.
 """
 
@@ -49,6 +51,30 @@ def load_character(data: Path):
     return build_character(skel), np.tile([1.0, 0, 0, 0], (skel.num_joints, 1)), "tiny"
 
 
+def controller_cost(sim, pose: Pose, frames: int, substeps: int, pd_ms: float) -> dict:
+    """The closed loop's MPC (``realtime_mpc.CLOSED_LOOP_MPC`` in ``sim.mpc_runner.MPCRunner``, no root assist)
+    holding the standing pose for ``frames`` frames, one character, C MuJoCo: ms per frame and per physics step,
+    beside the PD's (``pd_ms`` per frame, ``CSim``)."""
+    from pomp_jax.realtime_mpc import CLOSED_LOOP_FAIL_DISTANCE, CLOSED_LOOP_MPC, CLOSED_LOOP_RELATIVE
+    from pomp_jax.sim.mpc_runner import MPCRunner
+    from pomp_jax.sim.runner import CRunner
+
+    mpc = MPCRunner(CRunner.from_sim(sim, 1), np.asarray(sim.kp), CLOSED_LOOP_MPC, "buffer",
+                    CLOSED_LOOP_FAIL_DISTANCE, relative=CLOSED_LOOP_RELATIVE)
+    target = Pose(np.asarray(pose.root_pos, np.float64)[None], np.asarray(pose.rotations, np.float64)[None])
+    state = mpc.reset(target)
+    mpc.future = np.tile(mpc.csim.data.qpos, (CLOSED_LOOP_MPC.horizon, 1))        # the standing pose, held
+    mpc.step(state, target)
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        mpc.step(state, target)
+    ms = 1e3 * (time.perf_counter() - t0) / frames
+    return dict(batch=1, controller="mpc", samples=CLOSED_LOOP_MPC.samples, horizon=CLOSED_LOOP_MPC.horizon,
+                mpc_ms_per_frame=round(ms, 2), mpc_ms_per_physics_step=round(ms / substeps, 3),
+                pd_ms_per_frame=round(pd_ms, 3), pd_ms_per_physics_step=round(pd_ms / substeps, 4),
+                mpc_over_pd=round(ms / pd_ms, 1))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 64, 512])
@@ -59,6 +85,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cell", type=float, default=0.1, help="heightfield grid spacing, m")
     ap.add_argument("--data", type=Path, default=Path(os.environ.get("POMP_DATA", ROOT.parent / "shared" / "data")))
     ap.add_argument("--out", type=Path, default=None, help="write results as JSON here")
+    ap.add_argument("--mpc-frames", type=int, default=5,
+                    help="frames of the closed loop's MPC timed beside the PD (0: skip)")
     args = ap.parse_args(argv)
 
     ch, ref, name = load_character(args.data)
@@ -106,9 +134,13 @@ def main(argv=None) -> int:
     for _ in range(args.frames):
         c.step(pose)
     dt = time.perf_counter() - t0
+    pd_ms = 1e3 * dt / args.frames
     r = dict(batch=1, c_csim_pd_steps_per_s=round(args.frames * args.substeps / dt, 1))
     results.append(r)
     print(json.dumps(r), flush=True)
+    if args.mpc_frames:
+        results.append(controller_cost(sim, pose, args.mpc_frames, args.substeps, pd_ms))
+        print(json.dumps(results[-1]), flush=True)
     if args.out:
         args.out.write_text(json.dumps(results, indent=1))
     return 0
