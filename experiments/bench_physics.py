@@ -142,7 +142,12 @@ def main(argv=None) -> int:
         results.append(controller_cost(sim, pose, args.mpc_frames, args.substeps, pd_ms))
         print(json.dumps(results[-1]), flush=True)
     if args.out:
-        args.out.write_text(json.dumps(results, indent=1))
+        from pomp_jax.provenance import code_state
+        rec = {"command": " ".join([".venv/bin/python", "experiments/bench_physics.py"]
+                                   + list(sys.argv[1:] if argv is None else argv)),
+               "date": time.strftime("%Y-%m-%d %H:%M:%S"), "code": code_state(),
+               "load_average": list(os.getloadavg()), "rows": results}
+        args.out.write_text(json.dumps(rec, indent=1))
     return 0
 
 

@@ -13,7 +13,7 @@ Everything returned passes through ``jax.lax.stop_gradient``. Float32 (MJX's def
 
 Cost: B x N x H x K ``mjx.step`` per frame (32 x 24 x 4 = 3,072 per character with the defaults): a GPU's work.
 On this project's 2-core CPU MJX runs about 2,300-3,600 character-steps/s on a plane, so C MuJoCo
-(``mpc.track_mpc``) stays the replay's engine there (``experiments/bench_physics.py --mpc-mjx`` prints both).
+(``mpc.track_mpc``) stays the replay's engine there (``experiments/bench_mpc.py`` prints both).
 """
 
 from __future__ import annotations
