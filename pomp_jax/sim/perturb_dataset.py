@@ -26,7 +26,7 @@ from pomp_jax.sim.dataset_sim import choose_reference_clip, clip_terrain, clip_t
 from pomp_jax.sim.perturb_replay import STATES, PerturbConfig, perturb_hash, run_episode
 from pomp_jax.sim.replayer import ASSISTED_PD, ClipReplayer, SimulateConfig
 from pomp_jax.sim.terrain import ground_fn
-from pomp_jax.sim.wrench import wrench_array
+from pomp_jax.sim.wrench import wrench_array, wrench_from_array
 
 
 @dataclass
@@ -187,7 +187,8 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
                            "mirrored": False, "origin": "perturb", "base": base, "seed": [cfg.seed, k]}
             done[name] = {**ep.record, "base": base, "frames": int(len(ep.qpos)), "frames_by_state": by_state,
                           "seconds": round(time.perf_counter() - t0, 2)}
-            wrenches[name] = ep.wrench
+            wrenches[name] = wrench_from_array(arrays["external_wrench"][1:])    # as stored (float32): a merge of
+            # shards, which reads the slots, pools the same numbers
             summary.written += 1
             record()
             if bar:
