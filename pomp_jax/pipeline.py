@@ -50,9 +50,10 @@ def add_pipeline_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pae-stride", type=int, default=4, help="PAE windows centred on every N-th frame")
     p.add_argument("--workers", type=int, default=1, help="processes replaying clips in the simulate stages")
     p.add_argument("--replay", choices=("mpc", "pd"), default="mpc",
-                   help="the simulate and perturb stages' controller: 'mpc' (pomp simulate's default: no external force, about "
-                        "0.1-0.15 s a frame on one core) or 'pd' (the assisted PD, --controller pd --root-bound 1 "
-                        "--no-fit-feet: how the shipped model's data were replayed; minutes instead of hours)")
+                   help="the simulate and perturb stages' controller: 'mpc' (pomp simulate's default: no external "
+                        "force, about 0.1-0.15 s a frame on one core) or 'pd' (the assisted PD, --controller pd "
+                        "--root-bound 1 --no-fit-feet: how the shipped model's data were replayed; minutes instead of "
+                        "hours)")
     p.add_argument("--mirror", action="store_true", help="also prepare left/right mirrored copies of the clips")
     p.add_argument("--limit", type=int, default=None, help="only the first N source clips")
     p.add_argument("--fps-override", type=float, default=None, help="source frame rate, if the files are wrong")
