@@ -298,7 +298,7 @@ def run_demo(opts: DemoOptions, log=print) -> DemoResult:
             times[t] = time.perf_counter() - t1
             collect(jax.tree_util.tree_map(lambda a: np.asarray(a)[:, None], out))
         t_run = time.perf_counter() - t0
-        resyncs = list(getattr(host, "resyncs", []))
+        resyncs = list(host.resyncs) if use_mpc else []
         frame_ms = {"median": float(np.median(times) * 1e3), "p95": float(np.percentile(times, 95) * 1e3),
                     "max": float(times.max() * 1e3)}
     else:

@@ -87,10 +87,9 @@ class BufferedLoop(HostLoop):
     ``_simulate`` does."""
 
     def __init__(self, models, controls, horizon: int, predicted: bool = False, prewarm: int = 0,
-                 ground_feedback: bool = False, chain_phase: str = "module", resync_distance: float = 0.0,
-                 resync_cooldown: int | None = None, resync_phase: str = "module"):
+                 ground_feedback: bool = False, chain_phase: str = "module", resync_distance: float = 0.0):
         super().__init__(models, 1)
-        self._sync_models = chain_models(self._stage_models, resync_phase)
+        self._sync_models = self._stage_models          # a restart projects the simulated pose with the phase module
         self._stage_models = chain_models(self._stage_models, chain_phase)
         self.chain_phase = chain_phase
         self.controls, self.horizon = jax.device_get(controls), int(horizon)
@@ -102,7 +101,6 @@ class BufferedLoop(HostLoop):
         if resync_distance < 0:
             raise ValueError(f"BufferedLoop: resync_distance={resync_distance}; expected >= 0 (0: never)")
         self.resync_distance = float(resync_distance)
-        self.resync_cooldown = self.horizon if resync_cooldown is None else int(resync_cooldown)
         self.resyncs: list[int] = []                # the frames whose simulated pose restarted the chain
 
     def _kinematic(self, t: int):
@@ -179,16 +177,17 @@ class BufferedLoop(HostLoop):
 
     def _deviates(self, out, t: int) -> bool:
         """Whether frame t's simulated joints are on average more than ``resync_distance`` (m) from the committed
-        target's, and the last restart is ``resync_cooldown`` frames back (never with ``resync_distance`` 0)."""
-        if not self.resync_distance or (self.resyncs and t - self.resyncs[-1] < self.resync_cooldown):
+        target's, and the last restart is at least ``horizon`` frames back (its chain fully committed; never with
+        ``resync_distance`` 0)."""
+        if not self.resync_distance or (self.resyncs and t - self.resyncs[-1] < self.horizon):
             return False
         gap = np.linalg.norm(np.asarray(out.sim_positions) - np.asarray(out.target_positions), axis=-1).mean()
         return bool(gap > self.resync_distance)
 
     def _resync(self, before, ks, o: SimOutput, t: int) -> None:
-        """Restart the chain from frame t's simulated pose and impulses (the feedback stage of ``resync_phase``'s
-        models: "module" projects the simulated pose onto the phase manifold, as the paper's loop does every
-        frame) and commit the next ``horizon`` frames from there."""
+        """Restart the chain from frame t's simulated pose and impulses (the feedback stage with the phase encoding
+        module projecting the simulated pose onto the phase manifold, as the paper's loop does every frame) and
+        commit the next ``horizon`` frames from there."""
         root, rot, imps = (jnp.asarray(a, jnp.float32) for a in (o.pose.root_pos, o.pose.rotations, o.impulses))
         self.chain, _ = _feedback_batch(self._sync_models, before, ks, Pose(root, rot), imps, jnp.zeros((1,), bool),
                                         None)

@@ -317,3 +317,24 @@ def test_the_closed_loop_mpc_holds_a_character_through_bad_targets(tiny):
     assert np.all(out.wrench.force == 0.0) and np.all(out.wrench.torque == 0.0)
     _, out = runner.step(cs, good)
     assert not out.failed[0] and np.isfinite(np.asarray(out.pose.root_pos)).all()
+
+
+def test_the_closed_loop_mpc_restarts_its_chain_from_the_simulated_pose(tiny):
+    """``mpc_loop(..., resync_distance=M)`` (``pomp demo --mpc-resync M``): when the simulated joints stray more than
+    M from the committed target the chain restarts from the simulated pose, at most once per horizon, and still
+    holds a whole horizon of committed targets; M = 0 never restarts."""
+    from pomp_jax.realtime_mpc import mpc_loop
+
+    b = load_bundle(tiny)
+    models = replace(b, root_bound=0.0).models(None, use_dynamics=True)
+    frames = 30
+    controls = demo_controls(DemoOptions(model=tiny, frames=frames, terrain="flat"), models.config.layout, FPS, b,
+                             np.zeros((1, 2)))
+    for distance, expect in ((1e-6, [0, 24]), (0.0, [])):
+        host = mpc_loop(models, controls, resync_distance=distance)
+        state = host.init(jax.random.PRNGKey(0)[None], jnp.zeros((1, 2)), jnp.zeros((1,)))
+        for t in range(frames):
+            state, out = host.step(state, jax.tree_util.tree_map(lambda a: jnp.asarray(a[:, t]), controls))
+            assert len(host.queue) == host.horizon
+            assert np.isfinite(np.asarray(out.sim_positions)).all()
+        assert host.resyncs == expect

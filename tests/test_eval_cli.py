@@ -197,7 +197,7 @@ def test_cli_pomp_with_the_mpc_has_no_external_wrench(smoke, tmp_path):
     assert ew["outside_push"]["steps"] == ew["steps"] > 0
     assert ew["outside_push"]["force_mean"] == 0.0 and ew["outside_push"]["torque_mean"] == 0.0
     assert ew["outside_push"]["share_above"] == 0.0
-    assert json.dumps(res).count('"controller": "mpc"') >= 1
+    assert res["rollout_setting"]["controller"] == "mpc"
     with pytest.raises(PompInputError, match="controller"):
         EvalConfig(use_dynamics=True, controller="mpc", physics="mjx")
 

@@ -232,3 +232,11 @@ def test_the_shipped_example_config_is_the_default():
 
     path = Path(__file__).resolve().parents[1] / "examples" / "perturb.json"
     assert load_perturb_config(path) == PerturbConfig()
+
+
+def test_the_mpc_episodes_refuse_an_assist_they_would_not_apply(dataset):
+    """The MPC's episodes run at root bound 0; asking for a bound with the MPC is refused by name, before any
+    episode runs."""
+    cfg = PerturbConfig(episodes=1, contents=("stand",), split=None)
+    with pytest.raises(PompInputError, match="root_bound"):
+        perturb_dataset(dataset, cfg, replace(FAST, controller="mpc", root_bound=0.5), progress=False)

@@ -57,7 +57,8 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     cfg = EvalConfig(split=args.split, frames=args.frames, characters=args.characters, use_dynamics=args.dynamics,
                      use_phase_module=not args.no_phase_module, seed=args.seed, warmup_s=args.warmup,
-                     physics=args.physics, controller=args.controller, terrain=args.terrain, terrain_seed=args.terrain_seed, repeats=args.repeats,
+                     physics=args.physics, controller=args.controller, terrain=args.terrain,
+                     terrain_seed=args.terrain_seed, repeats=args.repeats,
                      phase_smoothing=args.phase_smoothing, window_mode=args.window_mode,
                      input_clip=None if args.no_input_clip else args.input_clip,
                      kinematic_impulses=args.kinematic_impulses, kinematic_phase=args.kinematic_phase)

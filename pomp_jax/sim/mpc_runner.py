@@ -60,7 +60,7 @@ class MPCRunner:
         self.geoms = np.asarray(self.csim._geoms)
         self.prev: np.ndarray | None = None
         self.prev_before: np.ndarray | None = None
-        self.future: np.ndarray | None = None          # (H, nq) predicted targets (``LookaheadLoop``)
+        self.future: np.ndarray | None = None          # (H, nq) the next targets, row 0 this frame's (set by the caller)
         self.plan_s: list[float] = []
         self.log: list[dict] = []
         self.lift: list[float] = []                    # m: the set-point lift of each frame's target (MuJoCo z)
@@ -81,7 +81,7 @@ class MPCRunner:
     def reset(self, poses, qvel=None) -> CState:
         st = self.inner.reset(poses, qvel)
         self._sync_in()
-        self.prev = None
+        self.prev = self.prev_before = None
         self.mpc.reset()
         return st
 
@@ -178,7 +178,7 @@ class MPCRunner:
             if rows.any():
                 self.future = np.where(rows[:, None], target_qpos[None], self.future)
         qpos0 = d.qpos.copy()
-        imp, ok, _ = self._frame(target_qpos, user_push, user_pull)
+        imp, ok = self._frame(target_qpos, user_push, user_pull)
         if not ok:
             mujoco.mj_resetData(self.m, d)
             d.qpos[:] = qpos0
@@ -188,10 +188,11 @@ class MPCRunner:
             imp = np.zeros_like(imp)
         return imp, bad or not ok
 
-    def _frame(self, target_qpos: np.ndarray, user_push, user_pull) -> tuple[np.ndarray, bool, Wrench]:
+    def _frame(self, target_qpos: np.ndarray, user_push, user_pull) -> tuple[np.ndarray, bool]:
         """One frame toward ``target_qpos`` (nq,): the set points (lifted as the PD's), the horizon's reference,
-        the plan, K substeps of the plant with the user's push / pull on the character only. Returns (impulses
-        (C, 3) canonical N s, the state is finite, the frame's external wrench on the root)."""
+        the plan, K substeps of the plant with the user's push / pull on the character only; the frame's external
+        wrench on the root is left in the ``CSim``'s ``wrench``. Returns (impulses (C, 3) canonical N s, the state
+        is finite)."""
         cs, m, d, K = self.csim, self.m, self.data, self.K
         user = user_push is not None or user_pull is not None
         pushing = user and user_force_active_np(cs.frame, user_push, user_pull)
@@ -229,7 +230,7 @@ class MPCRunner:
         cs.prev_target = tq
         cs.wrench = Wrench(force, torque, np.full(K, pushing))
         acc = acc + cs._onto @ ext_sum                  # a push counts on the collider of its body (as CSim)
-        return (acc * m.opt.timestep) @ C2M, ok, cs.wrench
+        return (acc * m.opt.timestep) @ C2M, ok
 
     def _sync_out(self) -> None:
         """The caller's ``CSim`` set to the MPC's state (its readers: poses, positions, heights)."""

@@ -85,6 +85,9 @@ def perturb_dataset(path: str | Path, cfg: PerturbConfig, sim_cfg: SimulateConfi
     in the stage record."""
     if sim_cfg.controller == "mpc" and sim_cfg.engine != "c":
         raise PompInputError(f"the perturbed episodes run C MuJoCo; got engine {sim_cfg.engine!r}", field="engine")
+    if sim_cfg.controller == "mpc" and sim_cfg.root_bound > 0:
+        raise PompInputError(f"the MPC's perturbed episodes run at root bound 0; got {sim_cfg.root_bound} (an "
+                             "assisted episode is the PD's: --controller pd --root-bound B)", field="root_bound")
     ds = PreparedDataset(path)
     bases = base_clips(ds, cfg)
     if not bases:
